@@ -1,0 +1,1 @@
+"""Pixel goal environments (registered on import)."""
