@@ -6,8 +6,19 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from sb3_pixgoal import envs  # noqa: E402,F401  (registers the PixelGoal* environments)
+from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer  # noqa: E402
+from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder, load_pixel_encoder, save_pixel_encoder  # noqa: E402
+from sb3_pixgoal.contrastive_td3 import ContrastiveTD3  # noqa: E402
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as _file_handler:
     __version__ = _file_handler.read().strip()
 
-__all__ = ["__version__"]
+__all__ = [
+    "ContrastiveTD3",
+    "EncoderHerReplayBuffer",
+    "GoalImageEncoder",
+    "PixelEncoder",
+    "__version__",
+    "load_pixel_encoder",
+    "save_pixel_encoder",
+]

@@ -1,0 +1,200 @@
+"""The paper's pixel encoder (conv + LayerNorm) and the goal-image features extractor that shares it."""
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from sb3_pixgoal.common.augmentations import center_translate
+
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+# The policy sees the current frame and the goal frame; ``achieved_goal`` only feeds HER relabelling.
+POLICY_IMAGE_KEYS = ("observation", "desired_goal")
+
+
+def check_image_space(space: spaces.Space, name: str) -> tuple[int, int, int]:
+    """
+    Check that ``space`` is a channel-first uint8 image ``Box(0, 255, (C, H, W))``.
+
+    :param space: The space to check.
+    :param name: Its name, for the error message.
+    :return: Its shape.
+    """
+    if not isinstance(space, spaces.Box) or len(space.shape) != 3:
+        raise ValueError(f"{name} must be an image Box of shape (C, H, W), got {space}.")
+    if not is_image_space(space, check_channels=False, normalized_image=False):
+        raise ValueError(f"{name} must be a uint8 image Box(0, 255), got {space}; cast frames to uint8 in the env.")
+    if not is_image_space_channels_first(space):
+        raise ValueError(
+            f"{name} holds channel-last images {space.shape}; emit channel-first (C, H, W) frames, "
+            "e.g. `frame.transpose(2, 0, 1)` in the env or gymnasium.wrappers.TransformObservation."
+        )
+    return space.shape  # type: ignore[return-value]
+
+
+def check_goal_image_space(observation_space: spaces.Space) -> tuple[int, int, int]:
+    """
+    Check a pixel goal-env observation space: a Dict of three same-shape channel-first uint8 images.
+
+    :param observation_space: The env's observation space.
+    :return: The common image shape ``(C, H, W)``.
+    """
+    if not isinstance(observation_space, spaces.Dict):
+        raise ValueError(
+            f"Pixel goal-reaching needs a Dict observation space with keys {GOAL_KEYS}, got {observation_space}. "
+            "Use a PixelGoal* env, or the 'CnnPolicy' for plain image tasks with an env reward."
+        )
+    missing = [key for key in GOAL_KEYS if key not in observation_space.spaces]
+    if missing:
+        raise ValueError(f"Observation space is missing keys {missing}; a goal env provides {GOAL_KEYS}.")
+    shapes = {key: check_image_space(observation_space[key], f"observation_space['{key}']") for key in GOAL_KEYS}
+    if len(set(shapes.values())) != 1:
+        raise ValueError(f"Goal and observation images must have the same shape, got {shapes}; render them at one size.")
+    return shapes["observation"]
+
+
+class PixelEncoder(nn.Module):
+    """
+    Convolutional encoder of single frames with a LayerNorm on the output features (paper III.A, after CURL).
+
+    Frames smaller than the augmentation canvas are centred in it first, so augmented and plain frames share weights.
+
+    :param image_shape: Shape ``(C, H, W)`` of the un-augmented frames.
+    :param features_dim: Size of the latent (50 in CURL and the paper).
+    :param n_filters: Output channels of each 3x3 convolution.
+    :param strides: Stride of each convolution.
+    :param augmentation_pad: Margin of the random-translation canvas, in pixels.
+    """
+
+    def __init__(
+        self,
+        image_shape: Sequence[int],
+        features_dim: int = 50,
+        n_filters: Sequence[int] = (16, 32, 32),
+        strides: Sequence[int] = (2, 2, 2),
+        augmentation_pad: int = 2,
+    ) -> None:
+        super().__init__()
+        if len(n_filters) != len(strides):
+            raise ValueError(f"n_filters {n_filters} and strides {strides} must have the same length.")
+        self.kwargs: dict[str, Any] = dict(
+            image_shape=tuple(image_shape),
+            features_dim=features_dim,
+            n_filters=tuple(n_filters),
+            strides=tuple(strides),
+            augmentation_pad=augmentation_pad,
+        )
+        self.image_shape = tuple(image_shape)
+        self.augmentation_pad = augmentation_pad
+        self.features_dim = features_dim
+        layers: list[nn.Module] = []
+        in_channels = image_shape[0]
+        for out_channels, stride in zip(n_filters, strides):
+            layers += [nn.Conv2d(in_channels, out_channels, 3, stride=stride), nn.ReLU()]
+            in_channels = out_channels
+        self.convs = nn.Sequential(*layers, nn.Flatten())
+        canvas = th.zeros(1, image_shape[0], image_shape[1] + 2 * augmentation_pad, image_shape[2] + 2 * augmentation_pad)
+        with th.no_grad():
+            n_flatten = self.convs(canvas).shape[1]
+        self.head = nn.Sequential(nn.Linear(n_flatten, features_dim), nn.LayerNorm(features_dim))
+
+    def forward(self, images: th.Tensor) -> th.Tensor:
+        """
+        :param images: ``(N, C, H, W)`` frames, uint8 in [0, 255] or float in [0, 1] (SB3's preprocessing),
+            either un-augmented or already on the translation canvas.
+        :return: Latents ``(N, features_dim)``.
+        """
+        if images.dtype == th.uint8:
+            images = images.float() / 255.0
+        if images.shape[-2:] == self.image_shape[1:]:
+            images = center_translate(images, self.augmentation_pad)
+        return self.head(self.convs(images.contiguous(memory_format=th.channels_last)))
+
+
+class GoalImageEncoder(BaseFeaturesExtractor):
+    """
+    Features extractor that embeds the current frame and the goal frame with ONE shared :class:`PixelEncoder`,
+    in a single batched pass, and concatenates the two latents. ``achieved_goal`` is not a policy input.
+
+    On a plain image ``Box`` space (the ``CnnPolicy``) it embeds the single frame.
+
+    :param observation_space: Dict goal space of images, or an image Box.
+    :param features_dim: Latent size per frame.
+    :param n_filters: Output channels of each convolution.
+    :param strides: Stride of each convolution.
+    :param augmentation_pad: Margin of the random-translation canvas, in pixels.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        features_dim: int = 50,
+        n_filters: Sequence[int] = (16, 32, 32),
+        strides: Sequence[int] = (2, 2, 2),
+        augmentation_pad: int = 2,
+    ) -> None:
+        if isinstance(observation_space, spaces.Dict):
+            image_shape = check_goal_image_space(observation_space)
+            self.image_keys: tuple[str, ...] | None = POLICY_IMAGE_KEYS
+        else:
+            image_shape = check_image_space(observation_space, "observation_space")
+            self.image_keys = None
+        n_images = 1 if self.image_keys is None else len(self.image_keys)
+        super().__init__(observation_space, features_dim * n_images)
+        self.latent_dim = features_dim
+        self.pixel_encoder = PixelEncoder(image_shape, features_dim, n_filters, strides, augmentation_pad)
+
+    def stack_images(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        """
+        :param observations: A batch of observations (dict or tensor).
+        :return: The policy's frames stacked on the batch dimension, ``(K * B, C, H, W)``: all observation frames,
+            then all goal frames.
+        """
+        if self.image_keys is None:
+            assert isinstance(observations, th.Tensor)
+            return observations
+        assert isinstance(observations, dict)
+        return th.cat([observations[key] for key in self.image_keys])
+
+    def merge_latents(self, latents: th.Tensor) -> th.Tensor:
+        """
+        :param latents: ``(K * B, d)`` latents in the order of :meth:`stack_images`.
+        :return: ``(B, K * d)`` features: the K latents of each sample side by side.
+        """
+        if self.image_keys is None:
+            return latents
+        return th.cat(latents.chunk(len(self.image_keys)), dim=1)
+
+    def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        return self.merge_latents(self.pixel_encoder(self.stack_images(observations)))
+
+
+def save_pixel_encoder(encoder: PixelEncoder, path: str) -> None:
+    """
+    Save a :class:`PixelEncoder` (architecture and weights) in the form that ``ContrastiveTD3(reward_encoder=path)``
+    loads as a frozen, pretrained reward encoder.
+
+    :param encoder: The encoder.
+    :param path: Output file (``.pt``).
+    """
+    th.save({"kwargs": encoder.kwargs, "state_dict": encoder.state_dict()}, path)
+
+
+def load_pixel_encoder(path: str, device: th.device | str = "cpu") -> PixelEncoder:
+    """
+    Load a :class:`PixelEncoder` saved by :func:`save_pixel_encoder`.
+
+    :param path: The file.
+    :param device: Where to put it.
+    :return: The encoder, in eval mode.
+    """
+    data = th.load(path, map_location=device, weights_only=False)
+    if not isinstance(data, dict) or "kwargs" not in data or "state_dict" not in data:
+        raise ValueError(f"{path} is not a saved PixelEncoder; write one with sb3_pixgoal.save_pixel_encoder().")
+    encoder = PixelEncoder(**data["kwargs"]).to(device)
+    encoder.load_state_dict(data["state_dict"])
+    return encoder.eval()

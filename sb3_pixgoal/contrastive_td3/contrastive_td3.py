@@ -1,0 +1,319 @@
+"""ContrastiveTD3: TD3 + CURL on a shared goal-image encoder, rewarded by that encoder through HER (paper III.A-C)."""
+
+import io
+import pathlib
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3 import TD3
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
+
+from sb3_pixgoal.common.augmentations import random_translate
+from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
+from sb3_pixgoal.common.encoders import check_goal_image_space, check_image_space, load_pixel_encoder, save_pixel_encoder
+from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy
+
+SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
+
+# The paper's Figure 6 combinations; the critic always trains the encoder.
+ENCODER_GRADIENTS = ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor")
+
+
+class ContrastiveTD3(TD3):
+    """
+    TD3 on pixels with a CURL contrastive encoder that also labels the HER rewards by latent similarity.
+
+    Paper: "Contrastive Learning Enables Pixel-Based Goal-Reaching"; CURL: https://arxiv.org/abs/2004.04136;
+    TD3: https://arxiv.org/abs/1802.09477; HER: https://arxiv.org/abs/1707.01495.
+
+    Every update: sample (HER-relabelled, encoder-rewarded) -> randomly translate obs and goal frames -> ONE batched
+    pass of the shared encoder -> critic loss (+ contrastive loss) in one backward -> delayed actor update ->
+    polyak heads by ``tau`` and the encoder by ``encoder_tau``. The target features come from the EMA encoder on
+    un-augmented frames, the very latents the buffer already computed for the reward, so they are reused.
+
+    Takes TD3's arguments (same order) with pixel-friendly defaults, then these keyword-only ones:
+
+    :param encoder_tau: EMA rate of the target (momentum) encoder, applied every update.
+    :param encoder_learning_rate: Learning rate of the encoder (float or schedule); None uses ``learning_rate``.
+    :param contrastive_learning_rate: Learning rate of the bilinear head ``W``.
+    :param contrastive_coef: Weight of the contrastive loss in the encoder's gradient.
+    :param augmentation_pad: Random translation margin in pixels (the encoder canvas is ``S + 2 * pad``).
+    :param encoder_gradients: Which losses train the encoder: one of ``ENCODER_GRADIENTS``.
+        Default "critic+contrastive" (CURL's routing: the actor reads detached latents).
+    :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
+        encoder saved by :meth:`save_encoder` / ``save_pixel_encoder``, frozen and used for rewards only.
+
+    Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
+    ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[assignment]
+        "MultiInputPolicy": MultiInputPolicy,
+        "CnnPolicy": CnnPolicy,
+    }
+    policy: ContrastiveTD3Policy
+
+    def __init__(
+        self,
+        policy: str | type[ContrastiveTD3Policy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 100_000,
+        learning_starts: int = 1000,
+        batch_size: int = 128,
+        tau: float = 0.01,
+        gamma: float = 0.95,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        policy_delay: int = 2,
+        target_policy_noise: float = 0.2,
+        target_noise_clip: float = 0.5,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+        *,
+        encoder_tau: float = 0.05,
+        encoder_learning_rate: float | Schedule | None = None,
+        contrastive_learning_rate: float | Schedule = 1e-3,
+        contrastive_coef: float = 1.0,
+        augmentation_pad: int = 2,
+        encoder_gradients: str = "critic+contrastive",
+        reward_encoder: str | None = None,
+    ) -> None:
+        if encoder_gradients not in ENCODER_GRADIENTS:
+            raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            self._check_observation_space(env.observation_space, policy)  # before SB3 would silently transpose
+            if replay_buffer_class is None and isinstance(env.observation_space, spaces.Dict):
+                replay_buffer_class = EncoderHerReplayBuffer
+            if action_noise is None:
+                n_actions = env.action_space.shape[-1]
+                action_noise = NormalActionNoise(np.zeros(n_actions), 0.1 * np.ones(n_actions))
+        policy_kwargs = dict(policy_kwargs or {})
+        extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
+        extractor_kwargs.setdefault("augmentation_pad", augmentation_pad)
+        policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
+        if reward_encoder is not None:
+            policy_kwargs["reward_encoder_kwargs"] = load_pixel_encoder(reward_encoder).kwargs
+
+        self.encoder_tau = encoder_tau
+        self.encoder_learning_rate = encoder_learning_rate
+        self.contrastive_learning_rate = contrastive_learning_rate
+        self.contrastive_coef = contrastive_coef
+        self.augmentation_pad = extractor_kwargs["augmentation_pad"]
+        self.encoder_gradients = encoder_gradients
+        self.reward_encoder = reward_encoder
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise,
+            replay_buffer_class,
+            replay_buffer_kwargs,
+            optimize_memory_usage,
+            n_steps,
+            policy_delay,
+            target_policy_noise,
+            target_noise_clip,
+            stats_window_size,
+            tensorboard_log,
+            policy_kwargs,
+            verbose,
+            seed,
+            device,
+            _init_setup_model=False,
+        )
+        if _init_setup_model:
+            self._setup_model()
+            if reward_encoder is not None:
+                assert self.policy.reward_encoder is not None
+                self.policy.reward_encoder.load_state_dict(load_pixel_encoder(reward_encoder).state_dict())
+
+    @staticmethod
+    def _check_observation_space(observation_space: spaces.Space, policy: str | type[BasePolicy]) -> None:
+        if policy == "CnnPolicy" or policy is CnnPolicy:
+            check_image_space(observation_space, "observation_space")
+        else:
+            check_goal_image_space(observation_space)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.encoder_lr_schedule = FloatSchedule(
+            self.learning_rate if self.encoder_learning_rate is None else self.encoder_learning_rate
+        )
+        self.contrastive_lr_schedule = FloatSchedule(self.contrastive_learning_rate)
+        self._encoder_params = list(self.policy.encoder.parameters())
+        self._encoder_target_params = list(self.policy.encoder_target.parameters())
+        # Heads move by tau and the shared encoder by encoder_tau, once each (no 2 * tau double update).
+        self._head_params = [*self.actor.mu.parameters(), *(p for q in self.critic.q_networks for p in q.parameters())]
+        self._head_target_params = [
+            *self.actor_target.mu.parameters(),
+            *(p for q in self.critic_target.q_networks for p in q.parameters()),
+        ]
+        self._attach_reward_encoder()
+
+    def _attach_reward_encoder(self) -> None:
+        # A closure over the model (not the policy object) survives set_parameters/load; the buffer never pickles it.
+        if isinstance(self.replay_buffer, EncoderHerReplayBuffer):
+            self.replay_buffer.set_encoder(lambda images: self.policy.encode_target(images))
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        super().load_replay_buffer(path, truncate_last_traj)
+        self._attach_reward_encoder()
+
+    def _update_learning_rates(self) -> None:
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        progress = self._current_progress_remaining
+        update_learning_rate(self.policy.encoder.optimizer, self.encoder_lr_schedule(progress))
+        update_learning_rate(self.policy.curl_head.optimizer, self.contrastive_lr_schedule(progress))
+        self.logger.record("train/encoder_learning_rate", self.encoder_lr_schedule(progress))
+
+    def _encode_augmented(self, images: th.Tensor) -> th.Tensor:
+        encoder = self.policy.encoder
+        return encoder.merge_latents(encoder.pixel_encoder(random_translate(images, self.augmentation_pad)))
+
+    def _check_finite(self, **losses: th.Tensor) -> None:
+        for name, loss in losses.items():
+            if not th.isfinite(loss):
+                raise FloatingPointError(
+                    f"{name} became {loss.item()} at update {self._n_updates}; lower the learning rates, "
+                    "check the rewards lie in [-1, 0], or train in float32."
+                )
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:  # noqa: C901
+        self.policy.set_training_mode(True)
+        self._update_learning_rates()
+        encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
+        routes = set(self.encoder_gradients.split("+"))
+        online_reward = self.policy.reward_encoder is None
+        logs: dict[str, list[float]] = {"critic_loss": [], "actor_loss": [], "contrastive_loss": []}
+
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            images = encoder.stack_images(data.observations)
+
+            with th.no_grad():
+                next_latents = getattr(data, "next_latents", None)
+                if online_reward and next_latents is not None:
+                    # The buffer labelled the reward with these very EMA latents of (next frame, goal): reuse them.
+                    next_features = th.cat([next_latents, data.goal_latents], dim=1)
+                else:
+                    next_features = encoder_target(data.next_observations)
+                noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(
+                    -self.target_noise_clip, self.target_noise_clip
+                )
+                next_actions = (self.actor_target.mu(next_features) + noise).clamp(-1, 1)
+                next_q_input = th.cat([next_features, next_actions], dim=1)
+                next_q = th.cat([q_net(next_q_input) for q_net in self.critic_target.q_networks], dim=1)
+                next_q = next_q.min(dim=1, keepdim=True).values
+                target_q = data.rewards + (1 - data.dones) * self.gamma * next_q
+
+            # CRUCIAL: obs and goal frames go through the shared encoder in ONE batched pass.
+            latents = encoder.pixel_encoder(random_translate(images, self.augmentation_pad))
+            features = encoder.merge_latents(latents)
+            q_input = th.cat([features, data.actions], dim=1)
+            critic_loss = sum(F.mse_loss(q_net(q_input), target_q) for q_net in self.critic.q_networks)
+            assert isinstance(critic_loss, th.Tensor)
+            loss = critic_loss
+            if "contrastive" in routes:
+                with th.no_grad():
+                    positives = encoder_target.pixel_encoder(random_translate(images, self.augmentation_pad))
+                contrastive_loss = self.policy.curl_head.loss(latents, positives)
+                loss = loss + self.contrastive_coef * contrastive_loss
+                logs["contrastive_loss"].append(contrastive_loss.item())
+                self._check_finite(contrastive_loss=contrastive_loss)
+            self._check_finite(critic_loss=critic_loss)
+            logs["critic_loss"].append(critic_loss.item())
+
+            optimizers = [self.critic.optimizer, encoder.optimizer, self.policy.curl_head.optimizer]
+            for optimizer in optimizers:
+                optimizer.zero_grad()
+            loss.backward()
+            for optimizer in optimizers:
+                optimizer.step()
+
+            if self._n_updates % self.policy_delay == 0:
+                if "actor" in routes:
+                    # The encoder just stepped in place, so the actor needs a fresh pass to backpropagate into it.
+                    actor_features = self._encode_augmented(images)
+                else:
+                    actor_features = features.detach()
+                actor_q_input = th.cat([actor_features, self.actor.mu(actor_features)], dim=1)
+                actor_loss = -self.critic.q_networks[0](actor_q_input).mean()
+                self._check_finite(actor_loss=actor_loss)
+                logs["actor_loss"].append(actor_loss.item())
+                self.actor.optimizer.zero_grad()
+                encoder.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+                if "actor" in routes:
+                    encoder.optimizer.step()
+                polyak_update(self._head_params, self._head_target_params, self.tau)
+
+            polyak_update(self._encoder_params, self._encoder_target_params, self.encoder_tau)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, values in logs.items():
+            if values:
+                self.logger.record(f"train/{key}", float(np.mean(values)))
+        for key, value in getattr(self.replay_buffer, "last_reward_stats", {}).items():
+            self.logger.record(f"train/{key}", value)
+
+    def learn(
+        self: SelfContrastiveTD3,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "ContrastiveTD3",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfContrastiveTD3:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def save_encoder(self, path: str) -> None:
+        """
+        Save the online pixel encoder in the form ``ContrastiveTD3(reward_encoder=path)`` loads.
+
+        :param path: Output file.
+        """
+        save_pixel_encoder(self.policy.encoder.pixel_encoder, path)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_encoder_params", "_encoder_target_params", "_head_params", "_head_target_params"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return [*state_dicts, "policy.encoder.optimizer", "policy.curl_head.optimizer"], variables

@@ -1,0 +1,147 @@
+"""ContrastiveTD3 policy: TD3 heads on ONE shared goal-image encoder, its EMA target, and the CURL head."""
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.td3.policies import TD3Policy
+from torch import nn
+
+from sb3_pixgoal.common.curl import CurlHead
+from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder
+
+
+class ContrastiveTD3Policy(TD3Policy):
+    """
+    Actor and twin critics of TD3 that read the latents of one shared :class:`GoalImageEncoder`.
+
+    Unlike SB3's ``share_features_extractor=True`` (which trains a shared extractor from the actor loss only), the
+    encoder here has its own optimizer and is trained by the losses that ``ContrastiveTD3(encoder_gradients=...)``
+    routes to it (CURL: critic + contrastive). ``encoder_target`` is its EMA copy: it feeds the actor/critic targets,
+    the CURL positives and (in online mode) the reward.
+
+    :param observation_space: Dict goal space of images (``MultiInputPolicy``) or an image Box (``CnnPolicy``).
+    :param action_space: Action space.
+    :param lr_schedule: Learning rate schedule of the actor and critic heads.
+    :param net_arch: Hidden layers of the actor and critic heads.
+    :param activation_fn: Activation function of the heads.
+    :param features_extractor_class: Encoder class (must expose ``pixel_encoder``, ``stack_images`` and
+        ``merge_latents`` like :class:`GoalImageEncoder`).
+    :param features_extractor_kwargs: Encoder options (``features_dim``, ``n_filters``, ``strides``,
+        ``augmentation_pad``).
+    :param normalize_images: Kept for SB3 compatibility; the encoder scales uint8 frames itself.
+    :param optimizer_class: Optimizer of every part.
+    :param optimizer_kwargs: Extra optimizer arguments.
+    :param n_critics: Number of critics.
+    :param share_features_extractor: Must stay True: the encoder is always shared (see above).
+    :param encoder_lr: Initial learning rate of the encoder (the algorithm schedules it).
+    :param contrastive_lr: Initial learning rate of the bilinear ``W`` (the algorithm schedules it).
+    :param reward_encoder_kwargs: Architecture of a frozen, pretrained reward encoder, or None for online rewards.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = GoalImageEncoder,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = True,
+        encoder_lr: float | None = None,
+        contrastive_lr: float = 1e-3,
+        reward_encoder_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if not share_features_extractor:
+            raise ValueError("ContrastiveTD3Policy always shares its encoder; leave share_features_extractor=True.")
+        self.encoder_lr = encoder_lr
+        self.contrastive_lr = contrastive_lr
+        self.reward_encoder_kwargs = reward_encoder_kwargs
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            [256, 256] if net_arch is None else net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+            share_features_extractor=True,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.encoder = self.make_features_extractor()
+        self.encoder_target = self.make_features_extractor()
+        self.encoder_target.load_state_dict(self.encoder.state_dict())
+        self.encoder_target.requires_grad_(False)
+
+        self.actor = self.make_actor(features_extractor=self.encoder)
+        self.actor_target = self.make_actor(features_extractor=self.encoder_target)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic = self.make_critic(features_extractor=self.encoder)
+        self.critic_target = self.make_critic(features_extractor=self.encoder_target)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.actor_target.set_training_mode(False)
+        self.critic_target.set_training_mode(False)
+        self.curl_head = CurlHead(self.encoder.latent_dim)
+
+        self.reward_encoder: PixelEncoder | None = None
+        if self.reward_encoder_kwargs is not None:
+            self.reward_encoder = PixelEncoder(**self.reward_encoder_kwargs).eval().requires_grad_(False)
+
+        # One optimizer per part, each over its own parameters only, so gradient routing is decided in train().
+        initial_lr = lr_schedule(1)
+        self.actor.optimizer = self.optimizer_class(self.actor.mu.parameters(), lr=initial_lr, **self.optimizer_kwargs)
+        self.critic.optimizer = self.optimizer_class(
+            [p for q_net in self.critic.q_networks for p in q_net.parameters()], lr=initial_lr, **self.optimizer_kwargs
+        )
+        encoder_lr = initial_lr if self.encoder_lr is None else self.encoder_lr
+        self.encoder.optimizer = self.optimizer_class(self.encoder.parameters(), lr=encoder_lr, **self.optimizer_kwargs)
+        self.curl_head.optimizer = self.optimizer_class(
+            self.curl_head.parameters(), lr=self.contrastive_lr, **self.optimizer_kwargs
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            encoder_lr=self.encoder_lr,
+            contrastive_lr=self.contrastive_lr,
+            reward_encoder_kwargs=self.reward_encoder_kwargs,
+        )
+        return data
+
+    @th.no_grad()
+    def encode_target(self, images: th.Tensor) -> th.Tensor:
+        """
+        :param images: ``(N, C, H, W)`` un-augmented uint8 frames.
+        :return: Their latents under the reward encoder: the frozen pretrained one if loaded, else the EMA encoder.
+        """
+        if self.reward_encoder is not None:
+            return self.reward_encoder(images)
+        return self.encoder_target.pixel_encoder(images)
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.actor.set_training_mode(mode)
+        self.critic.set_training_mode(mode)
+        self.encoder.train(mode)
+        self.training = mode
+
+
+MultiInputPolicy = ContrastiveTD3Policy
+
+
+class CnnPolicy(ContrastiveTD3Policy):
+    """
+    ContrastiveTD3 policy for plain image tasks with an env reward (the CURL baseline of the paper's Figures 3-4).
+    Same parameters as :class:`ContrastiveTD3Policy`.
+    """

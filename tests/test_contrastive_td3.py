@@ -1,0 +1,191 @@
+"""ContrastiveTD3: runs, gradient routing, EMA, errors, determinism."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import HerReplayBuffer
+from stable_baselines3.common.envs import BitFlippingEnv, FakeImageEnv
+from stable_baselines3.common.logger import configure
+
+import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
+from sb3_pixgoal.contrastive_td3.contrastive_td3 import ENCODER_GRADIENTS
+
+
+def bitflip_env() -> BitFlippingEnv:
+    return BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
+
+
+def make_model(env, policy_kwargs, **kwargs) -> ContrastiveTD3:
+    defaults = dict(buffer_size=500, learning_starts=20, batch_size=16, seed=0, device="cpu")
+    defaults.update(kwargs)
+    return ContrastiveTD3("MultiInputPolicy", env, policy_kwargs=policy_kwargs, **defaults)
+
+
+def test_learn_bitflipping_defaults_to_encoder_buffer(tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs)
+    assert isinstance(model.replay_buffer, EncoderHerReplayBuffer)
+    model.learn(60)
+    assert model._n_updates > 0
+    assert "train/contrastive_loss" in model.logger.name_to_value
+    assert -1.0 <= model.logger.name_to_value["train/encoder_reward_mean"] <= 0.0
+
+
+@pytest.mark.parametrize("env_id", ["PixelGoalReacher-v0", "PixelGoalPointMass-v0", "PixelGoalFetchReach-v0"])
+def test_learn_pixel_goal_envs(env_id, tiny_policy_kwargs):
+    env = gym.make(env_id, image_size=36, episode_length=5)
+    model = make_model(env, tiny_policy_kwargs, learning_starts=10, replay_buffer_kwargs=dict(reward_fn="cosine_dense"))
+    model.learn(16)
+    assert model._n_updates > 0
+    assert "train/reward_correlation" in model.logger.name_to_value
+
+
+def test_learn_stock_her_buffer(tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs, replay_buffer_class=HerReplayBuffer)
+    model.learn(40)
+    assert model._n_updates > 0
+
+
+def test_cnn_policy_env_reward(tiny_policy_kwargs):
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True)
+    model = ContrastiveTD3("CnnPolicy", env, policy_kwargs=tiny_policy_kwargs, buffer_size=200, learning_starts=10,
+                           batch_size=8, seed=0, device="cpu")
+    model.learn(20)
+    assert model._n_updates > 0
+
+
+def test_n_envs(tiny_policy_kwargs):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env(bitflip_env, n_envs=2)
+    model = make_model(env, tiny_policy_kwargs)
+    model.learn(60)
+    assert model._n_updates > 0
+
+
+def _grad_calls(model: ContrastiveTD3) -> list[int]:
+    calls: list[int] = []
+    conv = model.policy.encoder.pixel_encoder.convs[0].weight
+    conv.register_hook(lambda grad: calls.append(1) or grad)
+    return calls
+
+
+@pytest.mark.parametrize("encoder_gradients", ENCODER_GRADIENTS)
+def test_gradient_routing(encoder_gradients, tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs, policy_delay=1, encoder_gradients=encoder_gradients)
+    model.learn(30)  # fill the buffer past one episode
+    policy = model.policy
+    encoder_ids = {id(p) for p in policy.encoder.parameters()}
+    # No optimizer but the encoder's may step the encoder; the actor/critic optimizers hold their heads only.
+    for optimizer in (policy.actor.optimizer, policy.critic.optimizer, policy.curl_head.optimizer):
+        assert not encoder_ids & {id(p) for group in optimizer.param_groups for p in group["params"]}
+
+    w_before = policy.curl_head.W.detach().clone()
+    q_before = [p.detach().clone() for q in policy.critic.q_networks for p in q.parameters()]
+    mu_before = [p.detach().clone() for p in policy.actor.mu.parameters()]
+    calls = _grad_calls(model)
+    model.train(gradient_steps=1, batch_size=16)
+
+    # Backward passes reaching the encoder: critic (+contrastive) together, and the actor's own if routed.
+    assert len(calls) == (2 if "actor" in encoder_gradients else 1)
+    assert (not th.equal(w_before, policy.curl_head.W)) == ("contrastive" in encoder_gradients)
+    assert all(not th.equal(a, b) for a, b in zip(q_before, (p for q in policy.critic.q_networks for p in q.parameters())))
+    assert any(not th.equal(a, b) for a, b in zip(mu_before, policy.actor.mu.parameters()))
+
+
+def test_contrastive_loss_reaches_encoder(tiny_policy_kwargs):
+    """The same update with and without the contrastive term moves the encoder differently."""
+    deltas = []
+    for coef in (0.0, 1.0):
+        model = make_model(bitflip_env(), tiny_policy_kwargs, contrastive_coef=coef)
+        model.learn(30)
+        th.manual_seed(1)
+        np.random.seed(1)
+        before = [p.detach().clone() for p in model.policy.encoder.parameters()]
+        model.train(gradient_steps=1, batch_size=16)
+        deltas.append(th.cat([(p - b).flatten() for p, b in zip(model.policy.encoder.parameters(), before)]))
+    assert not th.allclose(deltas[0], deltas[1])
+
+
+def test_encoder_ema_moves_by_encoder_tau(tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs, encoder_tau=0.2)
+    model.learn(30)
+    target_before = [p.detach().clone() for p in model.policy.encoder_target.parameters()]
+    model.train(gradient_steps=1, batch_size=16)
+    for target_old, online, target in zip(
+        target_before, model.policy.encoder.parameters(), model.policy.encoder_target.parameters()
+    ):
+        assert th.allclose(target, 0.8 * target_old + 0.2 * online.detach(), atol=1e-6)
+    assert all(not p.requires_grad for p in model.policy.encoder_target.parameters())
+
+
+def _loss_trace(policy_kwargs) -> list[tuple[str, float]]:
+    model = make_model(bitflip_env(), policy_kwargs, seed=3)
+    model.set_logger(configure(None, []))
+    trace: list[tuple[str, float]] = []
+    record = model.logger.record
+
+    def spy(key, value, exclude=None):
+        if key in ("train/critic_loss", "train/actor_loss", "train/contrastive_loss"):
+            trace.append((key, value))
+        record(key, value, exclude)
+
+    model.logger.record = spy
+    model.learn(40)
+    return trace
+
+
+def test_determinism_same_seed(tiny_policy_kwargs):
+    first, second = _loss_trace(tiny_policy_kwargs), _loss_trace(tiny_policy_kwargs)
+    assert len(first) >= 30
+    assert first == second
+
+
+def test_non_finite_loss_raises_with_update_number(tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs)
+    model.learn(30)
+    with th.no_grad():
+        model.policy.critic.q_networks[0][0].weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match=r"critic_loss became nan at update \d+"):
+        model.train(gradient_steps=1, batch_size=16)
+
+
+class _SpaceEnv(gym.Env):
+    def __init__(self, observation_space: spaces.Space) -> None:
+        self.observation_space = observation_space
+        self.action_space = spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def _image(shape=(3, 36, 36)) -> spaces.Box:
+    return spaces.Box(0, 255, shape, np.uint8)
+
+
+@pytest.mark.parametrize(
+    ("observation_space", "match"),
+    [
+        (_image(), "Dict observation space"),
+        (spaces.Dict(observation=_image(), desired_goal=_image()), "missing keys"),
+        (spaces.Dict(observation=_image(), achieved_goal=_image(), desired_goal=_image((3, 40, 40))), "same shape"),
+        (spaces.Dict(observation=_image((36, 36, 3)), achieved_goal=_image((36, 36, 3)),
+                     desired_goal=_image((36, 36, 3))), "channel-last"),
+        (spaces.Dict(observation=spaces.Box(-1, 1, (4,)), achieved_goal=_image(), desired_goal=_image()), "image Box"),
+    ],
+)
+def test_bad_observation_spaces(observation_space, match):
+    with pytest.raises(ValueError, match=match):
+        ContrastiveTD3("MultiInputPolicy", _SpaceEnv(observation_space), buffer_size=100, device="cpu")
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="encoder_gradients"):
+        ContrastiveTD3("MultiInputPolicy", bitflip_env(), encoder_gradients="actor", device="cpu")
+    with pytest.raises(ValueError, match="channel-last"):
+        ContrastiveTD3("CnnPolicy", _SpaceEnv(_image((36, 36, 3))), buffer_size=100, device="cpu")
