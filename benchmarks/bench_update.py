@@ -15,13 +15,13 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-import torch as th  # noqa: E402
-from stable_baselines3 import TD3, HerReplayBuffer  # noqa: E402
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import TD3, HerReplayBuffer
 
-import sb3_pixgoal  # noqa: E402,F401
-from sb3_pixgoal import ContrastiveTD3, GoalImageEncoder  # noqa: E402
+import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal import ContrastiveTD3, GoalImageEncoder
 
 
 def her_bytes_per_transition(buffer: HerReplayBuffer) -> float:
@@ -59,7 +59,10 @@ def main() -> None:
     ours = ContrastiveTD3("MultiInputPolicy", env(), **common)
     sb3_default = TD3("MultiInputPolicy", env(), **common, **her)
     sb3_same_encoder = TD3(
-        "MultiInputPolicy", env(), **common, **her,
+        "MultiInputPolicy",
+        env(),
+        **common,
+        **her,
         policy_kwargs=dict(features_extractor_class=GoalImageEncoder, net_arch=[256, 256]),
     )
     result = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}

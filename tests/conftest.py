@@ -2,8 +2,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import pytest  # noqa: E402
-import torch as th  # noqa: E402
+import pytest
+import torch as th
 
 # Two cores: keep torch from oversubscribing them when pytest-xdist runs two workers.
 th.set_num_threads(1)

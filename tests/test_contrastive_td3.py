@@ -50,8 +50,16 @@ def test_learn_stock_her_buffer(tiny_policy_kwargs):
 
 def test_cnn_policy_env_reward(tiny_policy_kwargs):
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True)
-    model = ContrastiveTD3("CnnPolicy", env, policy_kwargs=tiny_policy_kwargs, buffer_size=200, learning_starts=10,
-                           batch_size=8, seed=0, device="cpu")
+    model = ContrastiveTD3(
+        "CnnPolicy",
+        env,
+        policy_kwargs=tiny_policy_kwargs,
+        buffer_size=200,
+        learning_starts=10,
+        batch_size=8,
+        seed=0,
+        device="cpu",
+    )
     model.learn(20)
     assert model._n_updates > 0
 
@@ -91,8 +99,11 @@ def test_gradient_routing(encoder_gradients, tiny_policy_kwargs):
     # Backward passes reaching the encoder: critic (+contrastive) together, and the actor's own if routed.
     assert len(calls) == (2 if "actor" in encoder_gradients else 1)
     assert (not th.equal(w_before, policy.curl_head.W)) == ("contrastive" in encoder_gradients)
-    assert all(not th.equal(a, b) for a, b in zip(q_before, (p for q in policy.critic.q_networks for p in q.parameters())))
-    assert any(not th.equal(a, b) for a, b in zip(mu_before, policy.actor.mu.parameters()))
+    assert all(
+        not th.equal(a, b)
+        for a, b in zip(q_before, (p for q in policy.critic.q_networks for p in q.parameters()), strict=True)
+    )
+    assert any(not th.equal(a, b) for a, b in zip(mu_before, policy.actor.mu.parameters(), strict=True))
 
 
 def test_contrastive_loss_reaches_encoder(tiny_policy_kwargs):
@@ -105,7 +116,7 @@ def test_contrastive_loss_reaches_encoder(tiny_policy_kwargs):
         np.random.seed(1)
         before = [p.detach().clone() for p in model.policy.encoder.parameters()]
         model.train(gradient_steps=1, batch_size=16)
-        deltas.append(th.cat([(p - b).flatten() for p, b in zip(model.policy.encoder.parameters(), before)]))
+        deltas.append(th.cat([(p - b).flatten() for p, b in zip(model.policy.encoder.parameters(), before, strict=True)]))
     assert not th.allclose(deltas[0], deltas[1])
 
 
@@ -115,7 +126,7 @@ def test_encoder_ema_moves_by_encoder_tau(tiny_policy_kwargs):
     target_before = [p.detach().clone() for p in model.policy.encoder_target.parameters()]
     model.train(gradient_steps=1, batch_size=16)
     for target_old, online, target in zip(
-        target_before, model.policy.encoder.parameters(), model.policy.encoder_target.parameters()
+        target_before, model.policy.encoder.parameters(), model.policy.encoder_target.parameters(), strict=False
     ):
         assert th.allclose(target, 0.8 * target_old + 0.2 * online.detach(), atol=1e-6)
     assert all(not p.requires_grad for p in model.policy.encoder_target.parameters())
@@ -174,8 +185,10 @@ def _image(shape=(3, 36, 36)) -> spaces.Box:
         (_image(), "Dict observation space"),
         (spaces.Dict(observation=_image(), desired_goal=_image()), "missing keys"),
         (spaces.Dict(observation=_image(), achieved_goal=_image(), desired_goal=_image((3, 40, 40))), "same shape"),
-        (spaces.Dict(observation=_image((36, 36, 3)), achieved_goal=_image((36, 36, 3)),
-                     desired_goal=_image((36, 36, 3))), "channel-last"),
+        (
+            spaces.Dict(observation=_image((36, 36, 3)), achieved_goal=_image((36, 36, 3)), desired_goal=_image((36, 36, 3))),
+            "channel-last",
+        ),
         (spaces.Dict(observation=spaces.Box(-1, 1, (4,)), achieved_goal=_image(), desired_goal=_image()), "image Box"),
     ],
 )

@@ -13,8 +13,17 @@ def bitflip_env() -> BitFlippingEnv:
 
 
 def make_model(policy_kwargs, **kwargs) -> ContrastiveTD3:
-    return ContrastiveTD3("MultiInputPolicy", bitflip_env(), buffer_size=500, learning_starts=20, batch_size=16,
-                          policy_kwargs=policy_kwargs, seed=0, device="cpu", **kwargs)
+    return ContrastiveTD3(
+        "MultiInputPolicy",
+        bitflip_env(),
+        buffer_size=500,
+        learning_starts=20,
+        batch_size=16,
+        policy_kwargs=policy_kwargs,
+        seed=0,
+        device="cpu",
+        **kwargs,
+    )
 
 
 def _observations(n: int = 8) -> dict[str, np.ndarray]:
@@ -33,7 +42,7 @@ def test_save_load_same_actions_and_continue(tmp_path, tiny_policy_kwargs):
     loaded = ContrastiveTD3.load(tmp_path / "model.zip", env=bitflip_env(), device="cpu")
     assert np.array_equal(actions, loaded.predict(obs, deterministic=True)[0])
     assert loaded.encoder_tau == 0.1 and loaded.contrastive_coef == 0.5
-    for a, b in zip(model.policy.state_dict().values(), loaded.policy.state_dict().values()):
+    for a, b in zip(model.policy.state_dict().values(), loaded.policy.state_dict().values(), strict=True):
         assert th.equal(a, b)
     # The optimizers come back too, and the shared encoder is still one module.
     assert loaded.policy.actor.features_extractor is loaded.policy.encoder
@@ -69,12 +78,12 @@ def test_pretrained_reward_encoder_is_frozen(tmp_path, tiny_policy_kwargs):
     online_before = [p.detach().clone() for p in model.policy.encoder.parameters()]
     model.learn(60)
     assert model._n_updates > 0
-    for a, b in zip(saved.state_dict().values(), model.policy.reward_encoder.state_dict().values()):
+    for a, b in zip(saved.state_dict().values(), model.policy.reward_encoder.state_dict().values(), strict=True):
         assert th.equal(a, b)
     # The actor/critic still train their own encoder (paper III.B).
-    assert any(not th.equal(a, b) for a, b in zip(online_before, model.policy.encoder.parameters()))
+    assert any(not th.equal(a, b) for a, b in zip(online_before, model.policy.encoder.parameters(), strict=True))
 
     model.save(tmp_path / "model.zip")
     loaded = ContrastiveTD3.load(tmp_path / "model.zip", env=bitflip_env(), device="cpu")
-    for a, b in zip(saved.state_dict().values(), loaded.policy.reward_encoder.state_dict().values()):
+    for a, b in zip(saved.state_dict().values(), loaded.policy.reward_encoder.state_dict().values(), strict=True):
         assert th.equal(a, b)

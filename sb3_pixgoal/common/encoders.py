@@ -93,7 +93,7 @@ class PixelEncoder(nn.Module):
         self.features_dim = features_dim
         layers: list[nn.Module] = []
         in_channels = image_shape[0]
-        for out_channels, stride in zip(n_filters, strides):
+        for out_channels, stride in zip(n_filters, strides, strict=True):
             layers += [nn.Conv2d(in_channels, out_channels, 3, stride=stride), nn.ReLU()]
             in_channels = out_channels
         self.convs = nn.Sequential(*layers, nn.Flatten())

@@ -205,7 +205,7 @@ class ContrastiveTD3(TD3):
                     "check the rewards lie in [-1, 0], or train in float32."
                 )
 
-    def train(self, gradient_steps: int, batch_size: int = 100) -> None:  # noqa: C901
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rates()
         encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
@@ -312,7 +312,8 @@ class ContrastiveTD3(TD3):
         save_pixel_encoder(self.policy.encoder.pixel_encoder, path)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_encoder_params", "_encoder_target_params", "_head_params", "_head_target_params"]
+        parameter_lists = ["_encoder_params", "_encoder_target_params", "_head_params", "_head_target_params"]
+        return [*super()._excluded_save_params(), *parameter_lists]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()

@@ -1,8 +1,7 @@
-"""The ``sb3-pixgoal`` command line."""
+"""``sb3-pixgoal train``: train ContrastiveTD3 and write the model, logs and a rollout image strip."""
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -75,12 +74,12 @@ def train(args: argparse.Namespace) -> dict:
     return summary
 
 
-def build_parser() -> argparse.ArgumentParser:
+def add_parser(commands: "argparse._SubParsersAction") -> None:
     """
-    :return: The argument parser of ``sb3-pixgoal``.
+    Register ``train``.
+
+    :param commands: The subparsers of ``sb3-pixgoal``.
     """
-    parser = argparse.ArgumentParser(prog="sb3-pixgoal", description="Goal-reaching from pixels with ContrastiveTD3.")
-    commands = parser.add_subparsers(dest="command", required=True)
     p_train = commands.add_parser("train", help="Train ContrastiveTD3 on a pixel goal env and write model, logs, images.")
     p_train.add_argument("--env", default="PixelGoalReacher-v0", help="Registered env id.")
     p_train.add_argument("--timesteps", type=int, default=1500, help="Env steps to train for.")
@@ -94,19 +93,3 @@ def build_parser() -> argparse.ArgumentParser:
     p_train.add_argument("--eval-episodes", type=int, default=4)
     p_train.add_argument("--progress-bar", action="store_true", help="Show a progress bar (needs tqdm and rich).")
     p_train.set_defaults(func=train)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> None:
-    """
-    Entry point of the ``sb3-pixgoal`` console script.
-
-    :param argv: Arguments (defaults to ``sys.argv[1:]``).
-    """
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    args = build_parser().parse_args(argv)
-    print(json.dumps(args.func(args)))
-
-
-if __name__ == "__main__":
-    main()

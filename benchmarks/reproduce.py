@@ -1,0 +1,101 @@
+"""
+Run one row of the results tables (docs/results.md) by name, writing logs under ``runs/<row>/seed<k>/``.
+
+Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]``;
+``python benchmarks/reproduce.py --list`` shows the rows. Hyperparameters come from ``zoo_configs/contrastive_td3.yml``
+(the shipped config), with the row's overrides on top; every seed uses the same values.
+"""
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym
+from stable_baselines3.common.logger import configure
+
+import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
+
+# Row name -> env id and overrides of the algorithm / buffer kwargs.
+ROWS: dict[str, dict[str, Any]] = {
+    "main-reacher": dict(env="PixelGoalReacher-v0"),
+    "main-point_mass": dict(env="PixelGoalPointMass-v0"),
+    "main-fetch_reach": dict(env="PixelGoalFetchReach-v0"),
+    "oracle-reacher": dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn="oracle")),
+    "oracle-point_mass": dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(reward_fn="oracle")),
+}
+for _eps in (0.95, 0.97, 0.99):
+    ROWS[f"reward-cosine_sparse_{_eps}"] = dict(
+        env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn="cosine_sparse", reward_eps=_eps)
+    )
+for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
+    ROWS[f"reward-{_fn}"] = dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn=_fn))
+for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
+    ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
+
+
+def load_hyperparams(env_id: str) -> dict[str, Any]:
+    """The shipped zoo entry for ``env_id``, as ContrastiveTD3 kwargs (without rl-zoo-only keys)."""
+    import yaml
+
+    path = Path(__file__).resolve().parent.parent / "zoo_configs" / "contrastive_td3.yml"
+    entry = dict(yaml.safe_load(path.read_text())[env_id])
+    for key in ("n_timesteps", "policy", "env_wrapper", "normalize", "monitor_kwargs", "env_kwargs", "callback"):
+        entry.pop(key, None)
+    for key in ("replay_buffer_kwargs", "policy_kwargs"):
+        if isinstance(entry.get(key), str):
+            entry[key] = eval(entry[key])  # zoo convention: dict(...) strings
+    entry.pop("replay_buffer_class", None)
+    return entry
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("row", nargs="?")
+    parser.add_argument("--list", action="store_true")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--updates", type=int, default=20_000, help="Gradient updates (one per env step).")
+    parser.add_argument("--eval-freq", type=int, default=2000, help="Env steps between evaluations.")
+    parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
+    parser.add_argument("--output", default="runs")
+    args = parser.parse_args()
+    if args.list or args.row is None:
+        print("\n".join(ROWS))
+        return
+    row = dict(ROWS[args.row])
+    env_id = row.pop("env")
+    hyperparams = load_hyperparams(env_id)
+    for key, value in row.items():
+        hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
+    out = Path(args.output) / args.row / f"seed{args.seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(dict(env=env_id, **hyperparams), indent=2, default=str))
+
+    model = ContrastiveTD3("MultiInputPolicy", gym.make(env_id), seed=args.seed, **hyperparams)
+    model.set_logger(configure(str(out), ["csv", "log"]))
+    callback = GoalSuccessEvalCallback(
+        env_id,
+        n_starts=args.n_eval,
+        n_goals=args.n_eval,
+        eval_freq=args.eval_freq,
+        seed=1234,
+        log_path=str(out),
+        best_model_save_path=str(out),
+    )
+    start = time.time()
+    model.learn(model.learning_starts + args.updates, callback=callback)
+    metrics = callback.evaluate()
+    model.save(out / "final_model")
+    metrics.update(row=args.row, seed=args.seed, wall_clock_s=round(time.time() - start, 1))
+    (out / "final.json").write_text(json.dumps(metrics, indent=2))
+    print(json.dumps(metrics))
+
+
+if __name__ == "__main__":
+    main()

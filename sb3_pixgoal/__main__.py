@@ -1,0 +1,3 @@
+from sb3_pixgoal.cli import main
+
+main()

@@ -1,0 +1,627 @@
+"""
+Memory-light HER replay buffer for goal-reaching from pixels, with rewards from a latent encoder.
+
+Paper: Algorithm 3 and section III.C (HER with rewards relabelled by the contrastive encoder);
+HER: https://arxiv.org/abs/1707.01495
+"""
+
+import copy
+import warnings
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import HerReplayBuffer
+from stable_baselines3.common.buffers import BaseBuffer
+from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+from stable_baselines3.her.goal_selection_strategy import KEY_TO_GOAL_STRATEGY, GoalSelectionStrategy
+
+try:
+    import psutil
+except ImportError:  # optional, as in SB3
+    psutil = None
+
+from sb3_pixgoal.common.rewards import REWARD_FNS, RewardFn, get_reward_fn, reward_agreement, reward_decision_threshold
+
+#: The observation keys, all uint8 (C, H, W) frames.
+IMAGE_KEYS = ("observation", "achieved_goal", "desired_goal")
+#: Reward sources that do not use the encoder.
+NON_ENCODER_REWARDS = ("oracle", "env")
+
+#: ``uint8 (N, C, H, W) frames on the buffer's device -> (N, d) latents``
+EncodeFn = Callable[[th.Tensor], th.Tensor]
+
+
+class EncoderHerSamples(NamedTuple):
+    """
+    A minibatch from :class:`EncoderHerReplayBuffer`.
+
+    ``observations["achieved_goal"]`` is the same tensor as ``observations["observation"]`` (likewise for
+    ``next_observations``), and ``desired_goal`` is the same tensor in both dicts: do not modify them in place.
+
+    :param observations: uint8 frames ``(B, C, H, W)`` for ``observation``, ``achieved_goal``, ``desired_goal``
+    :param actions: Actions ``(B, action_dim)``
+    :param next_observations: Same keys as ``observations``, for the next step (goal unchanged)
+    :param dones: ``done * (1 - timeout)``, shape ``(B, 1)``
+    :param rewards: Rewards ``(B, 1)`` float32
+    :param next_latents: Encoder latents of ``next_observations["observation"]`` used for the reward,
+        ``None`` for ``oracle`` / ``env`` rewards
+    :param goal_latents: Encoder latents of ``desired_goal`` used for the reward, ``None`` for ``oracle`` / ``env``
+    :param discounts: Always ``None`` (no n-step returns); present so SB3's TD3/SAC ``train()`` accept the samples
+    """
+
+    observations: dict[str, th.Tensor]
+    actions: th.Tensor
+    next_observations: dict[str, th.Tensor]
+    dones: th.Tensor
+    rewards: th.Tensor
+    next_latents: th.Tensor | None = None
+    goal_latents: th.Tensor | None = None
+    discounts: th.Tensor | None = None
+
+
+def _check_observation_space(observation_space: spaces.Space) -> tuple[int, ...]:
+    """
+    :param observation_space: The env's observation space
+    :return: The common ``(C, H, W)`` frame shape of the three image keys
+    """
+    if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != set(IMAGE_KEYS):
+        raise ValueError(
+            f"EncoderHerReplayBuffer needs a Dict observation space with exactly the keys {list(IMAGE_KEYS)}, "
+            f"got {observation_space}"
+        )
+    for key in IMAGE_KEYS:
+        space = observation_space[key]
+        if not is_image_space(space, check_channels=False):
+            raise ValueError(f"Observation key {key!r} must be a uint8 image Box(0, 255, shape=(C, H, W)), got {space}")
+        if not is_image_space_channels_first(space):  # type: ignore[arg-type]
+            raise ValueError(
+                f"Observation key {key!r} looks channel-last {space.shape}: emit channel-first (C, H, W) images, "
+                "e.g. transpose in the env or wrap it (VecTransposeImage)."
+            )
+    shapes = {observation_space[key].shape for key in IMAGE_KEYS}
+    if len(shapes) != 1:
+        raise ValueError(f"observation, achieved_goal and desired_goal must have the same image shape, got {shapes}")
+    return shapes.pop()  # type: ignore[return-value]
+
+
+def _lookup_distance_threshold(env: Any) -> float | None:
+    """
+    :param env: A VecEnv, a gymnasium env or None
+    :return: The env's ``distance_threshold`` attribute, or None if it has none
+    """
+    if env is None:
+        return None
+    if isinstance(env, VecEnv):
+        # has_attr first: a failing get_attr kills a SubprocVecEnv worker
+        return float(env.get_attr("distance_threshold", indices=[0])[0]) if env.has_attr("distance_threshold") else None
+    value = getattr(getattr(env, "unwrapped", env), "distance_threshold", None)
+    return None if value is None else float(value)
+
+
+def _differs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """
+    :return: Per leading index, whether ``a`` and ``b`` differ anywhere
+    """
+    return (a != b).reshape(len(a), -1).any(axis=1)
+
+
+class EncoderHerReplayBuffer(HerReplayBuffer):
+    """
+    HER replay buffer for pixel goals that stores each frame once and labels rewards with an encoder.
+
+    Storage: one ring of frames ``(buffer_size // n_envs, n_envs, C, H, W)`` holding ``observation`` of each
+    transition, plus, per episode, one goal frame and one final frame (the next observation of the last step)
+    in growable slot arrays whose slots are reused once their episode is overwritten in the ring.
+    Next observations, achieved goals and relabelled goals are indices into those frames. This needs
+    ``achieved_goal == observation`` and a ``desired_goal`` constant within an episode, both checked in ``add()``.
+    An observation that does not continue the previous ``next_obs`` of an unfinished episode (an env reset the
+    buffer was not told about, e.g. a second ``learn()``) truncates that episode, with a warning.
+
+    Rewards of real and relabelled transitions come from ``reward_fn`` applied to encoder latents
+    of (next frame, goal frame): attach the encoder with :meth:`set_encoder` before sampling.
+    ``reward_fn="oracle"`` uses true states instead, ``reward_fn="env"`` behaves like SB3's HerReplayBuffer.
+
+    True states: if the first ``add()`` has ``"state"`` (state after the step, i.e. of the next frame) and
+    ``"goal_state"`` in every info, both are stored; they feed the oracle reward and the agreement
+    statistics in ``last_reward_stats``.
+
+    Observations are never normalized (uint8 frames); ``env`` (VecNormalize) in :meth:`sample` only normalizes
+    ``env`` rewards, as upstream. Episodes must be shorter than ``buffer_size // n_envs`` steps.
+
+    :param buffer_size: Max number of transitions in the buffer
+    :param observation_space: Dict of uint8 channel-first image Boxes ``observation``, ``achieved_goal``,
+        ``desired_goal``, all of the same shape
+    :param action_space: Action space
+    :param env: The training environment (used for ``reward_fn="env"`` and to read ``distance_threshold``)
+    :param device: PyTorch device
+    :param n_envs: Number of parallel environments
+    :param optimize_memory_usage: Must be False: frames are already stored once
+    :param handle_timeout_termination: Handle timeout termination (due to timelimit) separately and treat the
+        task as infinite horizon task. https://github.com/DLR-RM/stable-baselines3/issues/284
+    :param n_sampled_goal: Number of virtual transitions to create per real transition, by sampling new goals
+    :param goal_selection_strategy: Strategy for sampling goals for replay: ``future``, ``final`` or ``episode``
+    :param copy_info_dict: Whether to store infos (without ``terminal_observation``) and pass copies of them to
+        ``compute_reward()`` for ``reward_fn="env"``
+    :param reward_fn: A name from :data:`sb3_pixgoal.common.rewards.REWARD_FNS`, ``"oracle"``, ``"env"``,
+        or a picklable callable ``(next_latents, goal_latents) -> rewards`` in ``[-1, 0]``
+    :param reward_eps: Threshold of a sparse latent reward (None: its default); also sets the
+        decision threshold of the agreement statistics (see ``reward_decision_threshold``)
+    :param distance_threshold: True-state success radius for the oracle reward and the agreement statistics;
+        None reads ``distance_threshold`` from ``env`` if it has one
+    """
+
+    env: VecEnv | None
+    encode_fn: EncodeFn | None
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        env: VecEnv | None,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_sampled_goal: int = 4,
+        goal_selection_strategy: GoalSelectionStrategy | str = "future",
+        copy_info_dict: bool = False,
+        *,
+        reward_fn: str | RewardFn = "cosine_sparse",
+        reward_eps: float | None = None,
+        distance_threshold: float | None = None,
+    ):
+        self.frame_shape = _check_observation_space(observation_space)
+        if optimize_memory_usage:
+            raise ValueError("EncoderHerReplayBuffer already stores each frame once: use optimize_memory_usage=False")
+        # Skip DictReplayBuffer.__init__: it would allocate obs and next_obs arrays for every key
+        BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
+        self.buffer_size = max(buffer_size // n_envs, 1)
+        if self.buffer_size < 2:
+            raise ValueError(f"buffer_size // n_envs must be at least 2, got {self.buffer_size}")
+        self.optimize_memory_usage = False
+        self.handle_timeout_termination = handle_timeout_termination
+        size = (self.buffer_size, self.n_envs)
+
+        # Ring storage, as DictReplayBuffer, but one frame per transition
+        self.frames = np.zeros((*size, *self.frame_shape), dtype=np.uint8)
+        self.actions = np.zeros((*size, self.action_dim), dtype=self._maybe_cast_dtype(action_space.dtype))
+        self.rewards = np.zeros(size, dtype=np.float32)
+        self.dones = np.zeros(size, dtype=np.float32)
+        self.timeouts = np.zeros(size, dtype=np.float32)
+        # np.zeros is lazy, so warn now rather than fail late (DictReplayBuffer's check, with the right size)
+        if psutil is not None and self.frames.nbytes > psutil.virtual_memory().available:
+            warnings.warn(
+                "This system does not have apparently enough memory to store the complete replay buffer "
+                f"{self.frames.nbytes / 1e9:.2f}GB > {psutil.virtual_memory().available / 1e9:.2f}GB"
+            )
+        # Per-episode slot of every transition: index into goal_frames / final_frames / goal_states
+        self.ep_slot = np.full(size, -1, dtype=np.int32)
+        self.goal_frames = np.zeros((0, *self.frame_shape), dtype=np.uint8)
+        self.final_frames = np.zeros((0, *self.frame_shape), dtype=np.uint8)
+        self._free_slots: list[int] = []
+        self._current_slot = np.full(self.n_envs, -1, dtype=np.int64)  # -1: no unfinished episode
+        self._current_ep_steps = np.zeros(self.n_envs, dtype=np.int64)
+        # True states, allocated at the first add() if infos carry them
+        self.next_states: np.ndarray | None = None
+        self.goal_states: np.ndarray | None = None
+        self._states_decided = False
+
+        # HER bookkeeping, as HerReplayBuffer.__init__
+        self.env = env
+        self.copy_info_dict = copy_info_dict
+        if isinstance(goal_selection_strategy, str):
+            goal_selection_strategy = KEY_TO_GOAL_STRATEGY.get(goal_selection_strategy.lower(), goal_selection_strategy)
+        if not isinstance(goal_selection_strategy, GoalSelectionStrategy):
+            raise ValueError(f"Invalid goal selection strategy, please use one of {list(GoalSelectionStrategy)}")
+        self.goal_selection_strategy = goal_selection_strategy
+        self.n_sampled_goal = n_sampled_goal
+        self.her_ratio = 1 - (1.0 / (self.n_sampled_goal + 1))
+        # Only allocated when used: HerReplayBuffer keeps an empty dict per transition even when not copying
+        self.infos = np.empty(size if copy_info_dict else (0, self.n_envs), dtype=object)
+        self.ep_start = np.zeros(size, dtype=np.int64)
+        self.ep_length = np.zeros(size, dtype=np.int64)
+        self._current_ep_start = np.zeros(self.n_envs, dtype=np.int64)
+
+        # Rewards
+        valid = [*sorted(REWARD_FNS), *NON_ENCODER_REWARDS]
+        if not callable(reward_fn) and reward_fn not in valid:
+            raise ValueError(f"Unknown reward_fn {reward_fn!r}; valid names: {valid}, or a callable (x, y) -> rewards")
+        if reward_fn in NON_ENCODER_REWARDS and reward_eps is not None:
+            raise ValueError(f"reward_eps is not used by reward_fn={reward_fn!r}")
+        self.reward_fn = reward_fn
+        self.reward_eps = reward_eps
+        self._latent_reward = None if reward_fn in NON_ENCODER_REWARDS else get_reward_fn(reward_fn, reward_eps)
+        self.decision_threshold = reward_decision_threshold(reward_fn, reward_eps)
+        self.distance_threshold = distance_threshold if distance_threshold is not None else _lookup_distance_threshold(env)
+        if reward_fn == "oracle" and self.distance_threshold is None:
+            raise ValueError("reward_fn='oracle' needs distance_threshold (none given and the env has no such attribute)")
+        self.encode_fn = None
+        self.last_reward_stats: dict[str, float] = {}
+
+    @property
+    def uses_encoder(self) -> bool:
+        """
+        :return: Whether rewards come from the encoder (so :meth:`set_encoder` is required)
+        """
+        return self._latent_reward is not None
+
+    @property
+    def nbytes(self) -> int:
+        """
+        :return: Total bytes of all arrays the buffer holds (object arrays: pointers only)
+        """
+        arrays = [self.frames, self.goal_frames, self.final_frames, self.actions, self.rewards, self.dones]
+        arrays += [self.timeouts, self.ep_slot, self.ep_start, self.ep_length, self.infos, self.next_states, self.goal_states]
+        arrays += [self._current_slot, self._current_ep_steps, self._current_ep_start]
+        return sum(arr.nbytes for arr in arrays if arr is not None)
+
+    @property
+    def bytes_per_transition(self) -> float:
+        """
+        :return: :attr:`nbytes` divided by the capacity (``buffer_size``), i.e. for allocated arrays.
+            The per-episode slot arrays grow with the number of live episodes, so read it once the buffer is full.
+        """
+        return self.nbytes / (self.buffer_size * self.n_envs)
+
+    def set_encoder(self, encode_fn: EncodeFn | None) -> None:
+        """
+        Attach the function that encodes frames for the reward (the algorithm's target encoder).
+
+        It is called under ``th.no_grad()`` and never pickled: re-attach it after loading.
+
+        :param encode_fn: ``uint8 (N, C, H, W) tensor on self.device -> (N, d) latents``, or None to detach
+        """
+        self.encode_fn = encode_fn
+
+    def __getstate__(self) -> dict[str, Any]:
+        """
+        Gets state for pickling.
+
+        Excludes ``env`` (as upstream) and ``encode_fn`` (it references the model).
+        """
+        state = self.__dict__.copy()
+        del state["env"], state["encode_fn"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """
+        Restores pickled state.
+
+        User must call ``set_env()`` (for ``reward_fn="env"``) and ``set_encoder()`` after unpickling.
+
+        :param state: Pickled state
+        """
+        self.__dict__.update(state)
+        self.env = None
+        self.encode_fn = None
+
+    # ------------------------------------------------------------------ storage
+
+    def _as_frames(self, obs: dict[str, np.ndarray], key: str, name: str) -> np.ndarray:
+        try:
+            return np.asarray(obs[key]).reshape((self.n_envs, *self.frame_shape))
+        except (KeyError, ValueError) as error:
+            raise ValueError(f"{name}[{key!r}] must have shape {(self.n_envs, *self.frame_shape)}: {error}") from error
+
+    def _grow_slots(self) -> None:
+        """Grow the per-episode slot arrays by 1/8 (small steps keep the capacity close to the live episode count)."""
+        old = len(self.goal_frames)
+        new = old + max(old // 8, 2 * self.n_envs, 8)
+        for name in ("goal_frames", "final_frames", "goal_states"):
+            arr = getattr(self, name)
+            if arr is not None:
+                grown = np.zeros((new, *arr.shape[1:]), dtype=arr.dtype)
+                grown[:old] = arr
+                setattr(self, name, grown)
+        self._free_slots.extend(range(new - 1, old - 1, -1))  # pop() hands out low slots first
+
+    def _alloc_slot(self) -> int:
+        if not self._free_slots:
+            self._grow_slots()
+        return self._free_slots.pop()
+
+    def _decide_states(self, infos: list[dict[str, Any]]) -> None:
+        """At the first add(): store true states if infos carry both ``state`` and ``goal_state``."""
+        self._states_decided = True
+        if all("state" in info and "goal_state" in info for info in infos):
+            state_dim = np.asarray(infos[0]["state"]).size
+            self.next_states = np.zeros((self.buffer_size, self.n_envs, state_dim), dtype=np.float32)
+            self.goal_states = np.zeros((len(self.goal_frames), state_dim), dtype=np.float32)
+
+    def _truncate_episode(self, env_idx: int) -> None:
+        """End the unfinished episode of ``env_idx`` at its last stored transition (as truncate_last_trajectory)."""
+        self.dones[self.pos - 1, env_idx] = True
+        if self.handle_timeout_termination:
+            self.timeouts[self.pos - 1, env_idx] = True  # not an actual timeout, but it allows bootstrapping
+        self._compute_episode_length(env_idx)
+
+    def _compute_episode_length(self, env_idx: int) -> None:
+        """
+        Compute and store the episode length for environment ``env_idx`` (upstream), then close its episode slot.
+
+        :param env_idx: index of the environment for which the episode length should be computed
+        """
+        super()._compute_episode_length(env_idx)
+        self._current_slot[env_idx] = -1
+        self._current_ep_steps[env_idx] = 0
+
+    def _check_continuity(self, frame: np.ndarray, goal: np.ndarray) -> None:
+        """Check unfinished episodes go on from their last next_obs with the same goal; truncate them if not."""
+        ongoing = np.flatnonzero(self._current_slot >= 0)
+        if ongoing.size == 0:
+            return
+        slots = self._current_slot[ongoing]
+        jumped = _differs(self.final_frames[slots], frame[ongoing])
+        goal_changed = _differs(self.goal_frames[slots], goal[ongoing])
+        if np.any(goal_changed & ~jumped):
+            raise ValueError(
+                "desired_goal changed within an episode: EncoderHerReplayBuffer stores one goal frame per episode, "
+                "so desired_goal must stay constant until done."
+            )
+        for env_idx in ongoing[jumped]:
+            warnings.warn(
+                f"obs of env {env_idx} does not continue the previous next_obs of its unfinished episode "
+                "(env reset without done?): truncating that episode."
+            )
+            self._truncate_episode(int(env_idx))
+        too_long = self._current_ep_steps >= self.buffer_size - 1
+        if np.any(too_long):
+            raise ValueError(f"Episodes must be shorter than buffer_size // n_envs = {self.buffer_size} steps")
+
+    def add(  # type: ignore[override]
+        self,
+        obs: dict[str, np.ndarray],
+        next_obs: dict[str, np.ndarray],
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """
+        Add one step of all envs.
+
+        :param obs: Current observations, arrays of shape ``(n_envs, C, H, W)``
+        :param next_obs: Next observations (``terminal_observation`` for envs that are done)
+        :param action: Actions ``(n_envs, action_dim)``
+        :param reward: Env rewards ``(n_envs,)`` (used only with ``reward_fn="env"``)
+        :param done: Dones ``(n_envs,)``
+        :param infos: One info dict per env
+        """
+        frame, next_frame = self._as_frames(obs, "observation", "obs"), self._as_frames(next_obs, "observation", "next_obs")
+        goal = self._as_frames(obs, "desired_goal", "obs")
+        for name, frames, achieved in (("obs", frame, obs), ("next_obs", next_frame, next_obs)):
+            if not np.array_equal(self._as_frames(achieved, "achieved_goal", name), frames):
+                raise ValueError(
+                    f"{name}['achieved_goal'] differs from {name}['observation']: EncoderHerReplayBuffer requires "
+                    "achieved_goal to be the current frame (it stores each frame once)."
+                )
+        if not np.array_equal(self._as_frames(next_obs, "desired_goal", "next_obs"), goal):
+            raise ValueError(
+                "next_obs['desired_goal'] differs from obs['desired_goal']: the goal must be constant in an episode."
+            )
+        if not self._states_decided:
+            self._decide_states(infos)
+        self._check_continuity(frame, goal)
+
+        # Overwriting an old episode invalidates all of it (not only the overwritten step) and frees its slot
+        for env_idx in range(self.n_envs):
+            length = self.ep_length[self.pos, env_idx]
+            if length > 0:
+                episode = (self.ep_start[self.pos, env_idx] + np.arange(length)) % self.buffer_size
+                self.ep_length[episode, env_idx] = 0
+                self._free_slots.append(int(self.ep_slot[self.pos, env_idx]))
+
+        # Open a slot (goal frame, goal state) for envs starting an episode
+        for env_idx in np.flatnonzero(self._current_slot < 0):
+            slot = self._alloc_slot()
+            self._current_slot[env_idx] = slot
+            self.goal_frames[slot] = goal[env_idx]
+            if self.goal_states is not None:
+                self.goal_states[slot] = np.asarray(infos[env_idx]["goal_state"], dtype=np.float32).reshape(-1)
+        slots = self._current_slot
+
+        self.frames[self.pos] = frame
+        # The latest next_obs of an episode is its final frame once it ends (also after truncation)
+        self.final_frames[slots] = next_frame
+        self.ep_slot[self.pos] = slots
+        self.ep_start[self.pos] = self._current_ep_start
+        if self.next_states is not None:
+            try:
+                self.next_states[self.pos] = [np.asarray(info["state"], dtype=np.float32).reshape(-1) for info in infos]
+            except KeyError as error:
+                raise ValueError("infos carried 'state' at the first add(), so every info must carry it") from error
+        if self.copy_info_dict:
+            self.infos[self.pos] = [{k: v for k, v in info.items() if k != "terminal_observation"} for info in infos]
+        self.actions[self.pos] = np.asarray(action).reshape((self.n_envs, self.action_dim))
+        self.rewards[self.pos] = np.asarray(reward)
+        self.dones[self.pos] = np.asarray(done)
+        if self.handle_timeout_termination:
+            self.timeouts[self.pos] = np.array([info.get("TimeLimit.truncated", False) for info in infos])
+
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full = True
+            self.pos = 0
+        self._current_ep_steps += 1
+        for env_idx in np.flatnonzero(done):
+            self._compute_episode_length(int(env_idx))
+
+    def truncate_last_trajectory(self) -> None:
+        """
+        Assume the last trajectory of every env is finished and truncate it (as upstream).
+        If not called, we assume that we continue the same trajectory (same episode).
+        """
+        ongoing = np.flatnonzero(self._current_slot >= 0)
+        if ongoing.size > 0:
+            warnings.warn(
+                "The last trajectory in the replay buffer will be truncated.\n"
+                "If you are in the same episode as when the replay buffer was saved,\n"
+                "you should use `truncate_last_trajectory=False` to avoid that issue."
+            )
+            for env_idx in ongoing:
+                self._truncate_episode(int(env_idx))
+
+    def reset(self) -> None:
+        """Empty the buffer (keeps allocated arrays)."""
+        super().reset()
+        self.ep_length[:] = 0
+        self._current_ep_start[:] = 0
+        self._current_slot[:] = -1
+        self._current_ep_steps[:] = 0
+        self._free_slots = list(range(len(self.goal_frames) - 1, -1, -1))
+
+    # ------------------------------------------------------------------ sampling
+
+    def _sample_goal_positions(self, t: np.ndarray, ep_length: np.ndarray) -> np.ndarray:
+        """
+        Position in the episode of the transition whose next achieved goal becomes the new goal (as upstream).
+
+        :param t: Positions of the sampled transitions in their episodes
+        :param ep_length: Lengths of their episodes
+        :return: Positions in ``[t, ep_length)`` (future), ``ep_length - 1`` (final) or ``[0, ep_length)`` (episode)
+        """
+        if self.goal_selection_strategy == GoalSelectionStrategy.FINAL:
+            return ep_length - 1
+        if self.goal_selection_strategy == GoalSelectionStrategy.FUTURE:
+            # inclusive, as upstream: the goal may be the next frame itself
+            return np.random.randint(t, ep_length)
+        if self.goal_selection_strategy == GoalSelectionStrategy.EPISODE:
+            return np.random.randint(0, ep_length)
+        raise ValueError(f"Strategy {self.goal_selection_strategy} for sampling goals not supported!")
+
+    def _gather_next_frames(
+        self, batch_indices: np.ndarray, env_indices: np.ndarray, t: np.ndarray, slots: np.ndarray, out: np.ndarray
+    ) -> None:
+        """
+        Write the next frame of each transition into ``out``: frame t+1 from the ring, or the episode's final frame.
+
+        :param batch_indices: Ring indices of the transitions
+        :param env_indices: Env indices of the transitions
+        :param t: Positions in the episode (``t == ep_length - 1`` is the last transition)
+        :param slots: Episode slots of the transitions
+        :param out: Output array ``(len(batch_indices), C, H, W)``
+        """
+        flat = self.frames.reshape(-1, *self.frame_shape)
+        # mode="clip" avoids the internal buffering of mode="raise"; indices are in range anyway
+        np.take(flat, ((batch_indices + 1) % self.buffer_size) * self.n_envs + env_indices, axis=0, out=out, mode="clip")
+        is_last = t == self.ep_length[batch_indices, env_indices] - 1
+        out[is_last] = self.final_frames[slots[is_last]]
+
+    def _true_success(
+        self, batch_indices: np.ndarray, env_indices: np.ndarray, goal_batch_indices: np.ndarray, n_real: int
+    ) -> np.ndarray | None:
+        """
+        :return: True-state success of reaching the (possibly relabelled) goal, None without states or threshold
+        """
+        if self.next_states is None or self.goal_states is None or self.distance_threshold is None:
+            return None
+        next_states = self.next_states[batch_indices, env_indices]
+        goal_states = np.empty_like(next_states)
+        goal_states[:n_real] = self.goal_states[self.ep_slot[batch_indices[:n_real], env_indices[:n_real]]]
+        # a relabelled goal frame is the next frame of transition goal_batch_indices: its state is that next state
+        goal_states[n_real:] = self.next_states[goal_batch_indices, env_indices[n_real:]]
+        return np.linalg.norm(next_states - goal_states, axis=-1) < self.distance_threshold
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> EncoderHerSamples:  # type: ignore[override]
+        """
+        Sample a minibatch: the first ``batch_size - int(her_ratio * batch_size)`` transitions keep their goal,
+        the others get a goal relabelled with ``goal_selection_strategy``.
+
+        :param batch_size: Number of elements to sample
+        :param env: Associated VecNormalize, to normalize ``reward_fn="env"`` rewards (frames are never normalized)
+        :return: Samples, with rewards from ``reward_fn``
+        """
+        if self.uses_encoder and self.encode_fn is None:
+            raise RuntimeError(
+                f"reward_fn={self.reward_fn!r} needs the encoder: call set_encoder(encode_fn) before sampling "
+                "(again after loading: the encoder is not pickled)."
+            )
+        if self.reward_fn == "oracle" and self.next_states is None:
+            raise RuntimeError("reward_fn='oracle' needs true states: infos must carry 'state' and 'goal_state'")
+        is_valid = self.ep_length > 0
+        if not np.any(is_valid):
+            raise RuntimeError(
+                "Unable to sample before the end of the first episode. We recommend choosing a value "
+                "for learning_starts that is greater than the maximum number of timesteps in the environment."
+            )
+        sampled = np.random.choice(np.flatnonzero(is_valid), size=batch_size, replace=True)
+        batch_indices, env_indices = np.unravel_index(sampled, is_valid.shape)
+        n_real = batch_size - int(self.her_ratio * batch_size)
+
+        slots = self.ep_slot[batch_indices, env_indices]
+        ep_start = self.ep_start[batch_indices, env_indices]
+        t = (batch_indices - ep_start) % self.buffer_size
+        # virtual transitions: the goal is the next frame of a transition goal_t of the same episode
+        goal_t = self._sample_goal_positions(t[n_real:], self.ep_length[batch_indices[n_real:], env_indices[n_real:]])
+        goal_batch_indices = (ep_start[n_real:] + goal_t) % self.buffer_size
+
+        # One array [obs, next_obs, goal] -> one host-to-device copy; [next_obs, goal] is contiguous for the encoder
+        frames = np.empty((3, batch_size, *self.frame_shape), dtype=np.uint8)
+        flat_indices = batch_indices * self.n_envs + env_indices
+        np.take(self.frames.reshape(-1, *self.frame_shape), flat_indices, axis=0, out=frames[0], mode="clip")
+        self._gather_next_frames(batch_indices, env_indices, t, slots, frames[1])
+        frames[2, :n_real] = self.goal_frames[slots[:n_real]]
+        self._gather_next_frames(goal_batch_indices, env_indices[n_real:], goal_t, slots[n_real:], frames[2, n_real:])
+        frames_th = th.as_tensor(frames, device=self.device)
+        obs_th, next_obs_th, goal_th = frames_th[0], frames_th[1], frames_th[2]
+
+        success = self._true_success(batch_indices, env_indices, goal_batch_indices, n_real)
+        next_latents = goal_latents = None
+        if self._latent_reward is not None:
+            assert self.encode_fn is not None
+            with th.no_grad():
+                latents = self.encode_fn(frames_th[1:].reshape(2 * batch_size, *self.frame_shape))
+                next_latents, goal_latents = latents[:batch_size], latents[batch_size:]
+                rewards = self._latent_reward(next_latents, goal_latents).reshape(-1, 1).float()
+        elif self.reward_fn == "oracle":
+            assert success is not None
+            rewards = self.to_torch(success.astype(np.float32).reshape(-1, 1) - 1.0)
+        else:
+            rewards = self.to_torch(self._env_rewards(batch_indices, env_indices, frames, n_real, env))
+        if rewards.shape != (batch_size, 1):
+            raise ValueError(f"reward_fn must return {batch_size} rewards, got shape {tuple(rewards.shape)}")
+
+        stats = {"reward_mean": rewards.mean().item()}
+        if self.uses_encoder:
+            stats["encoder_reward_mean"] = stats["reward_mean"]
+        if success is not None:
+            stats.update(reward_agreement(rewards, success, self.decision_threshold))
+        self.last_reward_stats = stats
+
+        dones = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
+        return EncoderHerSamples(
+            observations={"observation": obs_th, "achieved_goal": obs_th, "desired_goal": goal_th},
+            actions=self.to_torch(self.actions[batch_indices, env_indices]),
+            next_observations={"observation": next_obs_th, "achieved_goal": next_obs_th, "desired_goal": goal_th},
+            dones=self.to_torch(dones).reshape(-1, 1),
+            rewards=rewards,
+            next_latents=next_latents,
+            goal_latents=goal_latents,
+        )
+
+    def _env_rewards(
+        self, batch_indices: np.ndarray, env_indices: np.ndarray, frames: np.ndarray, n_real: int, env: VecNormalize | None
+    ) -> np.ndarray:
+        """
+        ``reward_fn="env"``: stored rewards for real transitions, ``env.compute_reward`` for virtual ones (as upstream).
+
+        :return: Rewards ``(B, 1)`` float32
+        """
+        if self.env is None:
+            raise RuntimeError("reward_fn='env' needs the env: pass it to the buffer or call set_env() after loading")
+        rewards = np.empty(len(batch_indices), dtype=np.float32)
+        rewards[:n_real] = self.rewards[batch_indices[:n_real], env_indices[:n_real]]
+        if len(batch_indices) > n_real:
+            if self.copy_info_dict:
+                infos = copy.deepcopy(self.infos[batch_indices[n_real:], env_indices[n_real:]])
+            else:
+                infos = [{} for _ in range(len(batch_indices) - n_real)]
+            # r_t = reward(next_achieved_goal, desired_goal), with the first env's method (envs assumed identical)
+            virtual = self.env.env_method("compute_reward", frames[1, n_real:], frames[2, n_real:], infos, indices=[0])
+            rewards[n_real:] = np.asarray(virtual[0], dtype=np.float32).reshape(-1)
+        return self._normalize_reward(rewards.reshape(-1, 1), env)

@@ -1,0 +1,178 @@
+"""Success-rate evaluation on a fixed, seeded set of (start, goal) pairs (paper III.D), judged on the true state."""
+
+import json
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+
+def make_eval_pairs(env: gym.Env, n_starts: int, n_goals: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """
+    Draw the evaluation set once: ``n_goals`` goal states and ``n_starts`` start states from the env's own samplers,
+    seeded, so the set is identical at every evaluation and across runs with the same seed.
+
+    :param env: A pixel goal env (its ``reset`` reports ``state`` and ``goal_state`` in ``info``).
+    :param n_starts: Number of start states.
+    :param n_goals: Number of goal states.
+    :param seed: Seed of the set.
+    :return: ``n_starts * n_goals`` pairs ``(start_state, goal_state)``, all starts for goal 0 first.
+    """
+    goals = [np.array(env.reset(seed=seed + i)[1]["goal_state"]) for i in range(n_goals)]
+    starts = [np.array(env.reset(seed=seed + 100_000 + j)[1]["state"]) for j in range(n_starts)]
+    return [(start, goal) for goal in goals for start in starts]
+
+
+def evaluate_goal_success(
+    model: Any, envs: list[gym.Env], pairs: list[tuple[np.ndarray, np.ndarray]], deterministic: bool = True
+) -> dict[str, float]:
+    """
+    Run the policy from each (start, goal) pair to the end of the episode, ``len(envs)`` episodes in lockstep
+    (one batched policy call per step).
+
+    :param model: Anything with SB3's ``predict``.
+    :param envs: Copies of the eval env (truncate-only episodes of one fixed length).
+    :param pairs: The evaluation set, from :func:`make_eval_pairs`.
+    :param deterministic: Deterministic actions.
+    :return: ``success_rate`` (true-state success at the final step, the paper's figure), ``success_any``
+        (at any step), ``final_distance`` (mean), ``n_episodes``.
+    """
+    final, any_step, distances = [], [], []
+    for first in range(0, len(pairs), len(envs)):
+        chunk = pairs[first : first + len(envs)]
+        observations, reached = [], np.zeros(len(chunk), bool)
+        for env, (start, goal) in zip(envs, chunk, strict=False):
+            obs, info = env.reset(options={"start_state": start, "goal_state": goal})
+            observations.append(obs)
+            reached[len(observations) - 1] = info["is_success"]
+        done = np.zeros(len(chunk), bool)
+        infos: list[dict] = [{}] * len(chunk)
+        while not done.all():
+            batch = {key: np.stack([obs[key] for obs in observations]) for key in observations[0]}
+            actions, _ = model.predict(batch, deterministic=deterministic)
+            for i, env in enumerate(envs[: len(chunk)]):
+                if done[i]:
+                    continue
+                observations[i], _, terminated, truncated, infos[i] = env.step(actions[i])
+                reached[i] |= bool(infos[i]["is_success"])
+                done[i] = terminated or truncated
+        final += [bool(info["is_success"]) for info in infos]
+        distances += [float(info["distance"]) for info in infos]
+        any_step += reached.tolist()
+    return dict(
+        success_rate=float(np.mean(final)),
+        success_any=float(np.mean(any_step)),
+        final_distance=float(np.mean(distances)),
+        n_episodes=len(pairs),
+    )
+
+
+class GoalSuccessEvalCallback(BaseCallback):
+    """
+    Evaluate the deterministic policy every ``eval_freq`` steps on a FIXED, seeded set of ``n_starts x n_goals``
+    (start, goal) pairs and log ``eval/success_rate`` (final step, true state), ``eval/success_any``,
+    ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model.
+
+    :param eval_env: Env id or env; ``n_parallel`` copies are made from its spec when it is an id.
+    :param n_starts: Random start states (paper: 10).
+    :param n_goals: Random goal states (paper: 10).
+    :param eval_freq: Evaluate every this many calls of the callback (env steps per env).
+    :param seed: Seed of the evaluation set.
+    :param env_kwargs: Keyword arguments of ``gym.make`` when ``eval_env`` is an id.
+    :param n_parallel: Episodes run in lockstep (batched policy calls); defaults to ``n_goals``.
+    :param best_model_save_path: Folder for ``best_model.zip`` (None: not saved).
+    :param log_path: Folder for ``evaluations.jsonl``, one line per evaluation (None: not written).
+    :param video_path: Folder for an mp4 of the first evaluation episode at each evaluation (None: no video).
+    :param deterministic: Deterministic actions.
+    :param verbose: 1 prints each evaluation.
+    """
+
+    def __init__(
+        self,
+        eval_env: str | gym.Env,
+        n_starts: int = 10,
+        n_goals: int = 10,
+        eval_freq: int = 5000,
+        seed: int = 0,
+        env_kwargs: dict[str, Any] | None = None,
+        n_parallel: int | None = None,
+        best_model_save_path: str | None = None,
+        log_path: str | None = None,
+        video_path: str | None = None,
+        deterministic: bool = True,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose)
+        n_parallel = n_parallel or n_goals
+        if isinstance(eval_env, str):
+            self.envs = [gym.make(eval_env, **(env_kwargs or {})) for _ in range(n_parallel)]
+        else:
+            copies = [gym.make(eval_env.spec, **(env_kwargs or {})) for _ in range(n_parallel - 1)] if eval_env.spec else []
+            self.envs = [eval_env, *copies]
+        self.pairs = make_eval_pairs(self.envs[0], n_starts, n_goals, seed)
+        self.eval_freq = eval_freq
+        self.best_model_save_path = best_model_save_path
+        self.log_path = log_path
+        self.video_path = video_path
+        self.deterministic = deterministic
+        self.best_success_rate = -np.inf
+        self.evaluations: list[dict[str, float]] = []
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> dict[str, float]:
+        """
+        Run the evaluation now, log it and keep the best model.
+
+        :return: The metrics of :func:`evaluate_goal_success`, with ``timesteps`` and ``n_updates``.
+        """
+        metrics = evaluate_goal_success(self.model, self.envs, self.pairs, self.deterministic)
+        metrics.update(timesteps=self.num_timesteps, n_updates=getattr(self.model, "_n_updates", 0))
+        self.evaluations.append(metrics)
+        for key in ("success_rate", "success_any", "final_distance", "n_updates"):
+            self.logger.record(f"eval/{key}", metrics[key])
+        if self.verbose:
+            print(
+                f"Eval at {self.num_timesteps} steps ({metrics['n_updates']} updates): "
+                f"success {metrics['success_rate']:.2f} (any step {metrics['success_any']:.2f}), "
+                f"final distance {metrics['final_distance']:.3f}"
+            )
+        if self.log_path is not None:
+            os.makedirs(self.log_path, exist_ok=True)
+            with open(os.path.join(self.log_path, "evaluations.jsonl"), "a") as file_handler:
+                file_handler.write(json.dumps(metrics) + "\n")
+        if self.best_model_save_path is not None and metrics["success_rate"] > self.best_success_rate:
+            os.makedirs(self.best_model_save_path, exist_ok=True)
+            self.model.save(os.path.join(self.best_model_save_path, "best_model"))
+        self.best_success_rate = max(self.best_success_rate, metrics["success_rate"])
+        if self.video_path is not None:
+            self._record_video()
+        self.logger.dump(self.num_timesteps)
+        return metrics
+
+    def _record_video(self) -> None:
+        """An mp4 of the first evaluation pair: the goal frame beside the agent's view."""
+        import cv2
+
+        env, (start, goal) = self.envs[0], self.pairs[0]
+        obs, _ = env.reset(options={"start_state": start, "goal_state": goal})
+        frames, done = [], False
+        while True:
+            frames.append(np.concatenate([obs["desired_goal"], obs["observation"]], axis=2).transpose(1, 2, 0))
+            if done:
+                break
+            action, _ = self.model.predict(obs, deterministic=self.deterministic)
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+        os.makedirs(self.video_path, exist_ok=True)
+        path = os.path.join(self.video_path, f"eval_{self.num_timesteps}.mp4")
+        height, width = frames[0].shape[:2]
+        writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), 10, (4 * width, 4 * height))
+        for frame in frames:
+            writer.write(cv2.resize(frame[:, :, ::-1], (4 * width, 4 * height), interpolation=cv2.INTER_NEAREST))
+        writer.release()

@@ -1,0 +1,80 @@
+"""GoalSuccessEvalCallback: fixed evaluation set, true-state success, logging, best model, video."""
+
+import csv
+import json
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.logger import configure
+
+import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, evaluate_goal_success, make_eval_pairs
+
+ENV_KWARGS = dict(image_size=36, episode_length=4)
+
+
+def test_eval_set_is_fixed_and_seeded():
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    first = make_eval_pairs(env, 3, 2, seed=7)
+    env.reset(seed=99)  # whatever the env did in between
+    second = make_eval_pairs(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), 3, 2, seed=7)
+    assert len(first) == 6
+    for (s1, g1), (s2, g2) in zip(first, second, strict=True):
+        assert np.array_equal(s1, s2) and np.array_equal(g1, g2)
+    assert not np.array_equal(make_eval_pairs(env, 3, 2, seed=8)[0][1], first[0][1])
+
+
+class _GoalStatePolicy:
+    """Not a learner: checks the evaluation judges by the true state, via start == goal pairs."""
+
+    def predict(self, obs, deterministic=True):
+        return np.zeros((len(obs["observation"]), 2), np.float32), None
+
+
+def test_success_from_true_state():
+    envs = [gym.make("PixelGoalPointMass-v0", **ENV_KWARGS) for _ in range(2)]
+    pairs = make_eval_pairs(envs[0], 2, 2, seed=0)
+    reached = [(goal, goal) for _, goal in pairs]  # start at the goal, do nothing: the mass stays there
+    assert evaluate_goal_success(_GoalStatePolicy(), envs, reached)["success_rate"] == 1.0
+    far = evaluate_goal_success(_GoalStatePolicy(), envs, pairs)
+    assert far["final_distance"] > 0.03 and far["n_episodes"] == 4
+
+
+def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    model = ContrastiveTD3(
+        "MultiInputPolicy",
+        env,
+        buffer_size=200,
+        learning_starts=8,
+        batch_size=8,
+        policy_kwargs=tiny_policy_kwargs,
+        seed=0,
+        device="cpu",
+    )
+    callback = GoalSuccessEvalCallback(
+        "PixelGoalPointMass-v0",
+        n_starts=2,
+        n_goals=2,
+        eval_freq=6,
+        env_kwargs=ENV_KWARGS,
+        best_model_save_path=str(tmp_path),
+        log_path=str(tmp_path),
+        video_path=str(tmp_path / "videos"),
+        verbose=0,
+    )
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    pairs = [(s.copy(), g.copy()) for s, g in callback.pairs]
+    model.learn(12, callback=callback)
+    assert len(callback.evaluations) == 2
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(pairs, callback.pairs, strict=True))
+    lines = [json.loads(line) for line in (tmp_path / "evaluations.jsonl").read_text().splitlines()]
+    assert [line["timesteps"] for line in lines] == [6, 12]
+    assert all(0.0 <= line["success_rate"] <= line["success_any"] <= 1.0 for line in lines)
+    with open(tmp_path / "log" / "progress.csv") as file_handler:
+        rows = [row for row in csv.DictReader(file_handler) if row["eval/success_rate"] != ""]
+    assert [float(row["eval/success_rate"]) for row in rows] == [line["success_rate"] for line in lines]
+    assert (tmp_path / "best_model.zip").exists()
+    assert len(list((tmp_path / "videos").glob("*.mp4"))) == 2
+    assert all(p.stat().st_size > 1000 for p in (tmp_path / "videos").glob("*.mp4"))
