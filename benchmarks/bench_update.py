@@ -3,7 +3,8 @@ Milliseconds per gradient update (batch 128, 64x64 frames, this CPU) and replay 
 
 (a) ContrastiveTD3 + EncoderHerReplayBuffer (one shared encoder, CURL loss, encoder rewards);
 (b) SB3 TD3 + HerReplayBuffer with MultiInputPolicy defaults (one NatureCNN per image key, per network);
-(c) SB3 TD3 + HerReplayBuffer given our encoder architecture (separate copies for actor and critic, SB3's way).
+(c) SB3 TD3 + HerReplayBuffer given our encoder architecture (separate copies for actor and critic, SB3's way);
+plus (a) with bfloat16 convolutions (``precision="bfloat16"``).
 
 Usage: ``python benchmarks/bench_update.py [--updates 20] [--env PixelGoalReacher-v0]``. Last line: one JSON object.
 """
@@ -57,6 +58,7 @@ def main() -> None:
     common = dict(buffer_size=args.buffer_size, learning_starts=10**9, seed=0, device="cpu")
     her = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(n_sampled_goal=4))
     ours = ContrastiveTD3("MultiInputPolicy", env(), **common)
+    ours_bf16 = ContrastiveTD3("MultiInputPolicy", env(), precision="bfloat16", **common)
     sb3_default = TD3("MultiInputPolicy", env(), **common, **her)
     sb3_same_encoder = TD3(
         "MultiInputPolicy",
@@ -66,7 +68,7 @@ def main() -> None:
         policy_kwargs=dict(features_extractor_class=GoalImageEncoder, net_arch=[256, 256]),
     )
     result = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}
-    for name, model in [("ours", ours), ("sb3_default", sb3_default), ("sb3_same_encoder", sb3_same_encoder)]:
+    for name, model in [("ours", ours), ("ours_bfloat16", ours_bf16), ("sb3_default", sb3_default), ("sb3_same_encoder", sb3_same_encoder)]:
         result[f"ms_per_update_{name}"] = round(time_updates(model, args.fill_steps, args.updates, args.batch_size), 1)
         print(name, result[f"ms_per_update_{name}"], "ms/update", flush=True)
     frame_bytes = int(np.prod(ours.observation_space["observation"].shape))

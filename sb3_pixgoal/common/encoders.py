@@ -14,6 +14,7 @@ from sb3_pixgoal.common.augmentations import center_translate
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 # The policy sees the current frame and the goal frame; ``achieved_goal`` only feeds HER relabelling.
 POLICY_IMAGE_KEYS = ("observation", "desired_goal")
+PRECISIONS = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 
 def check_image_space(space: spaces.Space, name: str) -> tuple[int, int, int]:
@@ -68,6 +69,8 @@ class PixelEncoder(nn.Module):
     :param n_filters: Output channels of each 3x3 convolution.
     :param strides: Stride of each convolution.
     :param augmentation_pad: Margin of the random-translation canvas, in pixels.
+    :param precision: ``"float32"`` or ``"bfloat16"``: the arithmetic of the convolutions (autocast). The linear
+        head and LayerNorm, and so the latents, the rewards and everything downstream, always stay float32.
     """
 
     def __init__(
@@ -77,17 +80,22 @@ class PixelEncoder(nn.Module):
         n_filters: Sequence[int] = (16, 32, 32),
         strides: Sequence[int] = (2, 2, 2),
         augmentation_pad: int = 2,
+        precision: str = "float32",
     ) -> None:
         super().__init__()
         if len(n_filters) != len(strides):
             raise ValueError(f"n_filters {n_filters} and strides {strides} must have the same length.")
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision={precision!r}; choose one of {tuple(PRECISIONS)}.")
         self.kwargs: dict[str, Any] = dict(
             image_shape=tuple(image_shape),
             features_dim=features_dim,
             n_filters=tuple(n_filters),
             strides=tuple(strides),
             augmentation_pad=augmentation_pad,
+            precision=precision,
         )
+        self.conv_dtype = PRECISIONS[precision]
         self.image_shape = tuple(image_shape)
         self.augmentation_pad = augmentation_pad
         self.features_dim = features_dim
@@ -112,7 +120,12 @@ class PixelEncoder(nn.Module):
             images = images.float() / 255.0
         if images.shape[-2:] == self.image_shape[1:]:
             images = center_translate(images, self.augmentation_pad)
-        return self.head(self.convs(images.contiguous(memory_format=th.channels_last)))
+        images = images.contiguous(memory_format=th.channels_last)
+        if self.conv_dtype == th.float32:
+            return self.head(self.convs(images))
+        with th.autocast(device_type=images.device.type, dtype=self.conv_dtype):
+            hidden = self.convs(images)
+        return self.head(hidden.float())
 
 
 class GoalImageEncoder(BaseFeaturesExtractor):
@@ -127,6 +140,7 @@ class GoalImageEncoder(BaseFeaturesExtractor):
     :param n_filters: Output channels of each convolution.
     :param strides: Stride of each convolution.
     :param augmentation_pad: Margin of the random-translation canvas, in pixels.
+    :param precision: Arithmetic of the convolutions, see :class:`PixelEncoder`.
     """
 
     def __init__(
@@ -136,6 +150,7 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         n_filters: Sequence[int] = (16, 32, 32),
         strides: Sequence[int] = (2, 2, 2),
         augmentation_pad: int = 2,
+        precision: str = "float32",
     ) -> None:
         if isinstance(observation_space, spaces.Dict):
             image_shape = check_goal_image_space(observation_space)
@@ -146,7 +161,7 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         n_images = 1 if self.image_keys is None else len(self.image_keys)
         super().__init__(observation_space, features_dim * n_images)
         self.latent_dim = features_dim
-        self.pixel_encoder = PixelEncoder(image_shape, features_dim, n_filters, strides, augmentation_pad)
+        self.pixel_encoder = PixelEncoder(image_shape, features_dim, n_filters, strides, augmentation_pad, precision)
 
     def stack_images(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         """

@@ -50,6 +50,8 @@ class ContrastiveTD3(TD3):
         Default "critic+contrastive" (CURL's routing: the actor reads detached latents).
     :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
         encoder saved by :meth:`save_encoder` / ``save_pixel_encoder``, frozen and used for rewards only.
+    :param precision: ``"float32"`` or ``"bfloat16"`` convolutions in the encoder (see ``PixelEncoder``); the
+        heads, latents, rewards and TD targets stay float32.
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.
@@ -96,6 +98,7 @@ class ContrastiveTD3(TD3):
         augmentation_pad: int = 2,
         encoder_gradients: str = "critic+contrastive",
         reward_encoder: str | None = None,
+        precision: str = "float32",
     ) -> None:
         if encoder_gradients not in ENCODER_GRADIENTS:
             raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
@@ -110,6 +113,7 @@ class ContrastiveTD3(TD3):
         policy_kwargs = dict(policy_kwargs or {})
         extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
         extractor_kwargs.setdefault("augmentation_pad", augmentation_pad)
+        extractor_kwargs.setdefault("precision", precision)
         policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
         if reward_encoder is not None:
             policy_kwargs["reward_encoder_kwargs"] = load_pixel_encoder(reward_encoder).kwargs

@@ -1,0 +1,201 @@
+"""Tests of the PixelGoal* environments: API contracts, goal rendering, hidden markers, rewards, bad input."""
+
+import os
+import subprocess
+import sys
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3 import TD3, HerReplayBuffer
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.monitor import Monitor
+
+import sb3_pixgoal  # noqa: F401  (registers the ids)
+from sb3_pixgoal.envs.render import FastRenderer
+
+ENV_IDS = ["PixelGoalReacher-v0", "PixelGoalPointMass-v0", "PixelGoalFetchReach-v0"]
+DMC_IDS = ENV_IDS[:2]
+STATE_DIMS = {"PixelGoalReacher-v0": 4, "PixelGoalPointMass-v0": 2, "PixelGoalFetchReach-v0": 3}
+EPS = {"PixelGoalReacher-v0": 0.03, "PixelGoalPointMass-v0": 0.03, "PixelGoalFetchReach-v0": 0.05}
+
+
+def make(env_id: str, **kwargs) -> gym.Env:
+    return gym.make(env_id, image_size=kwargs.pop("image_size", 36), **kwargs)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_spaces_info_and_checkers(env_id: str) -> None:
+    env = make(env_id, image_size=40)
+    space = env.observation_space
+    assert set(space.spaces) == {"observation", "achieved_goal", "desired_goal"}
+    for key in space.spaces:
+        assert space[key].shape == (3, 40, 40) and space[key].dtype == np.uint8
+        assert np.all(space[key].low == 0) and np.all(space[key].high == 255)
+    assert env.action_space.dtype == np.float32 and np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
+    assert env.unwrapped.distance_threshold == EPS[env_id]
+
+    obs, info = env.reset(seed=0)
+    assert np.array_equal(obs["observation"], obs["achieved_goal"])
+    assert info["state"].shape == info["goal_state"].shape == (STATE_DIMS[env_id],)
+    assert info["distance"] == pytest.approx(np.linalg.norm(info["state"] - info["goal_state"]))
+    assert info["is_success"] == (info["distance"] < EPS[env_id])
+    goal = obs["desired_goal"]
+    obs, _, terminated, _, info = env.step(env.action_space.sample())
+    assert np.array_equal(obs["desired_goal"], goal) and not terminated
+    assert set(info) >= {"state", "goal_state", "distance", "is_success"}
+
+    gym_check_env(env.unwrapped, skip_render_check=False)
+    sb3_check_env(env.unwrapped, warn=True)  # gymnasium 1.x wrappers do not forward compute_reward
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_seeding_and_reset_options(env_id: str) -> None:
+    env = make(env_id)
+    obs_a, info_a = env.reset(seed=123)
+    obs_b, info_b = env.reset(seed=123)
+    for key in obs_a:
+        assert np.array_equal(obs_a[key], obs_b[key])
+    assert np.array_equal(info_a["goal_state"], info_b["goal_state"])
+    obs_c, _ = env.reset(seed=124)
+    assert not np.array_equal(obs_a["desired_goal"], obs_c["desired_goal"])
+    assert not np.array_equal(obs_a["desired_goal"], obs_a["observation"])
+
+    # Reset to the goal state: success, and the frame is the goal image.
+    goal_state = info_a["goal_state"]
+    obs, info = env.reset(seed=5, options={"goal_state": goal_state, "start_state": goal_state})
+    assert info["is_success"] and info["distance"] < 1e-6
+    assert np.allclose(info["goal_state"], goal_state, atol=1e-3)
+    assert np.array_equal(obs["observation"], obs["desired_goal"])
+    assert env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info) == 0.0
+    # A fixed goal with a random start reproduces the goal image of the first reset (Fetch: up to the mocap's
+    # settling error, well under a pixel).
+    obs, info = env.reset(options={"goal_state": goal_state})
+    assert env.unwrapped.changed_pixel_fraction(obs["desired_goal"], obs_a["desired_goal"]) < 0.01
+    assert env.unwrapped.compute_reward(obs["desired_goal"], obs_a["desired_goal"], info) == 0.0
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", DMC_IDS)
+def test_dmc_target_is_hidden(env_id: str) -> None:
+    env = make(env_id, image_size=64)
+    env.reset(seed=0)
+    base = env.unwrapped
+    target = mujoco.mj_name2id(base.model, mujoco.mjtObj.mjOBJ_GEOM, "target")
+    before = base._render_frame()
+    for position in ([0.0, 0.0, 0.01], [0.1, -0.1, 0.01], [-0.15, 0.12, 0.05]):
+        base.model.geom_pos[target] = position
+        base.model.geom_size[target, 0] = 0.05
+        mujoco.mj_forward(base.model, base.data)
+        assert np.array_equal(base._render_frame(), before)
+    # Sanity: the same target, made visible again, does change the frame.
+    base.model.geom_group[target] = 0
+    base.model.geom_rgba[target] = (1.0, 0.0, 1.0, 1.0)
+    assert not np.array_equal(base._render_frame(), before)
+    env.close()
+
+
+def test_fetch_target_is_hidden() -> None:
+    env = make("PixelGoalFetchReach-v0", image_size=64)
+    env.reset(seed=0)
+    base = env.unwrapped
+    site = mujoco.mj_name2id(base.model, mujoco.mjtObj.mjOBJ_SITE, "target0")
+    before = base._render_frame()
+    for offset in ([0.0, 0.0, 0.0], [0.1, 0.1, 0.1], [-0.1, 0.05, 0.02]):
+        base.model.site_pos[site] = base.unwrapped._center - base.data.site_xpos[site] + base.model.site_pos[site] + offset
+        mujoco.mj_forward(base.model, base.data)
+        assert np.array_equal(base._render_frame(), before)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_compute_reward_vectorized_and_matches_step(env_id: str) -> None:
+    env = make(env_id)
+    obs, info = env.reset(seed=1)
+    base = env.unwrapped
+    achieved, desired = [], []
+    for _ in range(6):
+        obs, reward, terminated, _, info = env.step(env.action_space.sample())
+        assert isinstance(reward, float) and -1.0 <= reward <= 0.0 and not terminated
+        assert reward == base.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        achieved.append(obs["achieved_goal"])
+        desired.append(obs["desired_goal"])
+    achieved_batch, desired_batch = np.stack(achieved), np.stack(desired)
+    rewards = base.compute_reward(achieved_batch, desired_batch, [info] * 6)
+    assert rewards.shape == (6,) and rewards.dtype == np.float32
+    assert set(np.unique(rewards)) <= {-1.0, 0.0}
+    # Relabelling with the achieved frames themselves is always a success; a far goal is not.
+    assert np.all(base.compute_reward(achieved_batch, achieved_batch, None) == 0.0)
+    far = np.where(achieved_batch > 127, 0, 255).astype(np.uint8)
+    assert np.all(base.compute_reward(achieved_batch, far, None) == -1.0)
+    env.close()
+
+
+def test_truncation_and_monitor() -> None:
+    env = Monitor(make("PixelGoalPointMass-v0", episode_length=5))
+    env.reset(seed=0)
+    flags = [env.step(env.action_space.sample())[2:4] for _ in range(5)]
+    assert [truncated for _, truncated in flags] == [False] * 4 + [True]
+    assert not any(terminated for terminated, _ in flags)
+    assert env.get_episode_lengths() == [5]
+    assert env.unwrapped.spec.max_episode_steps is None  # no TimeLimit wrapper: the env truncates itself
+    env.close()
+
+
+def test_bad_inputs() -> None:
+    with pytest.raises(ValueError, match="image_size must be an integer >= 36"):
+        gym.make("PixelGoalPointMass-v0", image_size=32)
+    env = make("PixelGoalReacher-v0")
+    with pytest.raises(ValueError, match=r"accepted keys are \['goal_state', 'start_state'\]"):
+        env.reset(options={"goal": np.zeros(4)})
+    with pytest.raises(ValueError, match="must be a finite array of shape"):
+        env.reset(options={"goal_state": np.zeros(2)})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([np.nan, 0.0], dtype=np.float32))
+    with pytest.raises(ValueError, match=r"must have shape \(2,\)"):
+        env.step(np.zeros(3, dtype=np.float32))
+    env.close()
+
+
+def test_gl_failure_is_explained(monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken(*args, **kwargs):
+        raise mujoco.FatalError("gladLoadGL error")
+
+    monkeypatch.setattr(mujoco, "Renderer", broken)
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='.1'/></worldbody></mujoco>")
+    with pytest.raises(RuntimeError, match="set MUJOCO_GL=egl"):
+        FastRenderer(model, 64)
+
+
+def test_bad_gl_backend_in_subprocess() -> None:
+    # mujoco picks its backend at import; osmesa is not installed here, so making an env must explain the fix.
+    child_env = {key: value for key, value in os.environ.items() if key != "PYOPENGL_PLATFORM"}  # mujoco.egl sets it
+    code = "import gymnasium as gym, sb3_pixgoal; gym.make('PixelGoalPointMass-v0')"
+    result = subprocess.run(
+        [sys.executable, "-c", code], env={**child_env, "MUJOCO_GL": "osmesa"}, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode != 0
+    assert "RuntimeError" in result.stderr and "set MUJOCO_GL=egl" in result.stderr
+
+
+def test_td3_her_baseline_runs() -> None:
+    env = make("PixelGoalPointMass-v0", episode_length=10)
+    model = TD3(
+        "MultiInputPolicy",
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs={"n_sampled_goal": 2, "goal_selection_strategy": "future"},
+        buffer_size=500,
+        learning_starts=15,
+        batch_size=8,
+        policy_kwargs={"net_arch": [16], "features_extractor_kwargs": {"cnn_output_dim": 8}},
+        seed=0,
+    )
+    model.learn(30)
+    assert model.num_timesteps == 30
+    assert model.replay_buffer.size() > 0
+    env.close()
