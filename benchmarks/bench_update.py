@@ -68,7 +68,8 @@ def main() -> None:
         policy_kwargs=dict(features_extractor_class=GoalImageEncoder, net_arch=[256, 256]),
     )
     result = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}
-    for name, model in [("ours", ours), ("ours_bfloat16", ours_bf16), ("sb3_default", sb3_default), ("sb3_same_encoder", sb3_same_encoder)]:
+    models = dict(ours=ours, ours_bfloat16=ours_bf16, sb3_default=sb3_default, sb3_same_encoder=sb3_same_encoder)
+    for name, model in models.items():
         result[f"ms_per_update_{name}"] = round(time_updates(model, args.fill_steps, args.updates, args.batch_size), 1)
         print(name, result[f"ms_per_update_{name}"], "ms/update", flush=True)
     frame_bytes = int(np.prod(ours.observation_space["observation"].shape))
