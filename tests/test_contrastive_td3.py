@@ -202,3 +202,12 @@ def test_bad_options():
         ContrastiveTD3("MultiInputPolicy", bitflip_env(), encoder_gradients="actor", device="cpu")
     with pytest.raises(ValueError, match="channel-last"):
         ContrastiveTD3("CnnPolicy", _SpaceEnv(_image((36, 36, 3))), buffer_size=100, device="cpu")
+
+
+def test_bfloat16_precision_learns_with_float32_heads(tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs, precision="bfloat16")
+    assert model.policy.encoder.pixel_encoder.conv_dtype == th.bfloat16
+    model.learn(40)
+    assert model._n_updates > 0
+    assert all(p.dtype == th.float32 for p in model.policy.parameters())
+    assert np.isfinite(model.logger.name_to_value["train/critic_loss"])

@@ -5,9 +5,13 @@ import sb3_pixgoal.envs.render  # noqa: I001, F401
 from abc import abstractmethod
 from typing import Any, ClassVar
 
+import farama_notifications
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.core import GoalEnv
+
+# gymnasium-robotics prints a notice about its Adroit envs (never used here) to stderr on every import.
+farama_notifications.notifications.pop("gymnasium_robotics", None)
+from gymnasium_robotics.core import GoalEnv  # noqa: E402
 
 #: Smallest image side SB3 treats as an image (``NatureCNN`` needs 36x36).
 MIN_IMAGE_SIZE = 36

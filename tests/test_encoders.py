@@ -1,0 +1,111 @@
+"""Random translation, the pixel encoder, the goal-image extractor and the CURL head."""
+
+import numpy as np
+import pytest
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+
+from sb3_pixgoal.common.augmentations import center_translate, random_translate
+from sb3_pixgoal.common.curl import CurlHead
+from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder, load_pixel_encoder, save_pixel_encoder
+
+
+def _offset(canvas: th.Tensor, image: th.Tensor, pad: int) -> list[tuple[int, int]]:
+    h, w = image.shape[-2:]
+    return [
+        (dy, dx)
+        for dy in range(2 * pad + 1)
+        for dx in range(2 * pad + 1)
+        if th.equal(canvas[:, dy : dy + h, dx : dx + w], image)
+    ]
+
+
+def test_random_translate_keeps_every_pixel_on_a_zero_canvas():
+    th.manual_seed(0)
+    images = th.randint(1, 256, (64, 3, 10, 12), dtype=th.uint8)
+    out = random_translate(images, pad=3)
+    assert out.shape == (64, 3, 16, 18) and out.dtype == th.uint8
+    offsets = []
+    for canvas, image in zip(out, images, strict=True):
+        found = _offset(canvas, image, 3)
+        assert len(found) == 1  # the image is there, whole, once
+        offsets.append(found[0])
+        # Everything else is the zero canvas: the pixel sums match exactly.
+        assert canvas.long().sum() == image.long().sum()
+    # Offsets are independent per image and cover the range (not a random crop, not one shift for the batch).
+    assert len(set(offsets)) > 20
+    assert {dy for dy, _ in offsets} == set(range(7))
+    assert th.equal(random_translate(images, 0), images)
+
+
+def test_center_translate_is_the_unshifted_view():
+    images = th.randint(1, 256, (2, 3, 8, 8), dtype=th.uint8)
+    out = center_translate(images, 2)
+    assert out.shape == (2, 3, 12, 12)
+    assert all(_offset(c, i, 2) == [(2, 2)] for c, i in zip(out, images, strict=True))
+
+
+def test_pixel_encoder_centres_plain_frames_and_scales_uint8():
+    encoder = PixelEncoder((3, 36, 36), features_dim=8, n_filters=(4, 4), strides=(2, 2), augmentation_pad=2)
+    frames = th.randint(0, 256, (5, 3, 36, 36), dtype=th.uint8)
+    latents = encoder(frames)
+    assert latents.shape == (5, 8) and latents.dtype == th.float32
+    assert th.allclose(latents, encoder(center_translate(frames, 2)))
+    assert th.allclose(latents, encoder(frames.float() / 255.0), atol=1e-5)
+    # LayerNorm on the output: zero mean, unit variance per latent (up to its affine init of 1 and 0).
+    assert th.allclose(latents.mean(dim=1), th.zeros(5), atol=1e-5)
+
+
+def test_bfloat16_convolutions_keep_float32_latents():
+    encoder = PixelEncoder((3, 36, 36), features_dim=8, n_filters=(4, 4), strides=(2, 2), precision="bfloat16")
+    reference = PixelEncoder((3, 36, 36), features_dim=8, n_filters=(4, 4), strides=(2, 2))
+    reference.load_state_dict(encoder.state_dict())
+    frames = th.randint(0, 256, (5, 3, 36, 36), dtype=th.uint8)
+    latents = encoder(frames)
+    assert latents.dtype == th.float32
+    assert th.allclose(latents, reference(frames), atol=0.1)
+    with pytest.raises(ValueError, match="precision"):
+        PixelEncoder((3, 36, 36), precision="float16")
+
+
+def test_goal_image_encoder_one_shared_pass():
+    image = spaces.Box(0, 255, (3, 36, 36), np.uint8)
+    space = spaces.Dict(observation=image, achieved_goal=image, desired_goal=image)
+    extractor = GoalImageEncoder(space, features_dim=8, n_filters=(4, 4), strides=(2, 2))
+    assert extractor.features_dim == 16
+    obs = {key: th.randint(0, 256, (4, 3, 36, 36), dtype=th.uint8) for key in space.spaces}
+    calls = []
+    extractor.pixel_encoder.register_forward_hook(lambda module, inputs, output: calls.append(inputs[0].shape[0]))
+    features = extractor(obs)
+    assert calls == [8]  # observation and goal frames in one batch of 2B
+    encode = extractor.pixel_encoder
+    assert th.allclose(features, th.cat([encode(obs["observation"]), encode(obs["desired_goal"])], dim=1))
+    # achieved_goal is not a policy input.
+    obs["achieved_goal"] = th.zeros_like(obs["achieved_goal"])
+    assert th.allclose(features, extractor(obs))
+
+
+def test_save_and_load_pixel_encoder(tmp_path):
+    encoder = PixelEncoder((3, 36, 36), features_dim=8, n_filters=(4, 4), strides=(2, 2), augmentation_pad=1)
+    save_pixel_encoder(encoder, str(tmp_path / "encoder.pt"))
+    loaded = load_pixel_encoder(str(tmp_path / "encoder.pt"))
+    frames = th.randint(0, 256, (3, 3, 36, 36), dtype=th.uint8)
+    assert loaded.kwargs == encoder.kwargs
+    assert th.equal(loaded(frames), encoder(frames))
+    th.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a saved PixelEncoder"):
+        load_pixel_encoder(str(tmp_path / "other.pt"))
+
+
+def test_curl_head_logits_and_loss():
+    head = CurlHead(3)
+    with th.no_grad():
+        head.W.copy_(th.eye(3))
+    z = th.eye(3) * 10
+    logits = head.logits(z, z)
+    assert th.allclose(logits.max(dim=1).values, th.zeros(3))  # row max subtracted
+    assert th.allclose(logits, z @ z.T - 100)
+    assert head.loss(z, z) < 1e-3  # each anchor picks its own positive
+    assert th.isclose(head.loss(z, z.roll(1, dims=0)), F.cross_entropy(z @ z.roll(1, 0).T, th.arange(3)))
+    assert th.isclose(head.loss(th.zeros(4, 3), th.zeros(4, 3)), th.log(th.tensor(4.0)))
