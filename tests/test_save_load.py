@@ -87,3 +87,12 @@ def test_pretrained_reward_encoder_is_frozen(tmp_path, tiny_policy_kwargs):
     loaded = ContrastiveTD3.load(tmp_path / "model.zip", env=bitflip_env(), device="cpu")
     for a, b in zip(saved.state_dict().values(), loaded.policy.reward_encoder.state_dict().values(), strict=True):
         assert th.equal(a, b)
+
+
+def test_load_without_env_predicts(tmp_path, tiny_policy_kwargs):
+    model = make_model(tiny_policy_kwargs)
+    model.learn(30)
+    model.save(tmp_path / "model.zip")
+    obs = _observations()
+    loaded = ContrastiveTD3.load(tmp_path / "model.zip", device="cpu")
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])

@@ -1,8 +1,10 @@
 """``sb3-pixgoal train``: train ContrastiveTD3 and write the model, logs and a rollout image strip."""
 
 import argparse
+import ast
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -15,9 +17,41 @@ def _image_strip(frames: list[np.ndarray], goal: np.ndarray, scale: int = 3) -> 
     return np.kron(strip, np.ones((scale, scale, 1), np.uint8))
 
 
+def _policy_kwargs(text: str) -> dict[str, Any]:
+    """Parse ``--policy-kwargs``: a Python dict literal (no calls: ``{"net_arch": [32, 32]}``, not ``dict(...)``)."""
+    try:
+        value = ast.literal_eval(text)
+    except (ValueError, SyntaxError) as error:
+        raise ValueError(f"--policy-kwargs must be a Python dict literal, got {text!r}: {error}") from error
+    if not isinstance(value, dict):
+        raise ValueError(f"--policy-kwargs must be a dict literal, got {text!r}.")
+    return value
+
+
+def _run_args(args: argparse.Namespace) -> argparse.Namespace:
+    """The arguments of this run: for ``--resume DIR`` the ones saved in ``DIR/args.json``, else as given (saved)."""
+    from sb3_pixgoal.common.checkpoints import write_json_atomic
+
+    if args.resume is None:
+        _policy_kwargs(args.policy_kwargs)  # fail before anything is written
+        output = Path(args.output)
+        output.mkdir(parents=True, exist_ok=True)
+        saved = {key: value for key, value in vars(args).items() if key not in ("func", "resume", "progress_bar")}
+        write_json_atomic(str(output / "args.json"), saved)
+        return args
+    run = Path(args.resume)
+    if not (run / "args.json").exists():
+        raise FileNotFoundError(f"{run} has no args.json: --resume takes the --output folder of an earlier train run.")
+    saved = json.loads((run / "args.json").read_text())
+    return argparse.Namespace(**{**saved, "output": str(run), "resume": str(run), "progress_bar": args.progress_bar})
+
+
 def train(args: argparse.Namespace) -> dict:
     """
     Train ContrastiveTD3 on a pixel goal env, then roll out the deterministic policy on a few seeded goals.
+
+    With ``--checkpoint-freq N`` the model and replay buffer are checkpointed crash-safely every N steps in
+    ``OUTPUT/checkpoints``; ``--resume OUTPUT`` continues from the newest complete one with the saved arguments.
 
     :param args: Parsed command-line arguments.
     :return: A summary (also written to ``summary.json``).
@@ -27,21 +61,41 @@ def train(args: argparse.Namespace) -> dict:
     from stable_baselines3.common.logger import configure
 
     from sb3_pixgoal import ContrastiveTD3
+    from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
 
+    args = _run_args(args)
     output = Path(args.output)
-    output.mkdir(parents=True, exist_ok=True)
     env_kwargs = dict(image_size=args.image_size, episode_length=args.episode_length)
-    model = ContrastiveTD3(
-        "MultiInputPolicy",
-        gym.make(args.env, **env_kwargs),
-        learning_starts=args.learning_starts,
-        buffer_size=args.buffer_size,
-        replay_buffer_kwargs=dict(reward_fn=args.reward_fn),
-        seed=args.seed,
-        verbose=1,
+    env = gym.make(args.env, **env_kwargs)
+    checkpoints = str(output / "checkpoints")
+    resumed_from, buffer_size_at_resume = None, None
+    if args.resume is not None and read_manifest(checkpoints) is not None:
+        model = load_latest_checkpoint(checkpoints, env)
+        resumed_from, buffer_size_at_resume = model.num_timesteps, model.replay_buffer.size()
+    else:
+        model = ContrastiveTD3(
+            "MultiInputPolicy",
+            env,
+            learning_starts=args.learning_starts,
+            buffer_size=args.buffer_size,
+            batch_size=args.batch_size,
+            replay_buffer_kwargs=dict(reward_fn=args.reward_fn),
+            policy_kwargs=_policy_kwargs(args.policy_kwargs),
+            seed=args.seed,
+            verbose=1,
+        )
+    # A resumed run continues progress.csv (rows after the last checkpoint appear twice, as those steps are redone).
+    model.set_logger(
+        resume_logger(str(output), ["stdout", "csv"]) if args.resume else configure(str(output), ["stdout", "csv"])
     )
-    model.set_logger(configure(str(output), ["stdout", "csv"]))
-    model.learn(args.timesteps, progress_bar=args.progress_bar)
+    callback = (
+        AtomicCheckpointCallback(args.checkpoint_freq, checkpoints, keep_last=args.checkpoint_keep)
+        if args.checkpoint_freq
+        else None
+    )
+    remaining = args.timesteps - model.num_timesteps
+    if remaining > 0:
+        model.learn(remaining, callback=callback, reset_num_timesteps=resumed_from is None, progress_bar=args.progress_bar)
     model.save(output / "model.zip")
 
     eval_env = gym.make(args.env, **env_kwargs)
@@ -65,7 +119,10 @@ def train(args: argparse.Namespace) -> dict:
     summary = dict(
         env=args.env,
         timesteps=args.timesteps,
+        num_timesteps=model.num_timesteps,
         n_updates=model._n_updates,
+        resumed_from=resumed_from,
+        replay_buffer_size_at_resume=buffer_size_at_resume,
         success_rate=float(np.mean(successes)),
         mean_final_distance=float(np.mean(distances)),
         output=str(output),
@@ -91,5 +148,17 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     p_train.add_argument("--buffer-size", type=int, default=100_000)
     p_train.add_argument("--reward-fn", default="cosine_dense", help="Latent reward: cosine_sparse, cosine_dense, ...")
     p_train.add_argument("--eval-episodes", type=int, default=4)
+    p_train.add_argument("--batch-size", type=int, default=128, help="Minibatch size of each gradient step.")
+    p_train.add_argument(
+        "--policy-kwargs",
+        default="{}",
+        help='Policy kwargs as a Python dict literal, e.g. \'{"net_arch": [32, 32], "features_extractor_kwargs": '
+        '{"features_dim": 16, "n_filters": [8, 8], "strides": [2, 2]}}\'.',
+    )
+    p_train.add_argument("--checkpoint-freq", type=int, default=0, help="Checkpoint model + replay buffer every N steps.")
+    p_train.add_argument("--checkpoint-keep", type=int, default=2, help="Complete checkpoints kept on disk.")
+    p_train.add_argument(
+        "--resume", metavar="DIR", default=None, help="Continue the run in DIR from its last checkpoint (other flags ignored)."
+    )
     p_train.add_argument("--progress-bar", action="store_true", help="Show a progress bar (needs tqdm and rich).")
     p_train.set_defaults(func=train)

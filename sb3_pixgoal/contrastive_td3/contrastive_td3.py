@@ -166,6 +166,17 @@ class ContrastiveTD3(TD3):
             check_goal_image_space(observation_space)
 
     def _setup_model(self) -> None:
+        if self.env is None and self.replay_buffer is None and self.replay_buffer_class is EncoderHerReplayBuffer:
+            # load() without an env, to predict: this buffer needs no env (SB3's HER check would refuse).
+            self.replay_buffer = EncoderHerReplayBuffer(
+                self.buffer_size,
+                self.observation_space,  # type: ignore[arg-type]
+                self.action_space,
+                env=None,
+                device=self.device,
+                n_envs=self.n_envs,
+                **self.replay_buffer_kwargs,
+            )
         super()._setup_model()
         self.encoder_lr_schedule = FloatSchedule(
             self.learning_rate if self.encoder_learning_rate is None else self.encoder_learning_rate

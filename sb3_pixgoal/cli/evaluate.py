@@ -1,0 +1,129 @@
+"""``sb3-pixgoal eval``: success rate of a saved model on the fixed, seeded evaluation set (paper III.D)."""
+
+import argparse
+import hashlib
+import importlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: ``--algo`` name -> ``"module:Class"`` whose ``load(path, device=...)`` reads the saved model (imported lazily).
+ALGOS: dict[str, str] = {
+    "contrastive_td3": "sb3_pixgoal:ContrastiveTD3",
+    "td3": "stable_baselines3:TD3",
+    "sac": "stable_baselines3:SAC",
+    "ddpg": "stable_baselines3:DDPG",
+    "inverse": "sb3_pixgoal.baselines.inverse_model:InverseModel",
+}
+
+#: ``custom_objects`` that load an off-policy model for prediction only.
+PREDICT_ONLY: dict[str, Any] = dict(replay_buffer_class=None, replay_buffer_kwargs={}, buffer_size=1)
+
+
+def load_model(path: str, algo: str = "contrastive_td3", device: str = "cpu") -> Any:
+    """
+    :param path: A saved model (``.zip``).
+    :param algo: A key of :data:`ALGOS`.
+    :param device: Torch device.
+    :return: The loaded model (anything with SB3's ``predict``); an off-policy model comes without its replay buffer.
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"Unknown --algo {algo!r}; choose one of {sorted(ALGOS)}.")
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    module_name, class_name = ALGOS[algo].split(":")
+    algo_class = getattr(importlib.import_module(module_name), class_name)
+    if isinstance(algo_class, type) and issubclass(algo_class, OffPolicyAlgorithm):
+        # Only predict() is needed: a one-slot default buffer, since SB3 cannot rebuild a HER buffer without an env.
+        return algo_class.load(path, device=device, custom_objects=PREDICT_ONLY)
+    return algo_class.load(path, device=device)
+
+
+def image_size_of(model: Any, default: int) -> int:
+    """The side of the model's observation images, or ``default`` when it has no image observation space."""
+    space = getattr(model, "observation_space", None)
+    spaces = getattr(space, "spaces", None)
+    if spaces is not None and "observation" in spaces:
+        return int(spaces["observation"].shape[-1])
+    return default
+
+
+def pairs_digest(pairs: list[tuple[np.ndarray, np.ndarray]]) -> str:
+    """A short hash of the evaluation set, to check that two evaluations used the same (start, goal) pairs."""
+    data = np.stack([np.concatenate([start, goal]) for start, goal in pairs]).astype(np.float64)
+    return hashlib.sha1(data.tobytes()).hexdigest()[:16]
+
+
+def evaluate(args: argparse.Namespace) -> dict:
+    """
+    Evaluate a saved model on ``n_starts x n_goals`` seeded (start, goal) pairs, judged on the true state.
+
+    :param args: Parsed command-line arguments.
+    :return: The metrics of ``evaluate_goal_success`` and the run's settings (also written to ``--output``).
+    """
+    import gymnasium as gym
+    from tqdm.auto import tqdm
+
+    import sb3_pixgoal  # noqa: F401  (registers the envs)
+    from sb3_pixgoal.common.callbacks import evaluate_goal_success, make_eval_pairs
+
+    model = load_model(args.model, args.algo, args.device)
+    image_size = args.image_size or image_size_of(model, 64)
+    env_kwargs = dict(image_size=image_size, episode_length=args.episode_length, action_repeat=args.action_repeat)
+    n_parallel = max(1, min(args.n_parallel, args.n_starts * args.n_goals))
+    envs = [gym.make(args.env, **env_kwargs) for _ in range(n_parallel)]
+    pairs = make_eval_pairs(envs[0], args.n_starts, args.n_goals, args.seed)
+    # Chunks of n_parallel episodes, so the bar moves; metrics are per-episode means, recombined by chunk size.
+    totals = dict(success_rate=0.0, success_any=0.0, final_distance=0.0)
+    chunks = [pairs[i : i + n_parallel] for i in range(0, len(pairs), n_parallel)]
+    for chunk in tqdm(chunks, desc="eval", unit=f"x{n_parallel} episodes", disable=args.no_progress):
+        metrics = evaluate_goal_success(model, envs, chunk, deterministic=not args.stochastic)
+        for key in totals:
+            totals[key] += metrics[key] * len(chunk)
+    summary: dict[str, Any] = {key: value / len(pairs) for key, value in totals.items()}
+    summary.update(
+        n_episodes=len(pairs),
+        model=str(args.model),
+        algo=args.algo,
+        env=args.env,
+        seed=args.seed,
+        n_starts=args.n_starts,
+        n_goals=args.n_goals,
+        eval_set=pairs_digest(pairs),
+        **env_kwargs,
+    )
+    if args.output:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.output).write_text(json.dumps(summary, indent=2))
+        summary["output"] = str(args.output)
+    return summary
+
+
+def add_parser(commands: "argparse._SubParsersAction") -> None:
+    """
+    Register ``eval``.
+
+    :param commands: The subparsers of ``sb3-pixgoal``.
+    """
+    parser = commands.add_parser(
+        "eval",
+        help="Evaluate a saved model on the fixed, seeded (start, goal) set; write a JSON summary.",
+        description="Success rate (true state, final step) of a saved model on n_starts x n_goals seeded pairs.",
+    )
+    parser.add_argument("model", help="Saved model (.zip).")
+    parser.add_argument("--algo", default="contrastive_td3", choices=sorted(ALGOS), help="Class that loads the model.")
+    parser.add_argument("--env", default="PixelGoalReacher-v0", help="Registered env id.")
+    parser.add_argument("--n-starts", type=int, default=10, help="Seeded start states (paper: 10).")
+    parser.add_argument("--n-goals", type=int, default=10, help="Seeded goal states (paper: 10).")
+    parser.add_argument("--seed", type=int, default=0, help="Seed of the evaluation set.")
+    parser.add_argument("--image-size", type=int, default=None, help="Frame side (default: the model's).")
+    parser.add_argument("--episode-length", type=int, default=50, help="Agent steps per episode.")
+    parser.add_argument("--action-repeat", type=int, default=10)
+    parser.add_argument("--n-parallel", type=int, default=10, help="Episodes run in lockstep (batched predict).")
+    parser.add_argument("--stochastic", action="store_true", help="Sample actions instead of deterministic ones.")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--output", default="eval.json", help="JSON summary file ('' for none).")
+    parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
+    parser.set_defaults(func=evaluate)

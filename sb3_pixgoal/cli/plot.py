@@ -1,0 +1,128 @@
+"""``sb3-pixgoal plot``: learning curves (mean and spread over seeds) from run folders' ``evaluations.jsonl``."""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+X_AXES = (("n_updates", "gradient updates"), ("timesteps", "env steps"))
+
+
+def read_evaluations(run: Path) -> list[dict]:
+    """
+    :param run: A run folder holding ``evaluations.jsonl`` (one JSON object per evaluation).
+    :return: The evaluations, in file order.
+    """
+    lines = (run / "evaluations.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines if line.strip()]
+
+
+def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path]]:
+    """
+    Group run folders: by ``labels`` (one per path) if given, else by the parent folder's name. A path without
+    ``evaluations.jsonl`` stands for all runs below it, grouped under its own name (``runs/cosine/seed*`` ->
+    ``cosine``).
+
+    :param paths: Run folders, or folders of runs.
+    :param labels: One group label per path, or None.
+    :return: Group label -> run folders, in order of first appearance.
+    """
+    if labels is not None and len(labels) != len(paths):
+        raise ValueError(f"Got {len(labels)} --labels for {len(paths)} run paths; give one label per path.")
+    groups: dict[str, list[Path]] = {}
+    for i, name in enumerate(paths):
+        path = Path(name)
+        if (path / "evaluations.jsonl").is_file():
+            runs, label = [path], path.resolve().parent.name
+        else:
+            runs, label = sorted(file.parent for file in path.rglob("evaluations.jsonl")), path.resolve().name
+        if not runs:
+            raise FileNotFoundError(f"No evaluations.jsonl in or below {path}; pass folders written with log_path=.")
+        groups.setdefault(labels[i] if labels is not None else label, []).extend(runs)
+    return groups
+
+
+def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], n_points: int = 100) -> tuple[np.ndarray, ...]:
+    """
+    Interpolate each seed's curve onto a common grid (up to the shortest run) and summarise across seeds.
+
+    :param curves: ``(x, y)`` per seed, ``x`` increasing.
+    :param n_points: Grid size.
+    :return: ``grid, mean, std, min, max``.
+    """
+    end = min(x[-1] for x, _ in curves)
+    start = max(x[0] for x, _ in curves)
+    grid = np.linspace(start, end, n_points) if end > start else np.array([end])
+    values = np.stack([np.interp(grid, x, y) for x, y in curves])
+    return grid, values.mean(0), values.std(0), values.min(0), values.max(0)
+
+
+def plot(args: argparse.Namespace) -> dict:
+    """
+    Plot ``--metric`` against gradient updates and against env steps, one line (mean) and band per group.
+
+    :param args: Parsed command-line arguments.
+    :return: Per group: runs, final mean and best mean of the metric; and the file.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = find_runs(args.runs, args.labels)
+    fig, axes = plt.subplots(1, len(X_AXES), figsize=(6 * len(X_AXES), 4), constrained_layout=True)
+    summary: dict = dict(output=str(args.output), metric=args.metric, groups={})
+    for label, runs in groups.items():
+        evaluations = [read_evaluations(run) for run in runs]
+        evaluations = [evals for evals in evaluations if evals]
+        if not evaluations:
+            raise ValueError(f"Every evaluations.jsonl of group {label!r} is empty.")
+        for ax, (x_key, x_label) in zip(axes, X_AXES, strict=True):
+            curves = [
+                (np.array([e[x_key] for e in evals], float), np.array([e[args.metric] for e in evals], float))
+                for evals in evaluations
+            ]
+            grid, mean, std, low, high = aggregate(curves)
+            lower, upper = (low, high) if args.band == "minmax" else (mean - std, mean + std)
+            (line,) = ax.plot(grid, mean, label=f"{label} (n={len(curves)})", marker="o" if len(grid) == 1 else None)
+            ax.fill_between(grid, lower, upper, color=line.get_color(), alpha=0.2)
+            ax.set_xlabel(x_label)
+            ax.set_ylabel(args.metric.replace("_", " "))
+        summary["groups"][label] = dict(
+            runs=[str(run) for run in runs],
+            final_mean=float(mean[-1]),
+            best_mean=float(mean.max()),
+        )
+    band = "min-max over seeds" if args.band == "minmax" else "mean ± std over seeds"
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title(f"{args.title + ': ' if args.title else ''}{band}")
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.output, dpi=100)
+    plt.close(fig)
+    return summary
+
+
+def add_parser(commands: "argparse._SubParsersAction") -> None:
+    """
+    Register ``plot``.
+
+    :param commands: The subparsers of ``sb3-pixgoal``.
+    """
+    parser = commands.add_parser(
+        "plot",
+        help="Learning curves over seeds from run folders' evaluations.jsonl (PNG).",
+        description="Plot an evaluation metric against gradient updates and env steps: mean and spread over seeds, "
+        "one curve per group. Runs are grouped by --labels (one per path) or by their parent folder's name.",
+    )
+    parser.add_argument("runs", nargs="+", help="Run folders (with evaluations.jsonl) or folders of run folders.")
+    parser.add_argument("--labels", nargs="+", default=None, help="Group label of each path (same label = same group).")
+    parser.add_argument(
+        "--metric", default="success_rate", choices=["success_rate", "success_any", "final_distance"], help="y axis."
+    )
+    parser.add_argument("--band", default="minmax", choices=["minmax", "std"], help="Spread shown over seeds.")
+    parser.add_argument("--title", default="", help="Title prefix.")
+    parser.add_argument("--output", default="curves.png", help="Output PNG.")
+    parser.set_defaults(func=plot)

@@ -1,0 +1,238 @@
+"""Crash-safe checkpoints of a model and its replay buffer, and resuming from the newest complete one."""
+
+import glob
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Callable
+from typing import Any
+
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import CSVOutputFormat, HumanOutputFormat, KVWriter, Logger, make_output_format
+from stable_baselines3.common.type_aliases import GymEnv
+
+#: The manifest names the newest complete checkpoint; it is written last, so whatever it names is whole.
+MANIFEST = "checkpoint.json"
+#: Prefix of files being written; they are never read and are removed when a checkpoint callback starts.
+TMP_PREFIX = ".tmp-"
+
+
+def _fsync_dir(folder: str) -> None:
+    # The rename itself lives in the directory entry: flush it too (POSIX only).
+    if hasattr(os, "O_DIRECTORY"):
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def atomic_write(path: str, write: Callable[[str], None]) -> None:
+    """
+    Write a file so that ``path`` holds either its old content or the complete new one, never a part:
+    ``write`` fills a temporary file in the same folder, which is fsynced and then renamed over ``path``.
+
+    :param path: Final file path (its suffix is kept on the temporary file, as SB3's savers expect one).
+    :param write: Writes the file at the path it is given.
+    """
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp_path = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=os.path.splitext(path)[1])
+    os.close(fd)
+    write(tmp_path)
+    with open(tmp_path, "rb+") as file_handler:
+        os.fsync(file_handler.fileno())
+    os.replace(tmp_path, path)
+    _fsync_dir(folder)
+
+
+def write_json_atomic(path: str, data: dict[str, Any]) -> None:
+    """
+    :param path: JSON file, replaced atomically (see :func:`atomic_write`).
+    :param data: JSON-serialisable dict.
+    """
+
+    def write(tmp_path: str) -> None:
+        with open(tmp_path, "w") as file_handler:
+            json.dump(data, file_handler, indent=2)
+
+    atomic_write(path, write)
+
+
+def read_manifest(save_path: str) -> dict[str, Any] | None:
+    """
+    :param save_path: Checkpoint folder.
+    :return: The manifest of the newest complete checkpoint (``num_timesteps``, ``model``, ``replay_buffer``,
+        ``checkpoints``), or None if none was completed.
+    """
+    path = os.path.join(save_path, MANIFEST)
+    if not os.path.exists(path):
+        return None
+    with open(path) as file_handler:
+        return json.load(file_handler)
+
+
+class AtomicCheckpointCallback(BaseCallback):
+    """
+    Save the model and (optionally) its replay buffer every ``save_freq`` env steps, crash-safely.
+
+    Each file is written to a temporary file, fsynced and renamed; then the JSON manifest :data:`MANIFEST`
+    is replaced the same way. A process killed at any moment leaves the previous checkpoint intact and named by the
+    manifest, so :func:`load_latest_checkpoint` never reads a half-written file. Checkpoints older than the
+    ``keep_last`` newest are deleted once the manifest no longer names them.
+
+    :param save_freq: Checkpoint every this many env steps (``num_timesteps``, so the cadence survives a resume), at
+        the end of the rollout that reaches it, when the replay buffer holds every step taken.
+    :param save_path: Folder of the checkpoints.
+    :param save_replay_buffer: Also save the replay buffer (needed to resume off-policy training faithfully).
+    :param keep_last: Complete checkpoints kept on disk (at least 1).
+    :param name_prefix: Prefix of the checkpoint file names.
+    :param verbose: 1 prints each checkpoint.
+    """
+
+    def __init__(
+        self,
+        save_freq: int,
+        save_path: str,
+        save_replay_buffer: bool = True,
+        keep_last: int = 2,
+        name_prefix: str = "rl_model",
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if save_freq < 1 or keep_last < 1:
+            raise ValueError(f"save_freq ({save_freq}) and keep_last ({keep_last}) must be at least 1.")
+        self.save_freq = save_freq
+        self.save_path = save_path
+        self.save_replay_buffer = save_replay_buffer
+        self.keep_last = keep_last
+        self.name_prefix = name_prefix
+        self._last_saved = -1
+
+    def _init_callback(self) -> None:
+        os.makedirs(self.save_path, exist_ok=True)
+        # Leftovers of a crash mid-write: never complete, never named by the manifest.
+        for path in glob.glob(os.path.join(self.save_path, TMP_PREFIX + "*")):
+            os.remove(path)
+        manifest = read_manifest(self.save_path)
+        self._last_saved = manifest["num_timesteps"] if manifest else -1
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        # Not in _on_step: SB3 calls it before storing the step's transition, so the buffer would lag by one.
+        if self.num_timesteps // self.save_freq > max(self._last_saved, 0) // self.save_freq:
+            self.save()
+
+    def save(self) -> dict[str, Any]:
+        """
+        Write a checkpoint of the current state now.
+
+        :return: The new manifest.
+        """
+        steps = self.num_timesteps
+        entry: dict[str, Any] = dict(num_timesteps=steps, model=f"{self.name_prefix}_{steps}_steps.zip", replay_buffer=None)
+        atomic_write(os.path.join(self.save_path, entry["model"]), self.model.save)
+        if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
+            entry["replay_buffer"] = f"{self.name_prefix}_replay_buffer_{steps}_steps.pkl"
+            atomic_write(os.path.join(self.save_path, entry["replay_buffer"]), self.model.save_replay_buffer)  # type: ignore[attr-defined]
+        previous = read_manifest(self.save_path)
+        history = [e for e in (previous or {}).get("checkpoints", []) if e["num_timesteps"] != steps] + [entry]
+        kept, dropped = history[-self.keep_last :], history[: -self.keep_last]
+        manifest = dict(entry, n_updates=getattr(self.model, "_n_updates", 0), checkpoints=kept)
+        write_json_atomic(os.path.join(self.save_path, MANIFEST), manifest)
+        # Only now that the manifest no longer names them may old files go.
+        for old in dropped:
+            for name in (old["model"], old["replay_buffer"]):
+                if name is not None and os.path.exists(os.path.join(self.save_path, name)):
+                    os.remove(os.path.join(self.save_path, name))
+        self._last_saved = steps
+        if self.verbose >= 1:
+            print(f"Checkpoint at {steps} steps in {self.save_path}")
+        return manifest
+
+    def _on_training_end(self) -> None:
+        # The end of learn() is a checkpoint too, so a resume after a finished run has nothing left to redo.
+        if self.num_timesteps != self._last_saved:
+            self.save()
+
+
+def load_latest_checkpoint(
+    save_path: str,
+    env: GymEnv | None,
+    algo_class: type[BaseAlgorithm] | None = None,
+    device: str = "auto",
+    load_replay_buffer: bool = True,
+    **kwargs: Any,
+) -> BaseAlgorithm:
+    """
+    Load the newest complete checkpoint written by :class:`AtomicCheckpointCallback`, with its replay buffer.
+
+    Continue training with ``model.learn(total - model.num_timesteps, reset_num_timesteps=False)``.
+
+    :param save_path: Checkpoint folder.
+    :param env: Env to attach (needed to keep training and for HER buffers).
+    :param algo_class: Algorithm class; defaults to :class:`~sb3_pixgoal.ContrastiveTD3`.
+    :param device: Torch device.
+    :param load_replay_buffer: Also restore the replay buffer (its last, cut-off episode is truncated).
+    :param kwargs: Passed to ``algo_class.load``.
+    :return: The model, ``num_timesteps`` as at the checkpoint.
+    """
+    manifest = read_manifest(save_path)
+    if manifest is None:
+        raise FileNotFoundError(f"No complete checkpoint in {save_path} (no {MANIFEST}).")
+    if algo_class is None:
+        from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
+
+        algo_class = ContrastiveTD3
+    model = algo_class.load(os.path.join(save_path, manifest["model"]), env=env, device=device, **kwargs)
+    if load_replay_buffer and manifest["replay_buffer"] is not None:
+        model.load_replay_buffer(os.path.join(save_path, manifest["replay_buffer"]))  # type: ignore[attr-defined]
+    return model
+
+
+class AppendingCSVOutputFormat(CSVOutputFormat):
+    """
+    SB3's CSV writer that continues an existing file instead of truncating it (for resumed runs).
+
+    :param filename: The CSV file.
+    """
+
+    def __init__(self, filename: str) -> None:
+        if not os.path.exists(filename) or os.path.getsize(filename) == 0:
+            super().__init__(filename)
+            return
+        self.file = open(filename, "r+")  # closed by close(), as upstream
+        text = self.file.read()
+        if not text.endswith("\n"):
+            # A kill mid-row leaves a partial last line: drop it.
+            text = text[: text.rfind("\n") + 1]
+            self.file.seek(0)
+            self.file.truncate()
+            self.file.write(text)
+        header = text.split("\n", 1)[0]
+        self.keys = header.split(",") if header else []
+        self.separator, self.quotechar = ",", '"'
+        self.file.seek(0, os.SEEK_END)
+
+
+def resume_logger(folder: str, format_strings: list[str]) -> Logger:
+    """
+    An SB3 logger like ``configure(folder, format_strings)`` whose ``progress.csv`` is appended to, not overwritten.
+
+    :param folder: Log folder.
+    :param format_strings: Output formats (``stdout``, ``csv``, ``log``, ``json``, ``tensorboard``).
+    :return: The logger.
+    """
+    os.makedirs(folder, exist_ok=True)
+    outputs: list[KVWriter] = []
+    for name in format_strings:
+        if name == "csv":
+            outputs.append(AppendingCSVOutputFormat(os.path.join(folder, "progress.csv")))
+        elif name == "stdout":
+            outputs.append(HumanOutputFormat(sys.stdout))
+        else:
+            outputs.append(make_output_format(name, folder))
+    return Logger(folder=folder, output_formats=outputs)
