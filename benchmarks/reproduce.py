@@ -64,7 +64,12 @@ def main() -> None:
     parser.add_argument("--eval-freq", type=int, default=2000, help="Env steps between evaluations.")
     parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
     parser.add_argument("--output", default="runs")
+    parser.add_argument("--threads", type=int, default=None, help="Torch threads (1 per run when running two at once).")
     args = parser.parse_args()
+    if args.threads:
+        import torch as th
+
+        th.set_num_threads(args.threads)
     if args.list or args.row is None:
         print("\n".join(ROWS))
         return

@@ -1,4 +1,6 @@
 # rl-zoo-style hyperparameters of ContrastiveTD3, one entry per registered env.
+# Run with the launcher (rl-zoo3's own CLI cannot name a plugin algorithm):
+#   python -m sb3_pixgoal.zoo train --env PixelGoalReacher-v0
 # Class-valued entries use the zoo's string convention (evaluated by rl_zoo3's exp_manager).
 PixelGoalReacher-v0: &pixgoal-defaults
   n_timesteps: 21000
@@ -15,6 +17,19 @@ PixelGoalReacher-v0: &pixgoal-defaults
   replay_buffer_class: "__import__('sb3_pixgoal').EncoderHerReplayBuffer"
   replay_buffer_kwargs: "dict(reward_fn='cosine_dense', n_sampled_goal=4, goal_selection_strategy='future')"
   normalize: False
+  # Env constructor kwargs (the envs' defaults, spelled out so -params env_kwargs:"dict(...)" has a template)
+  env_kwargs:
+    image_size: 64
+    episode_length: 50
+    action_repeat: 10
+  # rl-zoo3 logs is_success only for gym-robotics / panda envs: ask for it (monitor csv, rollout/success_rate)
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  # True-state success rate on a fixed, seeded set of (start, goal) pairs (eval/success_rate)
+  callback:
+    - sb3_pixgoal.zoo.GoalSuccessZooCallback:
+        eval_freq: 5000
+        n_starts: 10
+        n_goals: 10
 
 PixelGoalPointMass-v0:
   <<: *pixgoal-defaults

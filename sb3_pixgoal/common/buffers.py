@@ -451,6 +451,25 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         for env_idx in np.flatnonzero(done):
             self._compute_episode_length(int(env_idx))
 
+    def sample_achieved_goals(self, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """
+        Draw achieved goals of finished episodes, e.g. as candidates for a goal curriculum.
+
+        :param n: Number of goals (drawn with replacement among stored transitions).
+        :return: Their frames ``(n, C, H, W)`` (next frames of random transitions) and true states
+            ``(n, S)``, or None when the buffer holds no states.
+        """
+        is_valid = self.ep_length > 0
+        if not np.any(is_valid):
+            raise RuntimeError("No finished episode in the buffer yet: collect at least one episode first.")
+        batch_indices, env_indices = np.unravel_index(np.random.choice(np.flatnonzero(is_valid), size=n), is_valid.shape)
+        slots = self.ep_slot[batch_indices, env_indices]
+        t = (batch_indices - self.ep_start[batch_indices, env_indices]) % self.buffer_size
+        frames = np.empty((n, *self.frame_shape), dtype=np.uint8)
+        self._gather_next_frames(batch_indices, env_indices, t, slots, frames)
+        states = None if self.next_states is None else self.next_states[batch_indices, env_indices].copy()
+        return frames, states
+
     def truncate_last_trajectory(self) -> None:
         """
         Assume the last trajectory of every env is finished and truncate it (as upstream).

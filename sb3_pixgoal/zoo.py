@@ -1,0 +1,283 @@
+"""
+rl-zoo3 launcher for ContrastiveTD3: ``python -m sb3_pixgoal.zoo train|enjoy [rl-zoo3 flags]``.
+
+rl-zoo3 builds ``--algo ... choices=list(ALGOS)`` before it imports ``--gym-packages``, so a plugin algorithm can
+never be named on its stock command line. This launcher adds ``contrastive_td3`` to ``rl_zoo3.ALGOS`` (and its
+Optuna sampler to ``HYPERPARAMS_SAMPLER``), fills in the flags this package always needs, and then runs rl-zoo3's
+own ``train()`` / ``enjoy()``, so every zoo flag (``--optimize --storage --study-name``, ``-params``, ...) works.
+"""
+
+import os
+import random
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import sb3_pixgoal  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
+from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
+
+try:
+    import rl_zoo3
+    import rl_zoo3.train
+    from rl_zoo3 import hyperparams_opt
+    from rl_zoo3.exp_manager import ExperimentManager
+    from stable_baselines3.common.callbacks import BaseCallback
+except ImportError as error:  # pragma: no cover - depends on the install
+    raise ImportError("sb3_pixgoal.zoo needs rl-zoo3 and optuna: pip install 'sb3_pixgoal[zoo]'") from error
+
+from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
+from sb3_pixgoal.zoo_sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
+
+#: Name of the algorithm in rl-zoo3 (``--algo``, log folder ``<log-folder>/contrastive_td3/``).
+ALGO_NAME = "contrastive_td3"
+#: Module that registers the envs, passed as ``--gym-packages``.
+GYM_PACKAGE = "sb3_pixgoal.envs"
+#: File name of the shipped zoo config.
+CONFIG_NAME = "contrastive_td3.yml"
+#: Environment variable that points to another default config.
+CONFIG_ENV_VAR = "SB3_PIXGOAL_ZOO_CONFIG"
+COMMANDS = ("train", "enjoy")
+
+
+def find_zoo_config() -> str:
+    """
+    Locate the shipped ``zoo_configs/contrastive_td3.yml``.
+
+    Looked up, in order: ``$SB3_PIXGOAL_ZOO_CONFIG``; the source checkout (``<repo>/zoo_configs/``, next to the
+    package); the package folder (``sb3_pixgoal/zoo_configs/``, if shipped as package data); the install's data
+    folder (``<sys.prefix>/share/sb3_pixgoal/zoo_configs/``, if shipped as ``data_files``).
+
+    :return: Path of the config file
+    :raises FileNotFoundError: With the places looked at, if none has it
+    """
+    package_dir = Path(__file__).resolve().parent
+    candidates = [
+        package_dir.parent / "zoo_configs" / CONFIG_NAME,
+        package_dir / "zoo_configs" / CONFIG_NAME,
+        Path(sys.prefix) / "share" / "sb3_pixgoal" / "zoo_configs" / CONFIG_NAME,
+    ]
+    if os.environ.get(CONFIG_ENV_VAR):
+        candidates.insert(0, Path(os.environ[CONFIG_ENV_VAR]))
+    for candidate in candidates:
+        if candidate.is_file():
+            return str(candidate)
+    raise FileNotFoundError(
+        f"Cannot find the zoo config {CONFIG_NAME}; looked at: {', '.join(map(str, candidates))}. "
+        f"Pass one with -conf PATH, set {CONFIG_ENV_VAR}, or install sb3_pixgoal from a source checkout (pip install -e .)."
+    )
+
+
+class PixGoalExperimentManager(ExperimentManager):
+    """
+    rl-zoo3's ``ExperimentManager``, with the YAML's ``env_kwargs`` (and ``-params env_kwargs:...``) reaching the
+    evaluation env too, and an optimisation worker that does not fail at its end for want of pandas.
+
+    rl-zoo3 2.9 gives its eval env only ``--env-kwargs`` / ``--eval-env-kwargs`` from the command line, so a config
+    with ``image_size: 36`` would be trained at 36 px and evaluated (and Optuna trials scored) at the default 64 px,
+    which fails at the first evaluation.
+    """
+
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, list[BaseCallback], Any]:
+        processed = super()._preprocess_hyperparams(hyperparams)
+        if self._eval_env_kwargs_args is None:
+            self.eval_env_kwargs = self.env_kwargs
+        return processed
+
+    def hyperparameters_optimization(self) -> None:
+        """Run rl-zoo3's optimisation; a missing pandas only skips its final report, as the trials are stored."""
+        try:
+            super().hyperparameters_optimization()
+        except ImportError as error:
+            # rl-zoo3 writes report_*.csv/.pkl with study.trials_dataframe(), which needs pandas (an rl-zoo3 extra)
+            if "pandas" not in str(error):
+                raise
+            print(f"Optimisation report not written ({error}); the trials are in the study. pip install pandas")
+
+
+def register_zoo() -> None:
+    """
+    Add ``contrastive_td3`` to rl-zoo3's algorithm registry, Optuna sampler and trial converter, and make
+    ``rl_zoo3.train`` use :class:`PixGoalExperimentManager` (idempotent).
+    """
+    # Same dict objects as the ones train.py, enjoy.py and exp_manager.py imported by name
+    rl_zoo3.ALGOS[ALGO_NAME] = ContrastiveTD3
+    hyperparams_opt.HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_contrastive_td3_params
+    hyperparams_opt.HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_contrastive_td3_params
+    # train() looks the class up in its module at call time
+    rl_zoo3.train.ExperimentManager = PixGoalExperimentManager  # type: ignore[misc]
+
+
+def _has_option(argv: list[str], short: tuple[str, ...], long: str) -> bool:
+    """
+    :param argv: Command line arguments
+    :param short: Exact spellings of the option (e.g. ``-conf``)
+    :param long: Its long spelling; argparse also accepts unambiguous prefixes and ``--opt=value``
+    :return: Whether the option is present
+    """
+    for arg in argv:
+        name = arg.split("=", 1)[0]
+        if name in short or (name.startswith("--") and len(name) > 3 and long.startswith(name)):
+            return True
+    return False
+
+
+def with_defaults(command: str, argv: list[str]) -> list[str]:
+    """
+    Fill in the flags rl-zoo3 needs for this package when they are absent: ``--algo contrastive_td3``,
+    ``--gym-packages sb3_pixgoal.envs``, for ``train`` the shipped ``-conf``, and for ``enjoy`` ``-f logs``
+    (train's default log folder; enjoy's own default would try the Hugging Face hub).
+
+    :param command: ``train`` or ``enjoy``
+    :param argv: The user's rl-zoo3 arguments
+    :return: The arguments to hand to rl-zoo3
+    """
+    defaults: list[str] = []
+    if not _has_option(argv, (), "--algo"):
+        defaults += ["--algo", ALGO_NAME]
+    if not _has_option(argv, (), "--gym-packages"):
+        defaults += ["--gym-packages", GYM_PACKAGE]
+    if command == "train" and not _has_option(argv, ("-conf",), "--conf-file"):
+        defaults += ["-conf", find_zoo_config()]
+    if command == "enjoy" and not _has_option(argv, ("-f",), "--folder"):
+        defaults += ["-f", "logs"]
+    # In front: the user's last option may take several values (nargs="+")
+    return defaults + list(argv)
+
+
+def _option_value(argv: list[str], long: str) -> str | None:
+    """
+    :return: The value of ``long`` (``--opt value`` or ``--opt=value``), None if absent
+    """
+    for i, arg in enumerate(argv):
+        if arg == long and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith(long + "="):
+            return arg.split("=", 1)[1]
+    return None
+
+
+def ensure_study(storage: str, study_name: str, n_tries: int = 10) -> None:
+    """
+    Create the Optuna study in a shared RDB storage before rl-zoo3 opens it.
+
+    Workers started together on one fresh database race to create its tables and the study; optuna's
+    ``load_if_exists`` covers only the second race. Retrying makes simultaneous starts safe.
+    Journal storages (``*.log``) are left to rl-zoo3.
+
+    :param storage: Optuna storage URL (e.g. ``sqlite:///sweep.db``, ``postgresql://...``)
+    :param study_name: Study name, shared by all workers
+    :param n_tries: Attempts before giving up
+    """
+    import optuna
+
+    if storage.endswith(".log"):
+        return
+    for attempt in range(n_tries):
+        try:
+            optuna.create_study(storage=storage, study_name=study_name, direction="maximize", load_if_exists=True)
+            return
+        except Exception:
+            if attempt == n_tries - 1:
+                raise
+            time.sleep(0.2 + random.random())
+
+
+class GoalSuccessZooCallback(BaseCallback):
+    """
+    :class:`~sb3_pixgoal.common.callbacks.GoalSuccessEvalCallback` for a zoo YAML ``callback:`` entry.
+
+    A YAML entry can only pass constants, so the eval env is made from the training env's own spec (id and
+    ``env_kwargs``, including ``-params env_kwargs:...`` overrides), lazily at the first evaluation (Optuna trials
+    shorter than ``eval_freq`` build nothing). ``evaluations.jsonl`` and ``best_success_model.zip`` go to the run's
+    log folder (the folder of its monitor file), if it has one.
+
+    :param n_starts: Random start states (paper: 10)
+    :param n_goals: Random goal states (paper: 10)
+    :param eval_freq: Evaluate every this many calls of the callback (env steps per env)
+    :param seed: Seed of the evaluation set
+    :param n_parallel: Episodes run in lockstep; defaults to ``n_goals``
+    :param deterministic: Deterministic actions
+    :param verbose: 1 prints each evaluation
+    """
+
+    def __init__(
+        self,
+        n_starts: int = 10,
+        n_goals: int = 10,
+        eval_freq: int = 5000,
+        seed: int = 0,
+        n_parallel: int | None = None,
+        deterministic: bool = True,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose)
+        self.eval_kwargs: dict[str, Any] = dict(
+            n_starts=n_starts, n_goals=n_goals, seed=seed, n_parallel=n_parallel, deterministic=deterministic
+        )
+        self.eval_freq = eval_freq
+        self.evaluator: GoalSuccessEvalCallback | None = None
+
+    def _log_dir(self) -> str | None:
+        """:return: The folder of the training env's monitor file (the zoo run folder), None if not logged"""
+        assert self.training_env is not None
+        if not self.training_env.has_attr("results_writer"):
+            return None
+        writer = self.training_env.get_attr("results_writer", indices=[0])[0]
+        return None if writer is None else os.path.dirname(writer.file_handler.name)
+
+    def _make_evaluator(self) -> GoalSuccessEvalCallback:
+        assert self.training_env is not None
+        spec = self.training_env.get_attr("spec", indices=[0])[0]
+        log_dir = self._log_dir()
+        evaluator = GoalSuccessEvalCallback(
+            spec.id,
+            env_kwargs=dict(spec.kwargs),
+            eval_freq=0,  # driven by this callback
+            best_model_save_path=None if log_dir is None else os.path.join(log_dir, "best_success_model"),
+            log_path=log_dir,
+            verbose=self.verbose,
+            **self.eval_kwargs,
+        )
+        evaluator.init_callback(self.model)
+        return evaluator
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            if self.evaluator is None:
+                self.evaluator = self._make_evaluator()
+            self.evaluator.num_timesteps = self.num_timesteps
+            self.evaluator.evaluate()
+        return True
+
+
+def main(argv: list[str] | None = None) -> None:
+    """
+    Entry point: ``python -m sb3_pixgoal.zoo train|enjoy [rl-zoo3 flags]``.
+
+    :param argv: Arguments after the program name (defaults to ``sys.argv[1:]``)
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] not in COMMANDS:
+        print(f"usage: python -m sb3_pixgoal.zoo {{{','.join(COMMANDS)}}} [rl-zoo3 options]", file=sys.stderr)
+        raise SystemExit(2)
+    command, zoo_argv = argv[0], with_defaults(argv[0], argv[1:])
+    register_zoo()
+    storage, study_name = _option_value(zoo_argv, "--storage"), _option_value(zoo_argv, "--study-name")
+    optimize = _has_option(zoo_argv, ("-optimize",), "--optimize-hyperparameters")
+    if command == "train" and optimize and storage is not None and study_name is not None:
+        ensure_study(storage, study_name)
+    # rl-zoo3 parses sys.argv itself
+    sys.argv = [f"{sys.argv[0]} {command}", *zoo_argv]
+    if command == "train":
+        from rl_zoo3.train import train
+
+        train()
+    else:
+        from rl_zoo3.enjoy import enjoy
+
+        enjoy()
+
+
+if __name__ == "__main__":
+    main()

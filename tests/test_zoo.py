@@ -1,0 +1,206 @@
+"""rl-zoo3 integration: the launcher, the Optuna sampler, and a two-worker sweep on one shared SQLite storage."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import optuna
+import pytest
+from optuna.trial import TrialState
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import load_from_zip_file
+
+import sb3_pixgoal
+from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
+from sb3_pixgoal.zoo import ALGO_NAME, GYM_PACKAGE, GoalSuccessZooCallback, find_zoo_config, register_zoo, with_defaults
+from sb3_pixgoal.zoo_sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
+
+ENV_ID = "PixelGoalReacher-v0"
+REPO_ROOT = Path(sb3_pixgoal.__file__).resolve().parent.parent
+TINY_POLICY = "dict(net_arch=[32, 32], features_extractor_kwargs=dict(features_dim=16, n_filters=(8, 8), strides=(2, 2)))"
+# Size-only overrides of the shipped YAML
+TINY_PARAMS = [
+    "env_kwargs:dict(image_size=36, episode_length=5)",
+    "buffer_size:1000",
+    "learning_starts:50",
+    f"policy_kwargs:{TINY_POLICY}",
+]
+
+
+def run_zoo(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    """Run ``python -m sb3_pixgoal.zoo ARGS`` as a user would, from an unrelated folder."""
+    env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1", PYTHONPATH=str(REPO_ROOT))
+    return subprocess.run(
+        [sys.executable, "-m", "sb3_pixgoal.zoo", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_defaults_injected_once() -> None:
+    config = find_zoo_config()
+    assert Path(config) == REPO_ROOT / "zoo_configs" / "contrastive_td3.yml"
+    argv = with_defaults("train", ["--env", ENV_ID])
+    assert argv[:6] == ["--algo", ALGO_NAME, "--gym-packages", GYM_PACKAGE, "-conf", config]
+    assert argv[6:] == ["--env", ENV_ID]
+    # Given by the user (also as argparse prefixes / --opt=value): left alone
+    user = ["--algo=td3", "--gym-pack", "my.envs", "--conf-file", "mine.yml", "--env", ENV_ID]
+    assert with_defaults("train", user) == user
+    # enjoy has no -conf; its default folder would try the Hugging Face hub
+    assert with_defaults("enjoy", ["--env", ENV_ID]) == [
+        "--algo",
+        ALGO_NAME,
+        "--gym-packages",
+        GYM_PACKAGE,
+        "-f",
+        "logs",
+        "--env",
+        ENV_ID,
+    ]
+    assert with_defaults("enjoy", ["-f", "runs"])[-2:] == ["-f", "runs"]
+
+
+def test_find_zoo_config_error(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setattr("sb3_pixgoal.zoo.CONFIG_NAME", "missing.yml")
+    with pytest.raises(FileNotFoundError, match="-conf PATH"):
+        find_zoo_config()
+    custom = tmp_path / "missing.yml"
+    custom.write_text("{}")
+    monkeypatch.setenv("SB3_PIXGOAL_ZOO_CONFIG", str(custom))
+    assert find_zoo_config() == str(custom)
+
+
+def test_register_zoo() -> None:
+    import rl_zoo3
+    import rl_zoo3.train
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+
+    register_zoo()
+    assert rl_zoo3.ALGOS[ALGO_NAME] is ContrastiveTD3
+    assert HYPERPARAMS_SAMPLER[ALGO_NAME] is sample_contrastive_td3_params
+    assert HYPERPARAMS_CONVERTER[ALGO_NAME] is convert_contrastive_td3_params
+    assert rl_zoo3.train.ExperimentManager.__name__ == "PixGoalExperimentManager"
+
+
+@pytest.mark.parametrize("using_her_replay_buffer", [False, True])
+def test_sampler_builds_model(using_her_replay_buffer: bool, tiny_policy_kwargs: dict) -> None:
+    study = optuna.create_study(direction="maximize", sampler=optuna.samplers.RandomSampler(seed=0))
+    trial = study.ask()
+    her_kwargs = dict(goal_selection_strategy="future", n_sampled_goal=4, reward_fn="oracle")
+    hyperparams = sample_contrastive_td3_params(
+        trial, 2, 1, dict(using_her_replay_buffer=using_her_replay_buffer, her_kwargs=her_kwargs)
+    )
+    assert "policy_kwargs" not in hyperparams  # the configured (tiny) encoder survives the trial
+    buffer_kwargs = hyperparams["replay_buffer_kwargs"]
+    assert buffer_kwargs["n_sampled_goal"] == trial.params["n_sampled_goal"]
+    # With SB3's plain HerReplayBuffer there is no latent reward to tune: the configured one stays
+    assert buffer_kwargs["reward_fn"] == ("oracle" if using_her_replay_buffer else trial.params["reward_fn"])
+    assert trial.user_attrs["worker"].endswith(f":{os.getpid()}")
+
+    env = gym.make(ENV_ID, image_size=36, episode_length=5)
+    model = ContrastiveTD3(
+        "MultiInputPolicy",
+        env,
+        buffer_size=100,
+        policy_kwargs=tiny_policy_kwargs,
+        replay_buffer_class=EncoderHerReplayBuffer,
+        **hyperparams,
+    )
+    assert model.batch_size == trial.params["batch_size"]
+    assert model.encoder_tau == trial.params["encoder_tau"]
+    assert model.augmentation_pad == trial.params["augmentation_pad"]
+    assert model.replay_buffer.n_sampled_goal == trial.params["n_sampled_goal"]
+    # The converter (used by --trial-id) gives the same hyperparameters, noise as rl-zoo3's noise_type/noise_std
+    converted = convert_contrastive_td3_params(trial.params, her_kwargs)
+    assert converted.pop("noise_type") == "normal"
+    assert converted.pop("noise_std") == pytest.approx(float(hyperparams.pop("action_noise")._sigma[0]))
+    assert converted == hyperparams
+
+
+def test_goal_success_zoo_callback(tmp_path: Path, tiny_policy_kwargs: dict) -> None:
+    # The eval env comes from the training env's spec (36 px here, not the 64 px default) and logs to its monitor folder
+    env = make_vec_env(ENV_ID, env_kwargs=dict(image_size=36, episode_length=5), monitor_dir=str(tmp_path))
+    model = ContrastiveTD3(
+        "MultiInputPolicy", env, buffer_size=100, learning_starts=10, batch_size=8, policy_kwargs=tiny_policy_kwargs
+    )
+    callback = GoalSuccessZooCallback(eval_freq=10, n_starts=1, n_goals=2, verbose=0)
+    model.learn(20, callback=callback)
+    lines = (tmp_path / "evaluations.jsonl").read_text().splitlines()
+    assert [json.loads(line)["timesteps"] for line in lines] == [10, 20]
+    assert all(json.loads(line)["n_episodes"] == 2 for line in lines)
+    assert (tmp_path / "best_success_model" / "best_model.zip").is_file()
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Train a few hundred steps through the launcher from the shipped YAML; return the log folder."""
+    folder = tmp_path_factory.mktemp("zoo")
+    result = run_zoo(
+        "train", "--env", ENV_ID, "-n", "300", "-f", str(folder / "logs"), "--seed", "0", "--num-threads", "1",
+        "-params", *TINY_PARAMS, cwd=folder,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return folder / "logs"
+
+
+def test_train_from_shipped_yaml(trained_run: Path) -> None:
+    run_dir = trained_run / ALGO_NAME / f"{ENV_ID}_1"
+    assert (run_dir / f"{ENV_ID}.zip").is_file()
+    config = (run_dir / ENV_ID / "config.yml").read_text()
+    assert "EncoderHerReplayBuffer" in config and "GoalSuccessZooCallback" in config and "is_success" in config
+    monitor = (run_dir / "0.monitor.csv").read_text().splitlines()
+    assert monitor[1] == "r,l,t,is_success"  # monitor_kwargs from the YAML
+    assert len(monitor) - 2 == 300 // 5  # every 5-step episode of the 36 px env
+    data, _, _ = load_from_zip_file(run_dir / f"{ENV_ID}.zip")
+    assert data["observation_space"]["observation"].shape == (3, 36, 36)
+    assert data["num_timesteps"] == 300 and data["learning_starts"] == 50 and data["batch_size"] == 128
+
+
+def test_enjoy(trained_run: Path) -> None:
+    # No -f: enjoy must find "logs" in the working folder, and the 36 px env kwargs from the run's saved args
+    result = run_zoo("enjoy", "--env", ENV_ID, "--no-render", "-n", "12", "--num-threads", "1", cwd=trained_run.parent)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert f"Loading {os.path.join('logs', ALGO_NAME, f'{ENV_ID}_1', f'{ENV_ID}.zip')}" in result.stdout
+    assert result.stdout.count("Episode Length 5") == 2
+    assert "Success rate:" in result.stdout
+
+
+def test_optuna_two_workers_share_sqlite(tmp_path: Path) -> None:
+    # Two workers started together on one fresh database, as on two machines of a sweep
+    storage, study_name = f"sqlite:///{tmp_path / 'sweep.db'}", "pixgoal-sweep"
+    env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1", PYTHONPATH=str(REPO_ROOT))
+    workers = []
+    for seed in (1, 2):
+        args = [
+            "train", "--env", ENV_ID, "-optimize", "--storage", storage, "--study-name", study_name,
+            "--n-trials", "2", "--n-jobs", "1", "--sampler", "random", "--pruner", "none",
+            "-n", "60", "--eval-episodes", "1", "--n-evaluations", "1", "--no-optim-plots",
+            "-f", str(tmp_path / f"logs_{seed}"), "--seed", str(seed), "--num-threads", "1",
+            "-params", "env_kwargs:dict(image_size=36, episode_length=5)", "buffer_size:500", "learning_starts:20",
+            "batch_size:8", f"policy_kwargs:{TINY_POLICY}",
+        ]  # fmt: skip
+        workers.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "sb3_pixgoal.zoo", *args],
+                cwd=tmp_path,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+        )
+    outputs = [worker.communicate(timeout=150)[0] for worker in workers]
+    for worker, output in zip(workers, outputs, strict=True):
+        assert worker.returncode == 0, output[-4000:]
+
+    study = optuna.load_study(study_name=study_name, storage=storage)
+    trials = study.get_trials(deepcopy=False)
+    assert len(trials) >= 4
+    assert all(trial.state == TrialState.COMPLETE for trial in trials), [trial.state for trial in trials]
+    # rl-zoo3's own evaluation scored each trial: 1 episode of 5 steps, reward in [-5, 0]
+    assert all(-5.0 <= trial.value <= 0.0 for trial in trials)
+    pids = {str(worker.pid) for worker in workers}
+    assert {trial.user_attrs["worker"].rsplit(":", 1)[1] for trial in trials} == pids
+    assert all(sum(t.user_attrs["worker"].endswith(f":{pid}") for t in trials) == 2 for pid in pids)
+    assert {"learning_rate", "encoder_tau", "reward_fn", "n_sampled_goal", "contrastive_coef"} <= set(trials[0].params)
