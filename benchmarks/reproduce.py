@@ -21,6 +21,7 @@ from stable_baselines3.common.logger import configure
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
+from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 
 # Row name -> env id and overrides of the algorithm / buffer kwargs.
 ROWS: dict[str, dict[str, Any]] = {
@@ -36,6 +37,8 @@ for _eps in (0.95, 0.97, 0.99):
     )
 for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
     ROWS[f"reward-{_fn}"] = dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn=_fn))
+# Diverse-goal curriculum (paper V) against env-sampled goals ("main-point_mass").
+ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=True)
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
 
@@ -75,6 +78,7 @@ def main() -> None:
         return
     row = dict(ROWS[args.row])
     env_id = row.pop("env")
+    curriculum = row.pop("curriculum", False)
     hyperparams = load_hyperparams(env_id)
     for key, value in row.items():
         hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
@@ -82,7 +86,12 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dict(env=env_id, **hyperparams), indent=2, default=str))
 
-    model = ContrastiveTD3("MultiInputPolicy", gym.make(env_id), seed=args.seed, **hyperparams)
+    env = gym.make(env_id)
+    callbacks: list = []
+    if curriculum:
+        env = GoalPoolWrapper(env, pool_ratio=0.5)
+        callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
+    model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
     model.set_logger(configure(str(out), ["csv", "log"]))
     callback = GoalSuccessEvalCallback(
         env_id,
@@ -93,8 +102,9 @@ def main() -> None:
         log_path=str(out),
         best_model_save_path=str(out),
     )
+    callbacks.append(callback)
     start = time.time()
-    model.learn(model.learning_starts + args.updates, callback=callback)
+    model.learn(model.learning_starts + args.updates, callback=callbacks)
     metrics = callback.evaluate()
     model.save(out / "final_model")
     metrics.update(row=args.row, seed=args.seed, wall_clock_s=round(time.time() - start, 1))
