@@ -49,7 +49,7 @@ def load_hyperparams(env_id: str) -> dict[str, Any]:
 
     path = Path(__file__).resolve().parent.parent / "zoo_configs" / "contrastive_td3.yml"
     entry = dict(yaml.safe_load(path.read_text())[env_id])
-    for key in ("n_timesteps", "policy", "env_wrapper", "normalize", "monitor_kwargs", "env_kwargs", "callback"):
+    for key in ("n_timesteps", "policy", "env_wrapper", "normalize", "monitor_kwargs", "callback"):
         entry.pop(key, None)
     for key in ("replay_buffer_kwargs", "policy_kwargs"):
         if isinstance(entry.get(key), str):
@@ -80,13 +80,14 @@ def main() -> None:
     env_id = row.pop("env")
     curriculum = row.pop("curriculum", False)
     hyperparams = load_hyperparams(env_id)
+    env_kwargs = hyperparams.pop("env_kwargs", {})
     for key, value in row.items():
         hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
     out = Path(args.output) / args.row / f"seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(dict(env=env_id, **hyperparams), indent=2, default=str))
+    (out / "config.json").write_text(json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **hyperparams), indent=2, default=str))
 
-    env = gym.make(env_id)
+    env = gym.make(env_id, **env_kwargs)
     callbacks: list = []
     if curriculum:
         env = GoalPoolWrapper(env, pool_ratio=0.5)
@@ -99,6 +100,7 @@ def main() -> None:
         n_goals=args.n_eval,
         eval_freq=args.eval_freq,
         seed=1234,
+        env_kwargs=env_kwargs,
         log_path=str(out),
         best_model_save_path=str(out),
     )

@@ -36,3 +36,8 @@ PixelGoalPointMass-v0:
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
+  # One native FetchReach step is already 20 physics substeps (0.04 s) and may move the gripper 5 cm.
+  env_kwargs:
+    image_size: 64
+    episode_length: 50
+    action_repeat: 1
