@@ -22,6 +22,7 @@ import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
+from sb3_pixgoal.zoo_config import load_zoo_entry
 
 # Row name -> env id and overrides of the algorithm / buffer kwargs.
 ROWS: dict[str, dict[str, Any]] = {
@@ -41,21 +42,6 @@ for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
 ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=True)
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
-
-
-def load_hyperparams(env_id: str) -> dict[str, Any]:
-    """The shipped zoo entry for ``env_id``, as ContrastiveTD3 kwargs (without rl-zoo-only keys)."""
-    import yaml
-
-    path = Path(__file__).resolve().parent.parent / "zoo_configs" / "contrastive_td3.yml"
-    entry = dict(yaml.safe_load(path.read_text())[env_id])
-    for key in ("n_timesteps", "policy", "env_wrapper", "normalize", "monitor_kwargs", "callback"):
-        entry.pop(key, None)
-    for key in ("replay_buffer_kwargs", "policy_kwargs"):
-        if isinstance(entry.get(key), str):
-            entry[key] = eval(entry[key])  # zoo convention: dict(...) strings
-    entry.pop("replay_buffer_class", None)
-    return entry
 
 
 def main() -> None:
@@ -79,8 +65,7 @@ def main() -> None:
     row = dict(ROWS[args.row])
     env_id = row.pop("env")
     curriculum = row.pop("curriculum", False)
-    hyperparams = load_hyperparams(env_id)
-    env_kwargs = hyperparams.pop("env_kwargs", {})
+    hyperparams, env_kwargs = load_zoo_entry(env_id)
     for key, value in row.items():
         hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
     out = Path(args.output) / args.row / f"seed{args.seed}"

@@ -11,7 +11,6 @@ import os
 import random
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import sb3_pixgoal  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
@@ -27,45 +26,14 @@ except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("sb3_pixgoal.zoo needs rl-zoo3 and optuna: pip install 'sb3_pixgoal[zoo]'") from error
 
 from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
+from sb3_pixgoal.zoo_config import find_zoo_config
 from sb3_pixgoal.zoo_sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
 
 #: Name of the algorithm in rl-zoo3 (``--algo``, log folder ``<log-folder>/contrastive_td3/``).
 ALGO_NAME = "contrastive_td3"
 #: Module that registers the envs, passed as ``--gym-packages``.
 GYM_PACKAGE = "sb3_pixgoal.envs"
-#: File name of the shipped zoo config.
-CONFIG_NAME = "contrastive_td3.yml"
-#: Environment variable that points to another default config.
-CONFIG_ENV_VAR = "SB3_PIXGOAL_ZOO_CONFIG"
 COMMANDS = ("train", "enjoy")
-
-
-def find_zoo_config() -> str:
-    """
-    Locate the shipped ``zoo_configs/contrastive_td3.yml``.
-
-    Looked up, in order: ``$SB3_PIXGOAL_ZOO_CONFIG``; the source checkout (``<repo>/zoo_configs/``, next to the
-    package); the package folder (``sb3_pixgoal/zoo_configs/``, if shipped as package data); the install's data
-    folder (``<sys.prefix>/share/sb3_pixgoal/zoo_configs/``, if shipped as ``data_files``).
-
-    :return: Path of the config file
-    :raises FileNotFoundError: With the places looked at, if none has it
-    """
-    package_dir = Path(__file__).resolve().parent
-    candidates = [
-        package_dir.parent / "zoo_configs" / CONFIG_NAME,
-        package_dir / "zoo_configs" / CONFIG_NAME,
-        Path(sys.prefix) / "share" / "sb3_pixgoal" / "zoo_configs" / CONFIG_NAME,
-    ]
-    if os.environ.get(CONFIG_ENV_VAR):
-        candidates.insert(0, Path(os.environ[CONFIG_ENV_VAR]))
-    for candidate in candidates:
-        if candidate.is_file():
-            return str(candidate)
-    raise FileNotFoundError(
-        f"Cannot find the zoo config {CONFIG_NAME}; looked at: {', '.join(map(str, candidates))}. "
-        f"Pass one with -conf PATH, set {CONFIG_ENV_VAR}, or install sb3_pixgoal from a source checkout (pip install -e .)."
-    )
 
 
 class PixGoalExperimentManager(ExperimentManager):

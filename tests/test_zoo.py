@@ -62,7 +62,7 @@ def test_defaults_injected_once() -> None:
 
 
 def test_find_zoo_config_error(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    monkeypatch.setattr("sb3_pixgoal.zoo.CONFIG_NAME", "missing.yml")
+    monkeypatch.setattr("sb3_pixgoal.zoo_config.CONFIG_NAME", "missing.yml")
     with pytest.raises(FileNotFoundError, match="-conf PATH"):
         find_zoo_config()
     custom = tmp_path / "missing.yml"

@@ -46,6 +46,37 @@ def _run_args(args: argparse.Namespace) -> argparse.Namespace:
     return argparse.Namespace(**{**saved, "output": str(run), "resume": str(run), "progress_bar": args.progress_bar})
 
 
+def _hyperparams(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The zoo config entry of ``--env`` (unless ``--config none``), then the flags given explicitly on top."""
+    from sb3_pixgoal.zoo_config import load_zoo_entry
+
+    hyperparams, env_kwargs = ({}, {}) if args.config == "none" else load_zoo_entry(args.env, args.config)
+    for key in ("learning_starts", "buffer_size", "batch_size"):
+        if getattr(args, key) is not None:
+            hyperparams[key] = getattr(args, key)
+    if args.reward_fn is not None:
+        hyperparams["replay_buffer_kwargs"] = {**hyperparams.get("replay_buffer_kwargs", {}), "reward_fn": args.reward_fn}
+    policy_kwargs = _policy_kwargs(args.policy_kwargs)
+    if policy_kwargs:
+        hyperparams["policy_kwargs"] = {**hyperparams.get("policy_kwargs", {}), **policy_kwargs}
+    for key in ("image_size", "episode_length"):
+        if getattr(args, key) is not None:
+            env_kwargs[key] = getattr(args, key)
+    return hyperparams, env_kwargs
+
+
+def _log_formats(text: str) -> list[str]:
+    """``--log-formats``, with tensorboard dropped (and said so) where the package is missing."""
+    formats = [name.strip() for name in text.split(",") if name.strip()]
+    if "tensorboard" in formats:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            print("tensorboard is not installed (pip install tensorboard): writing no TensorBoard logs")
+            formats.remove("tensorboard")
+    return formats
+
+
 def train(args: argparse.Namespace) -> dict:
     """
     Train ContrastiveTD3 on a pixel goal env, then roll out the deterministic policy on a few seeded goals.
@@ -61,11 +92,12 @@ def train(args: argparse.Namespace) -> dict:
     from stable_baselines3.common.logger import configure
 
     from sb3_pixgoal import ContrastiveTD3
+    from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
     from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
 
     args = _run_args(args)
     output = Path(args.output)
-    env_kwargs = dict(image_size=args.image_size, episode_length=args.episode_length)
+    hyperparams, env_kwargs = _hyperparams(args)
     env = gym.make(args.env, **env_kwargs)
     checkpoints = str(output / "checkpoints")
     resumed_from, buffer_size_at_resume = None, None
@@ -73,26 +105,26 @@ def train(args: argparse.Namespace) -> dict:
         model = load_latest_checkpoint(checkpoints, env)
         resumed_from, buffer_size_at_resume = model.num_timesteps, model.replay_buffer.size()
     else:
-        model = ContrastiveTD3(
-            "MultiInputPolicy",
-            env,
-            learning_starts=args.learning_starts,
-            buffer_size=args.buffer_size,
-            batch_size=args.batch_size,
-            replay_buffer_kwargs=dict(reward_fn=args.reward_fn),
-            policy_kwargs=_policy_kwargs(args.policy_kwargs),
-            seed=args.seed,
-            verbose=1,
-        )
+        model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, verbose=1, **hyperparams)
     # A resumed run continues progress.csv (rows after the last checkpoint appear twice, as those steps are redone).
-    model.set_logger(
-        resume_logger(str(output), ["stdout", "csv"]) if args.resume else configure(str(output), ["stdout", "csv"])
-    )
-    callback = (
-        AtomicCheckpointCallback(args.checkpoint_freq, checkpoints, keep_last=args.checkpoint_keep)
-        if args.checkpoint_freq
-        else None
-    )
+    formats = _log_formats(args.log_formats)
+    model.set_logger(resume_logger(str(output), formats) if args.resume else configure(str(output), formats))
+    callbacks: list = []
+    if args.checkpoint_freq:
+        callbacks.append(AtomicCheckpointCallback(args.checkpoint_freq, checkpoints, keep_last=args.checkpoint_keep))
+    if args.eval_freq:
+        callbacks.append(
+            GoalSuccessEvalCallback(
+                args.env,
+                n_starts=args.n_eval,
+                n_goals=args.n_eval,
+                eval_freq=args.eval_freq,
+                env_kwargs=env_kwargs,
+                best_model_save_path=str(output),
+                log_path=str(output),
+            )
+        )
+    callback = callbacks or None
     remaining = args.timesteps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=callback, reset_num_timesteps=resumed_from is None, progress_bar=args.progress_bar)
@@ -142,13 +174,22 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     p_train.add_argument("--timesteps", type=int, default=1500, help="Env steps to train for.")
     p_train.add_argument("--output", default="runs/train", help="Folder for model.zip, progress.csv, rollouts.png.")
     p_train.add_argument("--seed", type=int, default=0)
-    p_train.add_argument("--image-size", type=int, default=64)
-    p_train.add_argument("--episode-length", type=int, default=50, help="Agent steps per episode.")
-    p_train.add_argument("--learning-starts", type=int, default=500)
-    p_train.add_argument("--buffer-size", type=int, default=100_000)
-    p_train.add_argument("--reward-fn", default="cosine_dense", help="Latent reward: cosine_sparse, cosine_dense, ...")
-    p_train.add_argument("--eval-episodes", type=int, default=4)
-    p_train.add_argument("--batch-size", type=int, default=128, help="Minibatch size of each gradient step.")
+    p_train.add_argument(
+        "--config",
+        default=None,
+        help="rl-zoo-style YAML whose entry for --env gives the hyperparameters (default: the shipped "
+        "zoo_configs/contrastive_td3.yml; 'none': ContrastiveTD3's defaults). The flags below override it.",
+    )
+    p_train.add_argument("--image-size", type=int, default=None, help="Frame size (config / env default: 64).")
+    p_train.add_argument("--episode-length", type=int, default=None, help="Agent steps per episode (default 50).")
+    p_train.add_argument("--learning-starts", type=int, default=None, help="Env steps before the first update.")
+    p_train.add_argument("--buffer-size", type=int, default=None, help="Replay capacity in transitions.")
+    p_train.add_argument("--reward-fn", default=None, help="Latent reward: cosine_sparse, cosine_dense, l2_sparse, ...")
+    p_train.add_argument("--batch-size", type=int, default=None, help="Minibatch size of each gradient step.")
+    p_train.add_argument("--eval-freq", type=int, default=0, help="Success-rate evaluation every N steps (0: off).")
+    p_train.add_argument("--n-eval", type=int, default=10, help="Starts and goals of that evaluation (N x N pairs).")
+    p_train.add_argument("--eval-episodes", type=int, default=4, help="Seeded episodes of the final rollout image.")
+    p_train.add_argument("--log-formats", default="stdout,csv,tensorboard", help="SB3 logger formats, comma-separated.")
     p_train.add_argument(
         "--policy-kwargs",
         default="{}",

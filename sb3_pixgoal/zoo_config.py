@@ -1,0 +1,69 @@
+"""The shipped rl-zoo-style config (``zoo_configs/contrastive_td3.yml``): where it is and what an entry holds.
+
+Kept free of rl-zoo3 imports so ``sb3-pixgoal train`` and the benchmarks read the same tuned values as the zoo.
+"""
+
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+#: File name of the shipped zoo config.
+CONFIG_NAME = "contrastive_td3.yml"
+#: Environment variable that points to another default config.
+CONFIG_ENV_VAR = "SB3_PIXGOAL_ZOO_CONFIG"
+
+
+def find_zoo_config() -> str:
+    """
+    Locate the shipped ``zoo_configs/contrastive_td3.yml``.
+
+    Looked up, in order: ``$SB3_PIXGOAL_ZOO_CONFIG``; the source checkout (``<repo>/zoo_configs/``, next to the
+    package); the package folder (``sb3_pixgoal/zoo_configs/``, if shipped as package data); the install's data
+    folder (``<sys.prefix>/share/sb3_pixgoal/zoo_configs/``, if shipped as ``data_files``).
+
+    :return: Path of the config file
+    :raises FileNotFoundError: With the places looked at, if none has it
+    """
+    package_dir = Path(__file__).resolve().parent
+    candidates = [
+        package_dir.parent / "zoo_configs" / CONFIG_NAME,
+        package_dir / "zoo_configs" / CONFIG_NAME,
+        Path(sys.prefix) / "share" / "sb3_pixgoal" / "zoo_configs" / CONFIG_NAME,
+    ]
+    if os.environ.get(CONFIG_ENV_VAR):
+        candidates.insert(0, Path(os.environ[CONFIG_ENV_VAR]))
+    for candidate in candidates:
+        if candidate.is_file():
+            return str(candidate)
+    raise FileNotFoundError(
+        f"Cannot find the zoo config {CONFIG_NAME}; looked at: {', '.join(map(str, candidates))}. "
+        f"Pass one with -conf PATH, set {CONFIG_ENV_VAR}, or install sb3_pixgoal from a source checkout (pip install -e .)."
+    )
+
+
+#: Entry keys only rl-zoo3 understands; not ContrastiveTD3 arguments.
+ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_wrapper", "normalize", "monitor_kwargs", "callback", "frame_stack")
+
+
+def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """
+    Read the config entry of ``env_id`` as keyword arguments.
+
+    :param env_id: Registered env id (the entry's key).
+    :param path: Config file; None uses :func:`find_zoo_config`.
+    :return: ``(algorithm_kwargs, env_kwargs)``: ContrastiveTD3 keyword arguments (the zoo's ``dict(...)``
+        strings evaluated, the buffer class left to ContrastiveTD3's default) and the env's constructor kwargs.
+    """
+    path = path or find_zoo_config()
+    entries = yaml.safe_load(Path(path).read_text())
+    if env_id not in entries:
+        raise KeyError(f"{path} has no entry for {env_id!r}; it has {sorted(entries)}.")
+    entry = {key: value for key, value in entries[env_id].items() if key not in ZOO_ONLY_KEYS}
+    for key in ("replay_buffer_kwargs", "policy_kwargs"):
+        if isinstance(entry.get(key), str):
+            entry[key] = eval(entry[key], {"dict": dict})  # the zoo's convention: "dict(...)" strings
+    entry.pop("replay_buffer_class", None)  # EncoderHerReplayBuffer, ContrastiveTD3's default on goal envs
+    return entry, dict(entry.pop("env_kwargs", None) or {})

@@ -1,0 +1,94 @@
+"""``sb3-pixgoal train``: hyperparameters from the shipped zoo entry, flags on top, evaluation and TensorBoard logs."""
+
+import json
+
+from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.cli import main
+from sb3_pixgoal.zoo_config import load_zoo_entry
+
+TINY = '{"net_arch": [32, 32], "features_extractor_kwargs": {"features_dim": 16, "n_filters": [8, 8], "strides": [2, 2]}}'
+
+
+def test_train_reads_the_zoo_entry_and_writes_everything(tmp_path, capsys):
+    out = tmp_path / "run"
+    main(
+        [
+            "train",
+            "--env",
+            "PixelGoalPointMass-v0",
+            "--timesteps",
+            "24",
+            "--output",
+            str(out),
+            "--image-size",
+            "36",
+            "--episode-length",
+            "4",
+            "--learning-starts",
+            "8",
+            "--buffer-size",
+            "200",
+            "--batch-size",
+            "8",
+            "--eval-freq",
+            "12",
+            "--n-eval",
+            "2",
+            "--eval-episodes",
+            "1",
+            "--policy-kwargs",
+            TINY,
+            "--log-formats",
+            "csv,tensorboard",
+        ]
+    )
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["num_timesteps"] == 24 and summary["n_updates"] > 0
+
+    model = ContrastiveTD3.load(out / "model.zip", device="cpu")
+    zoo, _ = load_zoo_entry("PixelGoalPointMass-v0")
+    assert model.gamma == zoo["gamma"] and model.encoder_tau == zoo["encoder_tau"]  # from the config
+    assert model.batch_size == 8 and model.learning_starts == 8  # flags win
+    assert model.replay_buffer_kwargs["reward_fn"] == zoo["replay_buffer_kwargs"]["reward_fn"]
+    assert model.observation_space["observation"].shape == (3, 36, 36)
+
+    evaluations = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
+    assert [e["timesteps"] for e in evaluations] == [12, 24] and all(e["n_episodes"] == 4 for e in evaluations)
+    assert (out / "best_model.zip").exists() and (out / "rollouts.png").stat().st_size > 0
+    assert list(out.glob("events.out.tfevents.*")), "no TensorBoard event file"
+    assert "eval/success_rate" in (out / "progress.csv").read_text().splitlines()[0]
+
+
+def test_train_without_config_uses_algorithm_defaults(tmp_path, capsys):
+    out = tmp_path / "run"
+    main(
+        [
+            "train",
+            "--env",
+            "PixelGoalReacher-v0",
+            "--config",
+            "none",
+            "--timesteps",
+            "10",
+            "--output",
+            str(out),
+            "--image-size",
+            "36",
+            "--episode-length",
+            "4",
+            "--learning-starts",
+            "6",
+            "--buffer-size",
+            "100",
+            "--batch-size",
+            "4",
+            "--eval-episodes",
+            "1",
+            "--policy-kwargs",
+            TINY,
+            "--log-formats",
+            "csv",
+        ]
+    )
+    model = ContrastiveTD3.load(out / "model.zip", device="cpu")
+    assert model.replay_buffer_kwargs == {}  # the buffer's own default reward
