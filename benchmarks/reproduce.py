@@ -1,5 +1,6 @@
 """
 Run one row of the results tables (docs/results.md) by name, writing logs under ``runs/<row>/seed<k>/``.
+Resumable: run the same command again after a crash and it continues from the last checkpoint.
 
 Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]``;
 ``python benchmarks/reproduce.py --list`` shows the rows. Hyperparameters come from ``zoo_configs/contrastive_td3.yml``
@@ -21,6 +22,7 @@ from stable_baselines3.common.logger import configure
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
+from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
@@ -53,6 +55,7 @@ def main() -> None:
     parser.add_argument("--eval-freq", type=int, default=2000, help="Env steps between evaluations.")
     parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
     parser.add_argument("--output", default="runs")
+    parser.add_argument("--checkpoint-freq", type=int, default=2000, help="Env steps between resumable checkpoints.")
     parser.add_argument("--threads", type=int, default=None, help="Torch threads (1 per run when running two at once).")
     args = parser.parse_args()
     if args.threads:
@@ -77,8 +80,15 @@ def main() -> None:
     if curriculum:
         env = GoalPoolWrapper(env, pool_ratio=0.5)
         callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
-    model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
-    model.set_logger(configure(str(out), ["csv", "log"]))
+    checkpoints = str(out / "checkpoints")
+    resumed = read_manifest(checkpoints) is not None
+    if resumed:  # a killed run continues from its last complete checkpoint (model + replay buffer)
+        model = load_latest_checkpoint(checkpoints, env)
+        model.set_logger(resume_logger(str(out), ["csv", "log"]))
+    else:
+        model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
+        model.set_logger(configure(str(out), ["csv", "log"]))
+    callbacks.append(AtomicCheckpointCallback(args.checkpoint_freq, checkpoints, keep_last=1))
     callback = GoalSuccessEvalCallback(
         env_id,
         n_starts=args.n_eval,
@@ -91,7 +101,8 @@ def main() -> None:
     )
     callbacks.append(callback)
     start = time.time()
-    model.learn(model.learning_starts + args.updates, callback=callbacks)
+    total = model.learning_starts + args.updates
+    model.learn(max(total - model.num_timesteps, 0), callback=callbacks, reset_num_timesteps=not resumed)
     metrics = callback.evaluate()
     model.save(out / "final_model")
     metrics.update(row=args.row, seed=args.seed, wall_clock_s=round(time.time() - start, 1))
