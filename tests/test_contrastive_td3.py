@@ -1,5 +1,7 @@
 """ContrastiveTD3: runs, gradient routing, EMA, errors, determinism."""
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -211,3 +213,34 @@ def test_bfloat16_precision_learns_with_float32_heads(tiny_policy_kwargs):
     assert model._n_updates > 0
     assert all(p.dtype == th.float32 for p in model.policy.parameters())
     assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
+
+
+def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
+    """With rewards 0 and the buffer's discounts forced to 0 the TD target is 0: the loss is then mean(Q^2)."""
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True)
+    model = ContrastiveTD3("CnnPolicy", env, policy_kwargs=tiny_policy_kwargs, buffer_size=200, learning_starts=10,
+                           batch_size=8, n_steps=3, augmentation_pad=0, seed=0, device="cpu")
+    model.learn(20)
+    seen = []
+    sample = model.replay_buffer.sample
+
+    def spy(*args, **kwargs):
+        data = sample(*args, **kwargs)
+        assert data.discounts is not None and th.any(data.discounts < model.gamma)  # gamma ** k, k up to 3
+        data = data._replace(rewards=th.zeros_like(data.rewards), discounts=th.zeros_like(data.discounts))
+        seen.append(data)
+        return data
+
+    model.replay_buffer.sample = spy
+    before = copy.deepcopy(model.policy)
+    model.train(gradient_steps=1, batch_size=8)
+    data = seen[0]
+    with th.no_grad():
+        q_input = th.cat([before.encoder(data.observations), data.actions], dim=1)
+        expected = sum(float((q_net(q_input) ** 2).mean()) for q_net in before.critic.q_networks)
+    assert model.logger.name_to_value["train/critic_loss"] == pytest.approx(expected, rel=1e-5)
+
+
+def test_normalize_images_must_stay_on(tiny_policy_kwargs):
+    with pytest.raises(ValueError, match="normalize_images"):
+        make_model(bitflip_env(), {**tiny_policy_kwargs, "normalize_images": False})

@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 from sb3_pixgoal.common.augmentations import center_translate, random_translate
-from sb3_pixgoal.common.curl import CurlHead
+from sb3_pixgoal.common.curl import CurlHead, duplicate_frames
 from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder, load_pixel_encoder, save_pixel_encoder
 
 
@@ -109,3 +109,19 @@ def test_curl_head_logits_and_loss():
     assert head.loss(z, z) < 1e-3  # each anchor picks its own positive
     assert th.isclose(head.loss(z, z.roll(1, dims=0)), F.cross_entropy(z @ z.roll(1, 0).T, th.arange(3)))
     assert th.isclose(head.loss(th.zeros(4, 3), th.zeros(4, 3)), th.log(th.tensor(4.0)))
+
+
+def test_duplicate_frames_are_not_negatives():
+    th.manual_seed(0)
+    images = th.randint(0, 256, (6, 3, 36, 36), dtype=th.uint8)
+    images[4] = images[1]  # e.g. one episode's goal frame, sampled twice
+    mask = duplicate_frames(images)
+    expected = th.zeros(6, 6, dtype=th.bool)
+    expected[1, 4] = expected[4, 1] = True
+    assert th.equal(mask, expected)
+    head = CurlHead(4)
+    z_anchor, z_positive = th.randn(6, 4), th.randn(6, 4)
+    logits = head.logits(z_anchor, z_positive)
+    logits[1, 4] = logits[4, 1] = float("-inf")
+    assert th.isclose(head.loss(z_anchor, z_positive, mask), F.cross_entropy(logits, th.arange(6)))
+    assert not th.isclose(head.loss(z_anchor, z_positive, mask), head.loss(z_anchor, z_positive))

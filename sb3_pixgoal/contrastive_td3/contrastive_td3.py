@@ -1,6 +1,7 @@
 """ContrastiveTD3: TD3 + CURL on a shared goal-image encoder, rewarded by that encoder through HER (paper III.A-C)."""
 
 import io
+import os
 import pathlib
 from typing import Any, ClassVar, TypeVar
 
@@ -18,6 +19,7 @@ from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_
 
 from sb3_pixgoal.common.augmentations import random_translate
 from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
+from sb3_pixgoal.common.curl import duplicate_frames
 from sb3_pixgoal.common.encoders import check_goal_image_space, check_image_space, load_pixel_encoder, save_pixel_encoder
 from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy
 
@@ -154,9 +156,6 @@ class ContrastiveTD3(TD3):
         )
         if _init_setup_model:
             self._setup_model()
-            if reward_encoder is not None:
-                assert self.policy.reward_encoder is not None
-                self.policy.reward_encoder.load_state_dict(load_pixel_encoder(reward_encoder).state_dict())
 
     @staticmethod
     def _check_observation_space(observation_space: spaces.Space, policy: str | type[BasePolicy]) -> None:
@@ -166,9 +165,13 @@ class ContrastiveTD3(TD3):
             check_goal_image_space(observation_space)
 
     def _setup_model(self) -> None:
-        if self.env is None and self.replay_buffer is None and self.replay_buffer_class is EncoderHerReplayBuffer:
+        if (
+            self.env is None
+            and self.replay_buffer is None
+            and issubclass(self.replay_buffer_class or object, EncoderHerReplayBuffer)
+        ):
             # load() without an env, to predict: this buffer needs no env (SB3's HER check would refuse).
-            self.replay_buffer = EncoderHerReplayBuffer(
+            self.replay_buffer = self.replay_buffer_class(
                 self.buffer_size,
                 self.observation_space,  # type: ignore[arg-type]
                 self.action_space,
@@ -190,6 +193,10 @@ class ContrastiveTD3(TD3):
             *self.actor_target.mu.parameters(),
             *(p for q in self.critic_target.q_networks for p in q.parameters()),
         ]
+        if self.reward_encoder is not None and os.path.exists(self.reward_encoder):
+            # Fresh weights from the file; load() then restores the saved ones (the file may be gone by then).
+            assert self.policy.reward_encoder is not None
+            self.policy.reward_encoder.load_state_dict(load_pixel_encoder(self.reward_encoder).state_dict())
         self._attach_reward_encoder()
 
     def _attach_reward_encoder(self) -> None:
@@ -247,7 +254,9 @@ class ContrastiveTD3(TD3):
                 next_q_input = th.cat([next_features, next_actions], dim=1)
                 next_q = th.cat([q_net(next_q_input) for q_net in self.critic_target.q_networks], dim=1)
                 next_q = next_q.min(dim=1, keepdim=True).values
-                target_q = data.rewards + (1 - data.dones) * self.gamma * next_q
+                # n-step buffers (CnnPolicy with n_steps > 1) return summed rewards and their gamma ** k.
+                discounts = data.discounts if getattr(data, "discounts", None) is not None else self.gamma
+                target_q = data.rewards + (1 - data.dones) * discounts * next_q
 
             # CRUCIAL: obs and goal frames go through the shared encoder in ONE batched pass.
             latents = encoder.pixel_encoder(random_translate(images, self.augmentation_pad))
@@ -259,7 +268,7 @@ class ContrastiveTD3(TD3):
             if "contrastive" in routes:
                 with th.no_grad():
                     positives = encoder_target.pixel_encoder(random_translate(images, self.augmentation_pad))
-                contrastive_loss = self.policy.curl_head.loss(latents, positives)
+                contrastive_loss = self.policy.curl_head.loss(latents, positives, duplicate_frames(images))
                 loss = loss + self.contrastive_coef * contrastive_loss
                 logs["contrastive_loss"].append(contrastive_loss.item())
                 self._check_finite(contrastive_loss=contrastive_loss)

@@ -31,7 +31,8 @@ class ContrastiveTD3Policy(TD3Policy):
         ``merge_latents`` like :class:`GoalImageEncoder`).
     :param features_extractor_kwargs: Encoder options (``features_dim``, ``n_filters``, ``strides``,
         ``augmentation_pad``).
-    :param normalize_images: Kept for SB3 compatibility; the encoder scales uint8 frames itself.
+    :param normalize_images: Must stay True: SB3 then scales frames to [0, 1] when acting, as the encoder does with
+        the uint8 frames of training.
     :param optimizer_class: Optimizer of every part.
     :param optimizer_kwargs: Extra optimizer arguments.
     :param n_critics: Number of critics.
@@ -59,6 +60,8 @@ class ContrastiveTD3Policy(TD3Policy):
         contrastive_lr: float = 1e-3,
         reward_encoder_kwargs: dict[str, Any] | None = None,
     ) -> None:
+        if not normalize_images:
+            raise ValueError("ContrastiveTD3Policy needs normalize_images=True (frames in [0, 1], as in training).")
         if not share_features_extractor:
             raise ValueError("ContrastiveTD3Policy always shares its encoder; leave share_features_extractor=True.")
         self.encoder_lr = encoder_lr
