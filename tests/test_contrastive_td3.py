@@ -218,8 +218,18 @@ def test_bfloat16_precision_learns_with_float32_heads(tiny_policy_kwargs):
 def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
     """With rewards 0 and the buffer's discounts forced to 0 the TD target is 0: the loss is then mean(Q^2)."""
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True)
-    model = ContrastiveTD3("CnnPolicy", env, policy_kwargs=tiny_policy_kwargs, buffer_size=200, learning_starts=10,
-                           batch_size=8, n_steps=3, augmentation_pad=0, seed=0, device="cpu")
+    model = ContrastiveTD3(
+        "CnnPolicy",
+        env,
+        policy_kwargs=tiny_policy_kwargs,
+        buffer_size=200,
+        learning_starts=10,
+        batch_size=8,
+        n_steps=3,
+        augmentation_pad=0,
+        seed=0,
+        device="cpu",
+    )
     model.learn(20)
     seen = []
     sample = model.replay_buffer.sample
