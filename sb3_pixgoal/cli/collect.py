@@ -19,7 +19,8 @@ def collect(args: argparse.Namespace) -> dict:
     from sb3_pixgoal.cli.evaluate import load_model
     from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
 
-    env = gym.make(args.env, image_size=args.image_size, episode_length=args.episode_length, action_repeat=args.action_repeat)
+    repeat = {} if args.action_repeat is None else dict(action_repeat=args.action_repeat)
+    env = gym.make(args.env, image_size=args.image_size, episode_length=args.episode_length, **repeat)
     policy = None
     if args.model:
         model = load_model(args.model, args.algo, args.device)
@@ -61,7 +62,9 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--episode-length", type=int, default=50, help="Agent steps per episode.")
-    parser.add_argument("--action-repeat", type=int, default=10)
+    parser.add_argument(
+        "--action-repeat", type=int, default=None, help="Control steps per action (default: the env's, 10; FetchReach 1)."
+    )
     parser.add_argument("--model", default=None, help="Saved model to act with (default: uniformly random actions).")
     parser.add_argument("--algo", default="contrastive_td3", help="Class that loads --model (see `eval --help`).")
     parser.add_argument("--noise", type=float, default=0.1, help="Std of the Gaussian noise added to --model actions.")

@@ -71,7 +71,9 @@ def evaluate(args: argparse.Namespace) -> dict:
 
     model = load_model(args.model, args.algo, args.device)
     image_size = args.image_size or image_size_of(model, 64)
-    env_kwargs = dict(image_size=image_size, episode_length=args.episode_length, action_repeat=args.action_repeat)
+    env_kwargs = dict(image_size=image_size, episode_length=args.episode_length)
+    if args.action_repeat is not None:
+        env_kwargs["action_repeat"] = args.action_repeat
     n_parallel = max(1, min(args.n_parallel, args.n_starts * args.n_goals))
     envs = [gym.make(args.env, **env_kwargs) for _ in range(n_parallel)]
     pairs = make_eval_pairs(envs[0], args.n_starts, args.n_goals, args.seed)
@@ -120,7 +122,9 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--seed", type=int, default=0, help="Seed of the evaluation set.")
     parser.add_argument("--image-size", type=int, default=None, help="Frame side (default: the model's).")
     parser.add_argument("--episode-length", type=int, default=50, help="Agent steps per episode.")
-    parser.add_argument("--action-repeat", type=int, default=10)
+    parser.add_argument(
+        "--action-repeat", type=int, default=None, help="Control steps per action (default: the env's, 10; FetchReach 1)."
+    )
     parser.add_argument("--n-parallel", type=int, default=10, help="Episodes run in lockstep (batched predict).")
     parser.add_argument("--stochastic", action="store_true", help="Sample actions instead of deterministic ones.")
     parser.add_argument("--device", default="cpu")
