@@ -11,18 +11,12 @@ SUBCOMMANDS = ("train", "evaluate", "collect", "pretrain", "heatmap", "plot", "s
 
 def build_parser() -> argparse.ArgumentParser:
     """
-    :return: The argument parser of ``sb3-pixgoal`` with every subcommand that is installed.
+    :return: The argument parser of ``sb3-pixgoal`` with every subcommand.
     """
     parser = argparse.ArgumentParser(prog="sb3-pixgoal", description="Goal-reaching from pixels with ContrastiveTD3.")
     commands = parser.add_subparsers(dest="command", required=True)
     for name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(f"sb3_pixgoal.cli.{name}")
-        except ModuleNotFoundError as error:
-            if error.name != f"sb3_pixgoal.cli.{name}":
-                raise
-            continue
-        module.add_parser(commands)
+        importlib.import_module(f"sb3_pixgoal.cli.{name}").add_parser(commands)
     return parser
 
 
