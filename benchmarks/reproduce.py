@@ -42,8 +42,54 @@ for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
     ROWS[f"reward-{_fn}"] = dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn=_fn))
 # Diverse-goal curriculum (paper V) against env-sampled goals ("main-point_mass").
 ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=True)
+# Baselines on the same evaluation: stock SB3 TD3 + HerReplayBuffer (pixel-space env reward), the inverse model.
+for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
+    ROWS[f"baseline-sb3_her-{_short}"] = dict(env=_env, baseline="sb3_her")
+    ROWS[f"baseline-inverse-{_short}"] = dict(env=_env, baseline="inverse")
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
+
+
+def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
+    """Paper III.F: fit the inverse model on random-policy data (``--updates`` steps), then the same evaluation."""
+    from sb3_pixgoal.baselines import InverseModel
+    from sb3_pixgoal.common.callbacks import evaluate_goal_success, make_eval_pairs
+    from sb3_pixgoal.common.datasets import collect_dataset
+
+    env = gym.make(env_id, **env_kwargs)
+    dataset = collect_dataset(env, n_episodes=args.inverse_episodes, seed=args.seed, progress_bar=False)
+    model = InverseModel(env.observation_space, env.action_space, seed=args.seed, device="cpu")
+    model.set_logger(configure(str(out), ["csv"]))
+    model.fit(dataset, n_updates=args.updates)
+    model.save(out / "inverse_model.pt")
+    envs = [gym.make(env_id, **env_kwargs) for _ in range(args.n_eval)]
+    metrics = evaluate_goal_success(model, envs, make_eval_pairs(envs[0], args.n_eval, args.n_eval, seed=1234))
+    metrics.update(timesteps=0, n_updates=args.updates)
+    with open(out / "evaluations.jsonl", "a") as file_handler:
+        file_handler.write(json.dumps(metrics) + "\n")
+    return metrics
+
+
+def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) -> Any:
+    """Stock SB3 TD3 + HerReplayBuffer, MultiInputPolicy defaults, the env's pixel-space reward; shared TD3 settings."""
+    import numpy as np
+    from stable_baselines3 import TD3, HerReplayBuffer
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    shared = {
+        key: hyperparams[key] for key in ("buffer_size", "learning_starts", "batch_size", "learning_rate", "gamma", "tau")
+    }
+    her = {key: value for key, value in hyperparams["replay_buffer_kwargs"].items() if key != "reward_fn"}
+    n_actions = env.action_space.shape[0]
+    return TD3(
+        "MultiInputPolicy",
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=her,
+        seed=seed,
+        action_noise=NormalActionNoise(np.zeros(n_actions), 0.1 * np.ones(n_actions)),
+        **shared,
+    )
 
 
 def main() -> None:
@@ -56,6 +102,7 @@ def main() -> None:
     parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
     parser.add_argument("--output", default="runs")
     parser.add_argument("--checkpoint-freq", type=int, default=2000, help="Env steps between resumable checkpoints.")
+    parser.add_argument("--inverse-episodes", type=int, default=200, help="Random-policy episodes for the inverse model.")
     parser.add_argument("--threads", type=int, default=None, help="Torch threads (1 per run when running two at once).")
     args = parser.parse_args()
     if args.threads:
@@ -68,6 +115,7 @@ def main() -> None:
     row = dict(ROWS[args.row])
     env_id = row.pop("env")
     curriculum = row.pop("curriculum", False)
+    baseline = row.pop("baseline", None)
     hyperparams, env_kwargs = load_zoo_entry(env_id)
     for key, value in row.items():
         hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
@@ -75,6 +123,12 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **hyperparams), indent=2, default=str))
 
+    if baseline == "inverse":
+        metrics = run_inverse_baseline(env_id, env_kwargs, args, out)
+        metrics.update(row=args.row, seed=args.seed)
+        (out / "final.json").write_text(json.dumps(metrics, indent=2))
+        print(json.dumps(metrics))
+        return
     env = gym.make(env_id, **env_kwargs)
     callbacks: list = []
     if curriculum:
@@ -83,8 +137,13 @@ def main() -> None:
     checkpoints = str(out / "checkpoints")
     resumed = read_manifest(checkpoints) is not None
     if resumed:  # a killed run continues from its last complete checkpoint (model + replay buffer)
-        model = load_latest_checkpoint(checkpoints, env)
+        from stable_baselines3 import TD3
+
+        model = load_latest_checkpoint(checkpoints, env, algo_class=TD3 if baseline == "sb3_her" else ContrastiveTD3)
         model.set_logger(resume_logger(str(out), ["csv", "log"]))
+    elif baseline == "sb3_her":
+        model = make_sb3_her_baseline(env, hyperparams, args.seed)
+        model.set_logger(configure(str(out), ["csv", "log"]))
     else:
         model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
         model.set_logger(configure(str(out), ["csv", "log"]))
