@@ -32,10 +32,8 @@ def her_bytes_per_transition(buffer: HerReplayBuffer) -> float:
     return sum(a.nbytes for a in arrays) / (buffer.buffer_size * buffer.n_envs)
 
 
-def time_updates(model: TD3, fill_steps: int, updates: int, batch_size: int) -> float:
-    """Fill the buffer without training, then time ``updates`` gradient steps; returns ms per update."""
-    model.learn(fill_steps)
-    model.train(gradient_steps=3, batch_size=batch_size)  # warm-up (allocations, first-call overheads)
+def time_updates(model: TD3, updates: int, batch_size: int) -> float:
+    """Time ``updates`` gradient steps of a model whose buffer is filled; returns ms per update."""
     start = time.perf_counter()
     model.train(gradient_steps=updates, batch_size=batch_size)
     return 1000 * (time.perf_counter() - start) / updates
@@ -69,9 +67,17 @@ def main() -> None:
     )
     result = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}
     models = dict(ours=ours, ours_bfloat16=ours_bf16, sb3_default=sb3_default, sb3_same_encoder=sb3_same_encoder)
-    for name, model in models.items():
-        result[f"ms_per_update_{name}"] = round(time_updates(model, args.fill_steps, args.updates, args.batch_size), 1)
-        print(name, result[f"ms_per_update_{name}"], "ms/update", flush=True)
+    for model in models.values():
+        model.learn(args.fill_steps)  # fill the buffer without training (learning_starts is never reached)
+        model.train(gradient_steps=3, batch_size=args.batch_size)  # warm-up: allocations, first-call overheads
+    # Two interleaved rounds, best of each: the first model timed on a cold machine ran 2x slow in one trial.
+    timings: dict[str, list[float]] = {name: [] for name in models}
+    for _ in range(2):
+        for name, model in models.items():
+            timings[name].append(time_updates(model, args.updates, args.batch_size))
+    for name, values in timings.items():
+        result[f"ms_per_update_{name}"] = round(min(values), 1)
+        print(name, [round(v, 1) for v in values], "ms/update", flush=True)
     frame_bytes = int(np.prod(ours.observation_space["observation"].shape))
     result["frame_bytes"] = frame_bytes
     result["bytes_per_transition_ours"] = round(ours.replay_buffer.bytes_per_transition, 1)
