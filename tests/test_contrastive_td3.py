@@ -26,6 +26,13 @@ def make_model(env, policy_kwargs, **kwargs) -> ContrastiveTD3:
     return ContrastiveTD3("MultiInputPolicy", env, policy_kwargs=policy_kwargs, **defaults)
 
 
+def make_cnn_model(policy_kwargs, **kwargs) -> ContrastiveTD3:
+    """CnnPolicy on a plain image env with an env reward (the paper's CURL baseline setting)."""
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True)
+    defaults = dict(buffer_size=200, learning_starts=10, batch_size=8, seed=0, device="cpu")
+    return ContrastiveTD3("CnnPolicy", env, policy_kwargs=policy_kwargs, **{**defaults, **kwargs})
+
+
 def test_learn_bitflipping_defaults_to_encoder_buffer(tiny_policy_kwargs):
     model = make_model(bitflip_env(), tiny_policy_kwargs)
     assert isinstance(model.replay_buffer, EncoderHerReplayBuffer)
@@ -51,17 +58,7 @@ def test_learn_stock_her_buffer(tiny_policy_kwargs):
 
 
 def test_cnn_policy_env_reward(tiny_policy_kwargs):
-    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True)
-    model = ContrastiveTD3(
-        "CnnPolicy",
-        env,
-        policy_kwargs=tiny_policy_kwargs,
-        buffer_size=200,
-        learning_starts=10,
-        batch_size=8,
-        seed=0,
-        device="cpu",
-    )
+    model = make_cnn_model(tiny_policy_kwargs)
     model.learn(20)
     assert model._n_updates > 0
 
@@ -217,19 +214,7 @@ def test_bfloat16_precision_learns_with_float32_heads(tiny_policy_kwargs):
 
 def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
     """With rewards 0 and the buffer's discounts forced to 0 the TD target is 0: the loss is then mean(Q^2)."""
-    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True)
-    model = ContrastiveTD3(
-        "CnnPolicy",
-        env,
-        policy_kwargs=tiny_policy_kwargs,
-        buffer_size=200,
-        learning_starts=10,
-        batch_size=8,
-        n_steps=3,
-        augmentation_pad=0,
-        seed=0,
-        device="cpu",
-    )
+    model = make_cnn_model(tiny_policy_kwargs, n_steps=3, augmentation_pad=0)
     model.learn(20)
     seen = []
     sample = model.replay_buffer.sample
