@@ -7,11 +7,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
-from sb3_pixgoal.common.goal_selection import select_diverse_goals
+from sb3_pixgoal.common.goal_selection import encode_frames, select_diverse_goals
 
 
 class GoalPoolWrapper(gym.Wrapper):
@@ -89,8 +88,8 @@ class DiverseGoalCurriculumCallback(BaseCallback):
         frames, states = buffer.sample_achieved_goals(self.n_candidates)
         if states is None:
             raise RuntimeError("The replay buffer holds no true states; the env's info must carry 'state'.")
-        with th.no_grad():
-            latents = self.model.policy.encode_target(th.as_tensor(frames, device=self.model.device))
+        # Batched, so a large n_candidates never becomes one huge forward pass.
+        latents = encode_frames(self.model.policy.encode_target, frames, device=self.model.device)
         first = int(np.random.randint(len(frames)))
         selected = select_diverse_goals(latents, self.n_goals, first=first)
         self.goal_states = states[selected]
