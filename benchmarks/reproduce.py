@@ -46,6 +46,9 @@ ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=Tru
 for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
     ROWS[f"baseline-sb3_her-{_short}"] = dict(env=_env, baseline="sb3_her")
     ROWS[f"baseline-inverse-{_short}"] = dict(env=_env, baseline="inverse")
+# Drop-off study (paper IV.D): a slower-moving momentum encoder, which labels the rewards and the critic targets.
+for _tau in (0.01,):
+    ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
 

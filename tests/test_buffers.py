@@ -259,8 +259,9 @@ def test_memory_vs_sb3():
     )
 
 
-def test_pickle_round_trip(tmp_path):
-    buffer = _make_buffer(distance_threshold=0.5)
+@pytest.mark.parametrize("buffer_size", [120, 400])  # the ring wraps / is still filling
+def test_pickle_round_trip(tmp_path, buffer_size):
+    buffer = _make_buffer(buffer_size=buffer_size, distance_threshold=0.5)
     filler = CraftedFiller(buffer, 2).run(150)
     buffer.set_encoder(_time_encoder)
     np.random.seed(3)
@@ -268,9 +269,15 @@ def test_pickle_round_trip(tmp_path):
     path = os.path.join(tmp_path, "buffer.pkl")
     save_to_pkl(path, buffer)
     assert buffer.encode_fn is not None  # pickling did not detach it from the live buffer
+    assert buffer.full == (buffer_size == 120)
+    if not buffer.full:  # only the written part of the ring is saved
+        assert all(len(buffer.__getstate__()[name]) == buffer.pos for name in ("frames", "actions", "next_states"))
     loaded = load_from_pkl(path)
     assert loaded.encode_fn is None and loaded.env is None
-    np.testing.assert_array_equal(loaded.frames, buffer.frames)
+    for name in EncoderHerReplayBuffer._RING_ARRAYS:
+        if getattr(buffer, name) is not None:
+            assert getattr(loaded, name).shape == getattr(buffer, name).shape, name
+            np.testing.assert_array_equal(getattr(loaded, name), getattr(buffer, name))
     np.testing.assert_array_equal(loaded.ep_length, buffer.ep_length)
     np.testing.assert_array_equal(loaded.goal_frames, buffer.goal_frames)
     with pytest.raises(RuntimeError, match="set_encoder"):

@@ -156,6 +156,9 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
 
     env: VecEnv | None
     encode_fn: EncodeFn | None
+    #: Arrays indexed by ring position (first axis ``buffer_size``)
+    _RING_ARRAYS = ("frames", "actions", "rewards", "dones", "timeouts", "ep_slot", "infos", "ep_start", "ep_length")
+    _RING_ARRAYS += ("next_states",)
 
     def __init__(
         self,
@@ -282,10 +285,19 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         """
         Gets state for pickling.
 
-        Excludes ``env`` (as upstream) and ``encode_fn`` (it references the model).
+        Excludes ``env`` (as upstream) and ``encode_fn`` (it references the model). Until the ring is full, only its
+        written rows are kept, so a checkpoint grows with the data rather than weighing the whole capacity.
         """
         state = self.__dict__.copy()
         del state["env"], state["encode_fn"]
+        if not self.full:
+            trimmed = {}
+            for name in self._RING_ARRAYS:
+                arr = state[name]
+                if arr is not None and len(arr) == self.buffer_size:
+                    trimmed[name] = arr.shape
+                    state[name] = arr[: self.pos]
+            state["_trimmed_ring"] = trimmed
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -296,6 +308,13 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
 
         :param state: Pickled state
         """
+        trimmed = state.pop("_trimmed_ring", {})
+        for name, shape in trimmed.items():
+            written = state[name]
+            fill = -1 if name == "ep_slot" else None if written.dtype == object else 0
+            # np.zeros is lazy: the unwritten capacity costs no memory until it fills
+            state[name] = np.zeros(shape, dtype=written.dtype) if fill == 0 else np.full(shape, fill, dtype=written.dtype)
+            state[name][: len(written)] = written
         self.__dict__.update(state)
         self.env = None
         self.encode_fn = None
