@@ -92,7 +92,7 @@ def train(args: argparse.Namespace) -> dict:
     from stable_baselines3.common.logger import configure
 
     from sb3_pixgoal import ContrastiveTD3
-    from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
+    from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, rollout_episode
     from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
 
     args = _run_args(args)
@@ -133,18 +133,11 @@ def train(args: argparse.Namespace) -> dict:
     eval_env = gym.make(args.env, **env_kwargs)
     successes, distances, strips = [], [], []
     for episode in range(args.eval_episodes):
-        obs, info = eval_env.reset(seed=10_000 + episode)
-        frames = [obs["observation"]]
-        done = False
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, terminated, truncated, info = eval_env.step(action)
-            frames.append(obs["observation"])
-            done = terminated or truncated
+        observations, info = rollout_episode(model, eval_env, seed=10_000 + episode)
         successes.append(bool(info["is_success"]))
         distances.append(float(info["distance"]))
-        step = max(1, len(frames) // 8)
-        strips.append(_image_strip(frames[::step], obs["desired_goal"]))
+        frames = [obs["observation"] for obs in observations]
+        strips.append(_image_strip(frames[:: max(1, len(frames) // 8)], observations[-1]["desired_goal"]))
     width = max(strip.shape[1] for strip in strips)
     grid = np.concatenate([np.pad(s, ((0, 6), (0, width - s.shape[1]), (0, 0)), constant_values=255) for s in strips])
     cv2.imwrite(str(output / "rollouts.png"), grid)

@@ -25,6 +25,28 @@ def make_eval_pairs(env: gym.Env, n_starts: int, n_goals: int, seed: int) -> lis
     return [(start, goal) for goal in goals for start in starts]
 
 
+def rollout_episode(
+    model: Any, env: gym.Env, deterministic: bool = True, **reset_kwargs: Any
+) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
+    """
+    Run the policy for one whole episode, keeping every observation (for videos and image strips).
+
+    :param model: Anything with SB3's ``predict``.
+    :param env: A pixel goal env.
+    :param deterministic: Deterministic actions.
+    :param reset_kwargs: Keyword arguments of ``env.reset`` (``seed``, ``options``).
+    :return: The observations, from the reset one to the last, and the last step's ``info``.
+    """
+    obs, info = env.reset(**reset_kwargs)
+    observations, done = [obs], False
+    while not done:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        obs, _, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        done = terminated or truncated
+    return observations, info
+
+
 def evaluate_goal_success(
     model: Any, envs: list[gym.Env], pairs: list[tuple[np.ndarray, np.ndarray]], deterministic: bool = True
 ) -> dict[str, float]:
@@ -159,16 +181,10 @@ class GoalSuccessEvalCallback(BaseCallback):
         """An mp4 of the first evaluation pair: the goal frame beside the agent's view."""
         import cv2
 
-        env, (start, goal) = self.envs[0], self.pairs[0]
-        obs, _ = env.reset(options={"start_state": start, "goal_state": goal})
-        frames, done = [], False
-        while True:
-            frames.append(np.concatenate([obs["desired_goal"], obs["observation"]], axis=2).transpose(1, 2, 0))
-            if done:
-                break
-            action, _ = self.model.predict(obs, deterministic=self.deterministic)
-            obs, _, terminated, truncated, _ = env.step(action)
-            done = terminated or truncated
+        start, goal = self.pairs[0]
+        options = {"start_state": start, "goal_state": goal}
+        observations, _ = rollout_episode(self.model, self.envs[0], self.deterministic, options=options)
+        frames = [np.concatenate([obs["desired_goal"], obs["observation"]], axis=2).transpose(1, 2, 0) for obs in observations]
         os.makedirs(self.video_path, exist_ok=True)
         path = os.path.join(self.video_path, f"eval_{self.num_timesteps}.mp4")
         height, width = frames[0].shape[:2]
