@@ -9,6 +9,7 @@ from gymnasium import spaces
 from sb3_pixgoal.common.augmentations import center_translate, random_translate
 from sb3_pixgoal.common.curl import CurlHead, duplicate_frames
 from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder, load_pixel_encoder, save_pixel_encoder
+from sb3_pixgoal.common.pretraining import pretrain_encoder
 
 
 def _offset(canvas: th.Tensor, image: th.Tensor, pad: int) -> list[tuple[int, int]]:
@@ -125,3 +126,13 @@ def test_duplicate_frames_are_not_negatives():
     logits[1, 4] = logits[4, 1] = float("-inf")
     assert th.isclose(head.loss(z_anchor, z_positive, mask), F.cross_entropy(logits, th.arange(6)))
     assert not th.isclose(head.loss(z_anchor, z_positive, mask), head.loss(z_anchor, z_positive))
+
+
+def test_pretraining_does_not_push_apart_copies_of_one_frame():
+    # 2 distinct frames, 8 copies each: unmasked, the 7 copies would be negatives and hold the loss above log(8)
+    frames = np.random.default_rng(0).integers(0, 256, (2, 3, 36, 36), dtype=np.uint8).repeat(8, axis=0)
+    encoder = PixelEncoder((3, 36, 36), features_dim=8, n_filters=(4, 4), strides=(2, 2), augmentation_pad=1)
+    losses = pretrain_encoder(
+        encoder, frames, n_updates=100, batch_size=16, learning_rate=1e-2, contrastive_learning_rate=1e-2, progress_bar=False
+    )
+    assert np.mean(losses[-10:]) < 0.5 * np.log(8), losses[-10:]

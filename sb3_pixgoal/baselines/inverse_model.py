@@ -14,7 +14,7 @@ from stable_baselines3.common.utils import get_device, polyak_update, set_random
 from torch import nn
 
 from sb3_pixgoal.common.augmentations import random_translate
-from sb3_pixgoal.common.curl import CurlHead
+from sb3_pixgoal.common.curl import CurlHead, duplicate_frames
 from sb3_pixgoal.common.datasets import load_dataset
 from sb3_pixgoal.common.encoders import GoalImageEncoder, check_goal_image_space, load_pixel_encoder
 
@@ -212,9 +212,11 @@ class InverseModel:
             inverse_loss = F.mse_loss(self.head(self.encoder.merge_latents(latents)), targets[episode, t])
             loss = inverse_loss
             if self.contrastive_coef > 0:
+                frames_t_t1 = th.cat(pair.chunk(2, dim=1))
                 with th.no_grad():
-                    positives = self.key_encoder(random_translate(th.cat(pair.chunk(2, dim=1)), self.augmentation_pad))
-                contrastive_loss = self.curl_head.loss(latents, positives)
+                    positives = self.key_encoder(random_translate(frames_t_t1, self.augmentation_pad))
+                # frame t+1 of one sample can be frame t of another: identical frames are not negatives
+                contrastive_loss = self.curl_head.loss(latents, positives, duplicate_frames(frames_t_t1))
                 loss = loss + self.contrastive_coef * contrastive_loss
                 contrastive_losses.append(contrastive_loss.item())
             self.optimizer.zero_grad()

@@ -8,7 +8,7 @@ from stable_baselines3.common.utils import polyak_update
 from tqdm.auto import tqdm
 
 from sb3_pixgoal.common.augmentations import random_translate
-from sb3_pixgoal.common.curl import CurlHead
+from sb3_pixgoal.common.curl import CurlHead, duplicate_frames
 from sb3_pixgoal.common.encoders import PixelEncoder
 
 
@@ -59,7 +59,7 @@ def pretrain_encoder(
         z_anchor = encoder(random_translate(batch, pad, generator))
         with th.no_grad():
             z_positive = momentum_encoder(random_translate(batch, pad, generator))
-        loss = head.loss(z_anchor, z_positive)
+        loss = head.loss(z_anchor, z_positive, duplicate_frames(batch))  # e.g. a robot at rest in consecutive frames
         encoder_optimizer.zero_grad()
         head_optimizer.zero_grad()
         loss.backward()
