@@ -9,6 +9,7 @@ from sb3_pixgoal.common.rewards import (
     REWARD_FNS,
     cosine_dense,
     cosine_sparse,
+    cosine_sqrt_dense,
     exp_l2_dense,
     get_reward_fn,
     l2_sparse,
@@ -51,6 +52,23 @@ def test_cosine():
     assert cosine_sparse(th.zeros(1, 3), th.zeros(1, 3)).item() == -1.0  # zero latents: no nan
 
 
+def test_cosine_sqrt_is_linear_in_a_small_angle():
+    x = _unit(0.0)
+    assert cosine_sqrt_dense(x, x).item() == 0.0
+    assert cosine_sqrt_dense(x, _unit(math.pi / 2)).item() == pytest.approx(-1.0, abs=1e-6)
+    assert cosine_sqrt_dense(x, _unit(math.pi)).item() == pytest.approx(-1.0, abs=1e-6)  # clamped like cosine_dense
+    assert cosine_sqrt_dense(x, _unit(math.pi / 3)).item() == pytest.approx(-math.sqrt(0.5), abs=1e-6)
+    # halving a small offset halves the reward (cosine_dense would quarter it)
+    small, half = cosine_sqrt_dense(x, _unit(0.02)).item(), cosine_sqrt_dense(x, _unit(0.01)).item()
+    assert half / small == pytest.approx(0.5, rel=1e-3)
+    assert cosine_dense(x, _unit(0.01)).item() / cosine_dense(x, _unit(0.02)).item() == pytest.approx(0.25, rel=1e-2)
+    assert cosine_sqrt_dense(th.zeros(1, 3), th.zeros(1, 3)).item() == -1.0  # zero latents: not reached, no nan
+    # the gradient stays finite at the goal
+    y = _unit(0.0).requires_grad_(True)
+    cosine_sqrt_dense(x, y).sum().backward()
+    assert th.isfinite(y.grad).all()
+
+
 def test_l2():
     x = th.zeros(1, 2)
     assert l2_sparse(x, th.tensor([[0.5, 0.0]])).item() == 0.0
@@ -72,7 +90,9 @@ def test_lookup_errors_and_callables():
         get_reward_fn(custom, eps=0.5)
 
 
-@pytest.mark.parametrize("dense, sparse", [("cosine_dense", "cosine_sparse"), ("exp_l2_dense", "l2_sparse")])
+@pytest.mark.parametrize(
+    "dense, sparse", [("cosine_dense", "cosine_sparse"), ("cosine_sqrt_dense", "cosine_sparse"), ("exp_l2_dense", "l2_sparse")]
+)
 def test_dense_decision_matches_sparse(dense, sparse):
     th.manual_seed(1)
     x = th.randn(2000, 3)

@@ -177,7 +177,9 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     p_train.add_argument("--episode-length", type=int, default=None, help="Agent steps per episode (default 50).")
     p_train.add_argument("--learning-starts", type=int, default=None, help="Env steps before the first update.")
     p_train.add_argument("--buffer-size", type=int, default=None, help="Replay capacity in transitions.")
-    p_train.add_argument("--reward-fn", default=None, help="Latent reward: cosine_sparse, cosine_dense, l2_sparse, ...")
+    p_train.add_argument(
+        "--reward-fn", default=None, help="Latent reward: cosine_sparse, cosine_dense, cosine_sqrt_dense, l2_sparse, ..."
+    )
     p_train.add_argument("--batch-size", type=int, default=None, help="Minibatch size of each gradient step.")
     p_train.add_argument("--eval-freq", type=int, default=0, help="Success-rate evaluation every N steps (0: off).")
     p_train.add_argument("--n-eval", type=int, default=10, help="Starts and goals of that evaluation (N x N pairs).")

@@ -10,6 +10,7 @@ Thresholds, and how the sparse and dense variants line up (used by :func:`reward
 
 - ``cosine_sparse``: success iff ``cos(x, y) > eps``, ``eps = 0.95`` by default.
   ``cosine_dense`` (``max(cos, 0) - 1``) makes the same decision at ``reward >= eps - 1 = -0.05``.
+  ``cosine_sqrt_dense`` (``-sqrt(1 - max(cos, 0))``) makes it at ``reward >= -sqrt(1 - eps) ~ -0.224``.
 - ``l2_sparse``: success iff ``||x - y|| < eps``, ``eps = ln 2 ~ 0.693`` by default, chosen so that
   ``exp_l2_dense`` (``exp(-||x - y||) - 1``) makes the same decision at ``reward >= -0.5``.
   L2 rewards depend on the latent scale: tune ``eps`` to your encoder.
@@ -64,6 +65,26 @@ def cosine_dense(x: th.Tensor, y: th.Tensor) -> th.Tensor:
     return _cosine(x, y).clamp(0.0, 1.0) - 1.0
 
 
+def cosine_sqrt_dense(x: th.Tensor, y: th.Tensor) -> th.Tensor:
+    """
+    Square-root dense cosine reward: ``-sqrt(1 - max(cos(x, y), 0))``, i.e. minus the distance between the unit
+    latents ``||x/|x| - y/|y||| / sqrt(2)`` while ``cos >= 0``.
+
+    ``cosine_dense`` is flat at the goal: for latents that vary smoothly with the state, ``1 - cos`` grows with the
+    square of a small offset, so the last few pixels to the goal pay almost nothing. The square root makes the
+    reward fall linearly with the offset instead, as a true-state ``-||s - g||`` reward does. Same decision as
+    ``cosine_sparse`` at ``reward >= -sqrt(1 - eps)``.
+
+    :param x: Latents of the next achieved goal, shape ``(B, d)``
+    :param y: Latents of the desired goal, shape ``(B, d)``
+    :return: Rewards of shape ``(B,)`` in ``[-1, 0]``
+    """
+    # The chord between unit vectors, not sqrt(1 - cos): the root would blow float rounding (1e-7) up to 3e-4.
+    chord = th.linalg.vector_norm(F.normalize(x, dim=-1, eps=1e-8) - F.normalize(y, dim=-1, eps=1e-8), dim=-1)
+    # zero latents have cosine 0 (see _cosine): "not reached", as for cosine_dense
+    return th.where(_cosine(x, y) > 0, -(chord / math.sqrt(2.0)).clamp(max=1.0), -1.0)
+
+
 def l2_sparse(x: th.Tensor, y: th.Tensor, eps: float = DEFAULT_L2_EPS) -> th.Tensor:
     """
     Sparse L2 reward: 0 if ``||x - y|| < eps`` else -1.
@@ -91,6 +112,7 @@ def exp_l2_dense(x: th.Tensor, y: th.Tensor) -> th.Tensor:
 REWARD_FNS: dict[str, Callable[..., th.Tensor]] = {
     "cosine_sparse": cosine_sparse,
     "cosine_dense": cosine_dense,
+    "cosine_sqrt_dense": cosine_sqrt_dense,
     "l2_sparse": l2_sparse,
     "exp_l2_dense": exp_l2_dense,
 }
@@ -101,8 +123,8 @@ def get_reward_fn(name_or_callable: str | RewardFn, eps: float | None = None) ->
     """
     Look up a latent reward function.
 
-    :param name_or_callable: One of ``REWARD_FNS`` (``cosine_sparse``, ``cosine_dense``, ``l2_sparse``,
-        ``exp_l2_dense``) or a callable ``(x, y) -> rewards`` that is returned unchanged.
+    :param name_or_callable: One of ``REWARD_FNS`` (``cosine_sparse``, ``cosine_dense``, ``cosine_sqrt_dense``,
+        ``l2_sparse``, ``exp_l2_dense``) or a callable ``(x, y) -> rewards`` that is returned unchanged.
     :param eps: Threshold of a sparse function (``None``: its default). Dense functions do not
         use it for the reward value (it only sets :func:`reward_decision_threshold`).
     :return: A function ``(x, y) -> rewards`` with ``x``, ``y`` of shape ``(B, d)`` and rewards of shape ``(B,)``
@@ -124,7 +146,8 @@ def reward_decision_threshold(name_or_callable: str | RewardFn, eps: float | Non
     Reward value at or above which a transition counts as a "predicted success".
 
     Sparse rewards (and custom callables, assumed sparse): -0.5. ``cosine_dense``: ``eps - 1``
-    (``eps`` defaults to the ``cosine_sparse`` default, 0.95, so -0.05). ``exp_l2_dense``: ``exp(-eps) - 1``
+    (``eps`` defaults to the ``cosine_sparse`` default, 0.95, so -0.05); ``cosine_sqrt_dense``: ``-sqrt(1 - eps)``.
+    ``exp_l2_dense``: ``exp(-eps) - 1``
     (``eps`` defaults to the ``l2_sparse`` default, ln 2, so -0.5). Each dense decision is thus the
     decision of its sparse counterpart with the same ``eps``.
 
@@ -134,6 +157,8 @@ def reward_decision_threshold(name_or_callable: str | RewardFn, eps: float | Non
     """
     if name_or_callable == "cosine_dense":
         return (DEFAULT_COSINE_EPS if eps is None else eps) - 1.0
+    if name_or_callable == "cosine_sqrt_dense":
+        return -math.sqrt(1.0 - (DEFAULT_COSINE_EPS if eps is None else eps))
     if name_or_callable == "exp_l2_dense":
         return math.exp(-(DEFAULT_L2_EPS if eps is None else eps)) - 1.0
     return SPARSE_DECISION_THRESHOLD
