@@ -78,3 +78,15 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
     assert (tmp_path / "best_model.zip").exists()
     assert len(list((tmp_path / "videos").glob("*.mp4"))) == 2
     assert all(p.stat().st_size > 1000 for p in (tmp_path / "videos").glob("*.mp4"))
+    # resumed (num_timesteps > 0): the history is kept, so only a better model may replace best_model.zip
+    history = [lines[0], dict(lines[1], success_rate=1.0, success_any=1.0)]
+    (tmp_path / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in history))
+    best = (tmp_path / "best_model.zip").read_bytes()
+    resumed = GoalSuccessEvalCallback(
+        "PixelGoalPointMass-v0", n_starts=2, n_goals=2, eval_freq=6, env_kwargs=ENV_KWARGS,
+        best_model_save_path=str(tmp_path), log_path=str(tmp_path), verbose=0,
+    )  # fmt: skip
+    model.learn(6, callback=resumed, reset_num_timesteps=False)
+    assert [e["timesteps"] for e in resumed.evaluations] == [6, 12, 18]
+    assert resumed.best_success_rate == 1.0
+    assert (tmp_path / "best_model.zip").read_bytes() == best

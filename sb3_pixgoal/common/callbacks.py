@@ -95,7 +95,9 @@ class GoalSuccessEvalCallback(BaseCallback):
     """
     Evaluate the deterministic policy every ``eval_freq`` steps on a FIXED, seeded set of ``n_starts x n_goals``
     (start, goal) pairs and log ``eval/success_rate`` (final step, true state), ``eval/success_any``,
-    ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model.
+    ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. When training resumes (the
+    model already has timesteps), the evaluations in ``log_path`` up to that step are read back, so the best model
+    is judged against the whole run.
 
     :param eval_env: Env id or env; ``n_parallel`` copies are made from its spec when it is an id.
     :param n_starts: Random start states (paper: 10).
@@ -141,6 +143,16 @@ class GoalSuccessEvalCallback(BaseCallback):
         self.deterministic = deterministic
         self.best_success_rate = -np.inf
         self.evaluations: list[dict[str, float]] = []
+
+    def _init_callback(self) -> None:
+        # A resumed run keeps its evaluation history, so a worse model never replaces the best one saved before.
+        path = os.path.join(self.log_path, "evaluations.jsonl") if self.log_path is not None else None
+        resumed_at = self.model.num_timesteps
+        if resumed_at > 0 and path is not None and os.path.exists(path):
+            with open(path) as file_handler:
+                history = [json.loads(line) for line in file_handler if line.strip()]
+            self.evaluations = [e for e in history if e["timesteps"] <= resumed_at]
+            self.best_success_rate = max((e["success_rate"] for e in self.evaluations), default=-np.inf)
 
     def _on_step(self) -> bool:
         if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
