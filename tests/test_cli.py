@@ -312,6 +312,9 @@ def test_plot(workdir: Path) -> None:
         str(path),
     )
     assert {k: len(v["runs"]) for k, v in labelled["groups"].items()} == {"a": 2, "b": 1}
+    # a peak between grid points is kept exactly, not smoothed by interpolation
+    write_run(workdir / "peak" / "seed0", [0.1, 1.0, 0.3])
+    assert cli("plot", str(workdir / "peak"), "--output", str(path))["groups"]["peak"]["best_mean"] == 1.0
     with pytest.raises(ValueError, match="one label per path"):
         cli("plot", str(runs / "cosine"), "--labels", "a", "b", "--output", str(path))
     with pytest.raises(FileNotFoundError):

@@ -43,17 +43,18 @@ def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path
     return groups
 
 
-def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], n_points: int = 100) -> tuple[np.ndarray, ...]:
+def aggregate(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, ...]:
     """
-    Interpolate each seed's curve onto a common grid (up to the shortest run) and summarise across seeds.
+    Summarise seeds on the union of their evaluation points (up to the shortest run), each seed interpolated there.
+    Seeds evaluated on the same schedule, or a single seed, are thus shown at their exact evaluations.
 
     :param curves: ``(x, y)`` per seed, ``x`` increasing.
-    :param n_points: Grid size.
     :return: ``grid, mean, std, min, max``.
     """
     end = min(x[-1] for x, _ in curves)
     start = max(x[0] for x, _ in curves)
-    grid = np.linspace(start, end, n_points) if end > start else np.array([end])
+    grid = np.unique(np.concatenate([x for x, _ in curves]))
+    grid = grid[(grid >= start) & (grid <= end)] if end > start else np.array([end])
     values = np.stack([np.interp(grid, x, y) for x, y in curves])
     return grid, values.mean(0), values.std(0), values.min(0), values.max(0)
 
