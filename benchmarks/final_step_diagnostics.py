@@ -57,6 +57,7 @@ def main() -> None:
         inside = distances_arr < radius
         episodes.append(
             dict(
+                goal=np.round(goal, 3).tolist(),
                 final=bool(inside[-1]),
                 any=bool(inside.any()),
                 final_distance=float(distances_arr[-1]),
@@ -72,6 +73,10 @@ def main() -> None:
     def mean(rows: list[dict], key: str) -> float | None:
         return float(np.mean([row[key] for row in rows])) if rows else None
 
+    misses_by_goal: dict[str, int] = {}
+    for episode in episodes:
+        if not episode["final"]:
+            misses_by_goal[str(episode["goal"])] = misses_by_goal.get(str(episode["goal"]), 0) + 1
     summary = dict(
         env=args.env,
         model=args.model,
@@ -86,6 +91,7 @@ def main() -> None:
         end_speed_of_reached_then_left=mean(missed, "end_speed"),
         entries_into_radius_of_reached_then_left=mean(missed, "entries"),
         end_distance_std_of_reached_then_left=mean(missed, "end_distance_std"),
+        misses_by_goal=misses_by_goal,
     )
     for key, value in summary.items():
         print(f"{key}: {value}")
