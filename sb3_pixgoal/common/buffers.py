@@ -157,8 +157,9 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     env: VecEnv | None
     encode_fn: EncodeFn | None
     #: Arrays indexed by ring position (first axis ``buffer_size``)
-    _RING_ARRAYS = ("frames", "actions", "rewards", "dones", "timeouts", "ep_slot", "infos", "ep_start", "ep_length")
-    _RING_ARRAYS += ("next_states",)
+    _RING_ARRAYS = (
+        "frames", "actions", "rewards", "dones", "timeouts", "ep_slot", "infos", "ep_start", "ep_length", "next_states",
+    )  # fmt: skip
 
     def __init__(
         self,
