@@ -38,12 +38,12 @@ for _eps in (0.95, 0.97, 0.99):
     ROWS[f"reward-cosine_sparse_{_eps}"] = dict(
         env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn="cosine_sparse", reward_eps=_eps)
     )
-for _fn in ("cosine_dense", "cosine_sqrt_dense", "l2_sparse", "exp_l2_dense"):
+# The shipped reward is cosine_sqrt_dense ("main-reacher"); cosine_dense is the paper's dense reward.
+for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
     ROWS[f"reward-{_fn}"] = dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn=_fn))
-# The final-step precision study: a reward that does not flatten out at the goal.
-ROWS["reward-cosine_sqrt_dense-point_mass"] = dict(
-    env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(reward_fn="cosine_sqrt_dense")
-)
+# The final-step precision study: the paper's cosine_dense, which flattens out at the goal, on the other envs.
+for _short, _env in (("point_mass", "PixelGoalPointMass-v0"), ("fetch_reach", "PixelGoalFetchReach-v0")):
+    ROWS[f"reward-cosine_dense-{_short}"] = dict(env=_env, replay_buffer_kwargs=dict(reward_fn="cosine_dense"))
 # Diverse-goal curriculum (paper V) against env-sampled goals ("main-point_mass").
 ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=True)
 # Baselines on the same evaluation: stock SB3 TD3 + HerReplayBuffer (pixel-space env reward), the inverse model.

@@ -15,7 +15,9 @@ PixelGoalReacher-v0: &pixgoal-defaults
   augmentation_pad: 2
   encoder_gradients: 'critic+contrastive'
   replay_buffer_class: "__import__('sb3_pixgoal').EncoderHerReplayBuffer"
-  replay_buffer_kwargs: "dict(reward_fn='cosine_dense', n_sampled_goal=4, goal_selection_strategy='future')"
+  # cosine_sqrt_dense, not the paper's cosine_dense: it does not flatten out at the goal, and it led cosine_dense on
+  # both reacher and point_mass with the same seed (docs/results.md, "Final-step precision")
+  replay_buffer_kwargs: "dict(reward_fn='cosine_sqrt_dense', n_sampled_goal=4, goal_selection_strategy='future')"
   normalize: False
   # Env constructor kwargs (the envs' defaults, spelled out so -params env_kwargs:"dict(...)" has a template)
   env_kwargs:
