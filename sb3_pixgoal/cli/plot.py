@@ -1,21 +1,13 @@
 """``sb3-pixgoal plot``: learning curves (mean and spread over seeds) from run folders' ``evaluations.jsonl``."""
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
+from sb3_pixgoal.common.run_logs import read_evaluations
+
 X_AXES = (("n_updates", "gradient updates"), ("timesteps", "env steps"))
-
-
-def read_evaluations(run: Path) -> list[dict]:
-    """
-    :param run: A run folder holding ``evaluations.jsonl`` (one JSON object per evaluation).
-    :return: The evaluations, in file order.
-    """
-    lines = (run / "evaluations.jsonl").read_text().splitlines()
-    return [json.loads(line) for line in lines if line.strip()]
 
 
 def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path]]:

@@ -8,6 +8,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_pixgoal.common.run_logs import read_evaluations
+
 
 def make_eval_pairs(env: gym.Env, n_starts: int, n_goals: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """
@@ -149,9 +151,7 @@ class GoalSuccessEvalCallback(BaseCallback):
         path = os.path.join(self.log_path, "evaluations.jsonl") if self.log_path is not None else None
         resumed_at = self.model.num_timesteps
         if resumed_at > 0 and path is not None and os.path.exists(path):
-            with open(path) as file_handler:
-                history = [json.loads(line) for line in file_handler if line.strip()]
-            self.evaluations = [e for e in history if e["timesteps"] <= resumed_at]
+            self.evaluations = [e for e in read_evaluations(path) if e["timesteps"] <= resumed_at]
             self.best_success_rate = max((e["success_rate"] for e in self.evaluations), default=-np.inf)
 
     def _on_step(self) -> bool:
