@@ -50,6 +50,9 @@ ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=Tru
 for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
     ROWS[f"baseline-sb3_her-{_short}"] = dict(env=_env, baseline="sb3_her")
     ROWS[f"baseline-inverse-{_short}"] = dict(env=_env, baseline="inverse")
+# Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper IV.C, Figures 7-8).
+for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
+    ROWS[f"pretrained-{_short}"] = dict(env=_env, pretrained=True)
 # Drop-off study (paper IV.D): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
@@ -75,6 +78,32 @@ def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse
     with open(out / "evaluations.jsonl", "a") as file_handler:
         file_handler.write(json.dumps(metrics) + "\n")
     return metrics
+
+
+def pretrain_reward_encoder(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> str:
+    """
+    The frozen reward encoder of the ``pretrained-*`` rows: CURL alone on the frames and goal frames of
+    ``--pretrain-episodes`` random-policy episodes, ``--pretrain-updates`` steps. Done once per run folder.
+
+    :return: Path of the saved encoder.
+    """
+    import numpy as np
+
+    from sb3_pixgoal.common.datasets import collect_dataset
+    from sb3_pixgoal.common.encoders import PixelEncoder, save_pixel_encoder
+    from sb3_pixgoal.common.pretraining import pretrain_encoder
+
+    path = out / "reward_encoder.pt"
+    if path.exists():
+        return str(path)
+    data = collect_dataset(gym.make(env_id, **env_kwargs), args.pretrain_episodes, seed=10_000 + args.seed, progress_bar=False)
+    frames = np.concatenate([data["frames"].reshape(-1, *data["frames"].shape[2:]), data["goal_frames"]])
+    encoder = PixelEncoder(frames.shape[1:])
+    losses = pretrain_encoder(encoder, frames, args.pretrain_updates, seed=args.seed, progress_bar=False)
+    save_pixel_encoder(encoder, str(path))
+    summary = dict(n_frames=len(frames), updates=args.pretrain_updates, loss_first=losses[0], loss_last=losses[-1])
+    (out / "reward_encoder.json").write_text(json.dumps(summary, indent=2))
+    return str(path)
 
 
 def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) -> Any:
@@ -110,6 +139,8 @@ def main() -> None:
     parser.add_argument("--output", default="runs")
     parser.add_argument("--checkpoint-freq", type=int, default=2000, help="Env steps between resumable checkpoints.")
     parser.add_argument("--inverse-episodes", type=int, default=200, help="Random-policy episodes for the inverse model.")
+    parser.add_argument("--pretrain-episodes", type=int, default=200, help="Random-policy episodes, pretrained rows.")
+    parser.add_argument("--pretrain-updates", type=int, default=5000, help="CURL steps of the pretrained reward encoder.")
     parser.add_argument("--threads", type=int, default=None, help="Torch threads (1 per run when running two at once).")
     args = parser.parse_args()
     if args.threads:
@@ -123,11 +154,14 @@ def main() -> None:
     env_id = row.pop("env")
     curriculum = row.pop("curriculum", False)
     baseline = row.pop("baseline", None)
+    pretrained = row.pop("pretrained", False)
     hyperparams, env_kwargs = load_zoo_entry(env_id)
     for key, value in row.items():
         hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
     out = Path(args.output) / args.row / f"seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
+    if pretrained:
+        hyperparams["reward_encoder"] = pretrain_reward_encoder(env_id, env_kwargs, args, out)
     (out / "config.json").write_text(json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **hyperparams), indent=2, default=str))
 
     if baseline == "inverse":
