@@ -243,6 +243,18 @@ def test_heatmap(source: str, tiny_encoder: str, tiny_model: tuple[str, str], wo
     np.testing.assert_allclose(given["goal_state"], [0.2, -0.1], atol=1e-6)
 
 
+def test_heatmap_actions(tiny_encoder: str, tiny_model: tuple[str, str], workdir: Path) -> None:
+    path = workdir / "heatmap_actions.png"
+    args = ["--image-size", "36", "--n-points", "40", "--goal-x", "0.1", "--goal-y", "0.1", *QUIET]
+    summary = cli("heatmap", "--model", tiny_model[0], "--actions", "--output", str(path), *args)
+    image = read_png(path, min_size=200)
+    assert image.shape[1] > 3.8 * image.shape[0]  # goal, two distance panels and the action field (3.15 without)
+    assert -1.0 <= summary["action_to_goal_cosine"] <= 1.0
+    assert summary["action_norm_near_goal"] is None or 0.0 <= summary["action_norm_near_goal"] <= np.sqrt(2) + 1e-6
+    with pytest.raises(ValueError, match="--actions plots a policy"):
+        cli("heatmap", "--encoder", tiny_encoder, "--actions", "--output", str(path), *args)
+
+
 def test_heatmap_correlation_of_a_perfect_encoder(tiny_encoder: str, workdir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # An "encoder" that reads the mass position off the image must give a strongly positive correlation.
     from sb3_pixgoal.cli import heatmap

@@ -3,6 +3,7 @@
 import argparse
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -45,28 +46,53 @@ def latent_distances(latents: th.Tensor, goal_latent: th.Tensor) -> dict[str, np
     return dict(l2=l2.numpy(), cosine=cosine.numpy())
 
 
+def policy_actions(model: Any, frames: np.ndarray, goal_frame: np.ndarray, batch_size: int = 256) -> np.ndarray:
+    """
+    :param model: A loaded model with SB3's ``predict``.
+    :param frames: ``(N, C, H, W)`` current frames (the mass at rest).
+    :param goal_frame: ``(C, H, W)`` goal image.
+    :param batch_size: Frames per ``predict`` call.
+    :return: ``(N, act_dim)`` deterministic actions towards ``goal_frame``.
+    """
+    actions = []
+    for start in range(0, len(frames), batch_size):
+        batch = frames[start : start + batch_size]
+        goals = np.repeat(goal_frame[None], len(batch), axis=0)
+        obs = {"observation": batch, "achieved_goal": batch, "desired_goal": goals}
+        actions.append(model.predict(obs, deterministic=True)[0])
+    return np.concatenate(actions)
+
+
 def plot_heatmap(
-    path: str, goal_frame: np.ndarray, goal_state: np.ndarray, states: np.ndarray, distances: dict[str, np.ndarray]
+    path: str,
+    goal_frame: np.ndarray,
+    goal_state: np.ndarray,
+    states: np.ndarray,
+    distances: dict[str, np.ndarray],
+    actions: np.ndarray | None = None,
 ) -> None:
     """
-    Goal image, then one scatter panel per distance: each rendered position coloured by its latent distance.
+    Goal image, then one scatter panel per distance: each rendered position coloured by its latent distance; then,
+    if ``actions`` is given, the policy's action at each position as an arrow.
 
     :param path: Output PNG.
     :param goal_frame: ``(C, H, W)`` goal image.
     :param goal_state: ``(2,)`` goal position.
     :param states: ``(N, 2)`` rendered positions.
     :param distances: Name -> ``(N,)`` latent distances to the goal.
+    :param actions: ``(N, 2)`` actions at ``states`` (the first 300 are drawn), or None.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 1 + len(distances), figsize=(4.2 * (1 + len(distances)), 4), constrained_layout=True)
+    n_panels = 1 + len(distances) + (actions is not None)
+    fig, axes = plt.subplots(1, n_panels, figsize=(4.2 * n_panels, 4), constrained_layout=True)
     axes[0].imshow(goal_frame.transpose(1, 2, 0))
     axes[0].set_title(f"goal ({goal_state[0]:+.2f}, {goal_state[1]:+.2f})")
     axes[0].axis("off")
-    for ax, (name, values) in zip(axes[1:], distances.items(), strict=True):
+    for ax, (name, values) in zip(axes[1 : 1 + len(distances)], distances.items(), strict=True):
         points = ax.scatter(states[:, 0], states[:, 1], c=values, cmap="viridis", s=12)
         ax.scatter(*goal_state[:2], marker="*", s=250, c="red", edgecolors="white", label="goal")
         ax.set_title(f"latent {name} distance to the goal")
@@ -75,6 +101,16 @@ def plot_heatmap(
         ax.set_aspect("equal")
         ax.legend(loc="upper right", fontsize=8)
         fig.colorbar(points, ax=ax, shrink=0.85)
+    if actions is not None:
+        ax = axes[-1]
+        shown = slice(0, 300)  # more arrows than that hide each other
+        ax.quiver(*states[shown].T, *actions[shown].T, angles="xy", scale_units="xy", scale=25.0, width=0.004)
+        ax.scatter(*goal_state[:2], marker="*", s=250, c="red", edgecolors="white", label="goal")
+        ax.set_title("policy action at rest (1.0 = 0.04 m)")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.set_aspect("equal")
+        ax.legend(loc="upper right", fontsize=8)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -82,10 +118,13 @@ def plot_heatmap(
 def heatmap(args: argparse.Namespace) -> dict:
     """
     Render ``n_points`` random positions of point_mass, encode them and the goal image, and plot latent distance
-    against the true position; report how well latent distance ranks true distance.
+    against the true position; report how well latent distance ranks true distance. With ``--actions``, also plot
+    the model's action at each position and report how well it points at the goal.
 
     :param args: Parsed command-line arguments.
-    :return: Correlations of latent with true distance (Pearson and Spearman), the goal, the file.
+    :return: Correlations of latent with true distance (Pearson and Spearman), the goal, the file; with
+        ``--actions``, the mean cosine between action and goal direction (``action_to_goal_cosine``, over the
+        positions outside the success radius) and the mean action norm within 0.05 m of the goal.
     """
     import gymnasium as gym
     from tqdm.auto import tqdm
@@ -93,6 +132,8 @@ def heatmap(args: argparse.Namespace) -> dict:
     import sb3_pixgoal  # noqa: F401  (registers the envs)
     from sb3_pixgoal.common.goal_selection import encode_frames
 
+    if args.actions and not args.model:
+        raise ValueError("--actions plots a policy: give --model (a ContrastiveTD3 .zip), not --encoder.")
     encode = encoder_from_args(args)
     env = gym.make(args.env, image_size=args.image_size)
     if args.goal_x is not None or args.goal_y is not None:
@@ -112,10 +153,26 @@ def heatmap(args: argparse.Namespace) -> dict:
     latents = encode_frames(encode, np.stack([goal_frame, *frames]), device=args.device)
     distances = latent_distances(latents[1:], latents[0])
     true_distance = np.linalg.norm(states_array - goal_state, axis=1)
+    summary: dict = dict(env=args.env, n_points=args.n_points, goal_state=goal_state.tolist())
+    actions = None
+    if args.actions:
+        from sb3_pixgoal.cli.evaluate import load_model
+
+        actions = policy_actions(load_model(args.model, "contrastive_td3", args.device), np.stack(frames), goal_frame)
+        if actions.shape[1] != states_array.shape[1]:
+            raise ValueError(f"--actions needs actions in the state's (x, y) axes; got {actions.shape[1]}-d actions.")
+        to_goal = goal_state - states_array
+        outside = true_distance > env.unwrapped.distance_threshold
+        cosine = np.sum(actions * to_goal, axis=1) / np.maximum(
+            np.linalg.norm(actions, axis=1) * np.linalg.norm(to_goal, axis=1), 1e-12
+        )
+        near = true_distance < 0.05
+        summary["action_to_goal_cosine"] = float(cosine[outside].mean()) if outside.any() else None
+        summary["action_norm_near_goal"] = float(np.linalg.norm(actions[near], axis=1).mean()) if near.any() else None
     output = Path(args.output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    plot_heatmap(str(output), goal_frame, goal_state, states_array, distances)
-    summary: dict = dict(output=str(output), env=args.env, n_points=args.n_points, goal_state=goal_state.tolist())
+    plot_heatmap(str(output), goal_frame, goal_state, states_array, distances, actions)
+    summary["output"] = str(output)
     for name, values in distances.items():
         summary[f"pearson_{name}"] = _correlation(values, true_distance)
         summary[f"spearman_{name}"] = _correlation(_ranks(values), _ranks(true_distance))
@@ -151,6 +208,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--n-points", type=int, default=2000, help="Random positions rendered.")
     parser.add_argument("--goal-x", type=float, default=None, help="Goal x (default: the seeded env's first goal).")
     parser.add_argument("--goal-y", type=float, default=None, help="Goal y.")
+    parser.add_argument("--actions", action="store_true", help="Also plot the --model's action at each position.")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", default="heatmap.png", help="Output PNG.")
     parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
