@@ -53,6 +53,9 @@ for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGo
 # Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper IV.C, Figures 7-8).
 for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
     ROWS[f"pretrained-{_short}"] = dict(env=_env, pretrained=True)
+# The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
+for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
+    ROWS[f"previous_frame-{_short}"] = dict(env=_env, env_kwargs=dict(previous_frame=True))
 # Drop-off study (paper IV.D): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
@@ -156,6 +159,7 @@ def main() -> None:
     baseline = row.pop("baseline", None)
     pretrained = row.pop("pretrained", False)
     hyperparams, env_kwargs = load_zoo_entry(env_id)
+    env_kwargs = {**env_kwargs, **row.pop("env_kwargs", {})}
     for key, value in row.items():
         hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
     out = Path(args.output) / args.row / f"seed{args.seed}"

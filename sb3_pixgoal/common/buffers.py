@@ -24,6 +24,7 @@ try:
 except ImportError:  # optional, as in SB3
     psutil = None
 
+from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
 from sb3_pixgoal.common.rewards import REWARD_FNS, RewardFn, get_reward_fn, reward_agreement, reward_decision_threshold
 
 #: The observation keys, all uint8 (C, H, W) frames.
@@ -43,6 +44,7 @@ class EncoderHerSamples(NamedTuple):
     ``next_observations``), and ``desired_goal`` is the same tensor in both dicts: do not modify them in place.
 
     :param observations: uint8 frames ``(B, C, H, W)`` for ``observation``, ``achieved_goal``, ``desired_goal``
+        (and ``previous_observation`` if the observation space has it)
     :param actions: Actions ``(B, action_dim)``
     :param next_observations: Same keys as ``observations``, for the next step (goal unchanged)
     :param dones: ``done * (1 - timeout)``, shape ``(B, 1)``
@@ -66,14 +68,15 @@ class EncoderHerSamples(NamedTuple):
 def _check_observation_space(observation_space: spaces.Space) -> tuple[int, ...]:
     """
     :param observation_space: The env's observation space
-    :return: The common ``(C, H, W)`` frame shape of the three image keys
+    :return: The common ``(C, H, W)`` frame shape of the image keys
     """
-    if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != set(IMAGE_KEYS):
+    keys = set(observation_space.spaces) if isinstance(observation_space, spaces.Dict) else set()
+    if keys not in (set(IMAGE_KEYS), {*IMAGE_KEYS, PREVIOUS_FRAME_KEY}):
         raise ValueError(
-            f"EncoderHerReplayBuffer needs a Dict observation space with exactly the keys {list(IMAGE_KEYS)}, "
-            f"got {observation_space}"
+            f"EncoderHerReplayBuffer needs a Dict observation space with exactly the keys {list(IMAGE_KEYS)} "
+            f"(and optionally {PREVIOUS_FRAME_KEY!r}), got {observation_space}"
         )
-    for key in IMAGE_KEYS:
+    for key in sorted(keys):
         space = observation_space[key]
         if not is_image_space(space, check_channels=False):
             raise ValueError(f"Observation key {key!r} must be a uint8 image Box(0, 255, shape=(C, H, W)), got {space}")
@@ -82,9 +85,9 @@ def _check_observation_space(observation_space: spaces.Space) -> tuple[int, ...]
                 f"Observation key {key!r} looks channel-last {space.shape}: emit channel-first (C, H, W) images, "
                 "e.g. transpose in the env or wrap it (VecTransposeImage)."
             )
-    shapes = {observation_space[key].shape for key in IMAGE_KEYS}
+    shapes = {observation_space[key].shape for key in keys}
     if len(shapes) != 1:
-        raise ValueError(f"observation, achieved_goal and desired_goal must have the same image shape, got {shapes}")
+        raise ValueError(f"All image keys {sorted(keys)} must have the same image shape, got {shapes}")
     return shapes.pop()  # type: ignore[return-value]
 
 
@@ -118,6 +121,9 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     in growable slot arrays whose slots are reused once their episode is overwritten in the ring.
     Next observations, achieved goals and relabelled goals are indices into those frames. This needs
     ``achieved_goal == observation`` and a ``desired_goal`` constant within an episode, both checked in ``add()``.
+    With ``previous_observation`` (``PixelGoalEnv(previous_frame=True)``) nothing more is stored: the previous
+    frame is the ring's frame one step earlier, or the first frame itself at an episode's first step, which
+    ``add()`` checks the env agrees with.
     An observation that does not continue the previous ``next_obs`` of an unfinished episode (an env reset the
     buffer was not told about, e.g. a second ``learn()``) truncates that episode, with a warning.
 
@@ -180,6 +186,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         distance_threshold: float | None = None,
     ):
         self.frame_shape = _check_observation_space(observation_space)
+        self.previous_frame = PREVIOUS_FRAME_KEY in observation_space.spaces
         if optimize_memory_usage:
             raise ValueError("EncoderHerReplayBuffer already stores each frame once: use optimize_memory_usage=False")
         # Skip DictReplayBuffer.__init__: it would allocate obs and next_obs arrays for every key
@@ -393,6 +400,40 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         if np.any(too_long):
             raise ValueError(f"Episodes must be shorter than buffer_size // n_envs = {self.buffer_size} steps")
 
+    def _check_goals(
+        self,
+        obs: dict[str, np.ndarray],
+        next_obs: dict[str, np.ndarray],
+        frame: np.ndarray,
+        next_frame: np.ndarray,
+        goal: np.ndarray,
+    ) -> None:
+        """Check what the buffer does not store: ``achieved_goal`` is the frame, ``desired_goal`` stays constant."""
+        for name, frames, achieved in (("obs", frame, obs), ("next_obs", next_frame, next_obs)):
+            if not np.array_equal(self._as_frames(achieved, "achieved_goal", name), frames):
+                raise ValueError(
+                    f"{name}['achieved_goal'] differs from {name}['observation']: EncoderHerReplayBuffer requires "
+                    "achieved_goal to be the current frame (it stores each frame once)."
+                )
+        if not np.array_equal(self._as_frames(next_obs, "desired_goal", "next_obs"), goal):
+            raise ValueError(
+                "next_obs['desired_goal'] differs from obs['desired_goal']: the goal must be constant in an episode."
+            )
+
+    def _check_previous_frames(self, obs: dict[str, np.ndarray], next_obs: dict[str, np.ndarray], frame: np.ndarray) -> None:
+        """Check ``previous_observation`` is what :meth:`sample` rebuilds: the frame before, or the first frame."""
+        if not np.array_equal(self._as_frames(next_obs, PREVIOUS_FRAME_KEY, "next_obs"), frame):
+            raise ValueError(
+                f"next_obs[{PREVIOUS_FRAME_KEY!r}] differs from obs['observation']: it must be the frame one step "
+                "before the next observation (EncoderHerReplayBuffer rebuilds it from the stored frames)."
+            )
+        starting = self._current_slot < 0
+        if not np.array_equal(self._as_frames(obs, PREVIOUS_FRAME_KEY, "obs")[starting], frame[starting]):
+            raise ValueError(
+                f"At the first step of an episode obs[{PREVIOUS_FRAME_KEY!r}] must be the first frame itself, as "
+                "PixelGoalEnv(previous_frame=True) makes it (there is no frame before it to store)."
+            )
+
     def add(  # type: ignore[override]
         self,
         obs: dict[str, np.ndarray],
@@ -414,19 +455,12 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         """
         frame, next_frame = self._as_frames(obs, "observation", "obs"), self._as_frames(next_obs, "observation", "next_obs")
         goal = self._as_frames(obs, "desired_goal", "obs")
-        for name, frames, achieved in (("obs", frame, obs), ("next_obs", next_frame, next_obs)):
-            if not np.array_equal(self._as_frames(achieved, "achieved_goal", name), frames):
-                raise ValueError(
-                    f"{name}['achieved_goal'] differs from {name}['observation']: EncoderHerReplayBuffer requires "
-                    "achieved_goal to be the current frame (it stores each frame once)."
-                )
-        if not np.array_equal(self._as_frames(next_obs, "desired_goal", "next_obs"), goal):
-            raise ValueError(
-                "next_obs['desired_goal'] differs from obs['desired_goal']: the goal must be constant in an episode."
-            )
+        self._check_goals(obs, next_obs, frame, next_frame, goal)
         if not self._states_decided:
             self._decide_states(infos)
         self._check_continuity(frame, goal)
+        if self.previous_frame:
+            self._check_previous_frames(obs, next_obs, frame)
 
         # Overwriting an old episode invalidates all of it (not only the overwritten step) and frees its slot
         for env_idx in range(self.n_envs):
@@ -599,10 +633,14 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         goal_t = self._sample_goal_positions(t[n_real:], self.ep_length[batch_indices[n_real:], env_indices[n_real:]])
         goal_batch_indices = (ep_start[n_real:] + goal_t) % self.buffer_size
 
-        # One array [obs, next_obs, goal] -> one host-to-device copy; [next_obs, goal] is contiguous for the encoder
-        frames = np.empty((3, batch_size, *self.frame_shape), dtype=np.uint8)
+        # One array [obs, next_obs, goal(, previous obs)] -> one host-to-device copy; [next_obs, goal] is contiguous
+        # for the encoder
+        frames = np.empty((3 + self.previous_frame, batch_size, *self.frame_shape), dtype=np.uint8)
         flat_indices = batch_indices * self.n_envs + env_indices
         np.take(self.frames.reshape(-1, *self.frame_shape), flat_indices, axis=0, out=frames[0], mode="clip")
+        if self.previous_frame:
+            previous = np.where(t > 0, (batch_indices - 1) % self.buffer_size, batch_indices) * self.n_envs + env_indices
+            np.take(self.frames.reshape(-1, *self.frame_shape), previous, axis=0, out=frames[3], mode="clip")
         self._gather_next_frames(batch_indices, env_indices, t, slots, frames[1])
         frames[2, :n_real] = self.goal_frames[slots[:n_real]]
         self._gather_next_frames(goal_batch_indices, env_indices[n_real:], goal_t, slots[n_real:], frames[2, n_real:])
@@ -614,7 +652,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         if self._latent_reward is not None:
             assert self.encode_fn is not None
             with th.no_grad():
-                latents = self.encode_fn(frames_th[1:].reshape(2 * batch_size, *self.frame_shape))
+                latents = self.encode_fn(frames_th[1:3].reshape(2 * batch_size, *self.frame_shape))
                 next_latents, goal_latents = latents[:batch_size], latents[batch_size:]
                 rewards = self._latent_reward(next_latents, goal_latents).reshape(-1, 1).float()
         elif self.reward_fn == "oracle":
@@ -633,10 +671,14 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self.last_reward_stats = stats
 
         dones = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
+        observations = {"observation": obs_th, "achieved_goal": obs_th, "desired_goal": goal_th}
+        next_observations = {"observation": next_obs_th, "achieved_goal": next_obs_th, "desired_goal": goal_th}
+        if self.previous_frame:
+            observations[PREVIOUS_FRAME_KEY], next_observations[PREVIOUS_FRAME_KEY] = frames_th[3], obs_th
         return EncoderHerSamples(
-            observations={"observation": obs_th, "achieved_goal": obs_th, "desired_goal": goal_th},
+            observations=observations,
             actions=self.to_torch(self.actions[batch_indices, env_indices]),
-            next_observations={"observation": next_obs_th, "achieved_goal": next_obs_th, "desired_goal": goal_th},
+            next_observations=next_observations,
             dones=self.to_torch(dones).reshape(-1, 1),
             rewards=rewards,
             next_latents=next_latents,

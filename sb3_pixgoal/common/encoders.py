@@ -9,11 +9,15 @@ from stable_baselines3.common.preprocessing import is_image_space, is_image_spac
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_pixgoal.common.augmentations import center_translate
+from sb3_pixgoal.common.augmentations import center_translate, random_translate
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+#: The frame before ``observation``, in the observations of envs made with ``previous_frame=True``.
+PREVIOUS_FRAME_KEY = "previous_observation"
 # The policy sees the current frame and the goal frame; ``achieved_goal`` only feeds HER relabelling.
 POLICY_IMAGE_KEYS = ("observation", "desired_goal")
+# ... and, if the env provides it, the previous frame (velocities).
+POLICY_IMAGE_KEYS_WITH_PREVIOUS = ("observation", PREVIOUS_FRAME_KEY, "desired_goal")
 PRECISIONS = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 
@@ -39,7 +43,8 @@ def check_image_space(space: spaces.Space, name: str) -> tuple[int, int, int]:
 
 def check_goal_image_space(observation_space: spaces.Space) -> tuple[int, int, int]:
     """
-    Check a pixel goal-env observation space: a Dict of three same-shape channel-first uint8 images.
+    Check a pixel goal-env observation space: a Dict of three (four with ``previous_observation``) same-shape
+    channel-first uint8 images.
 
     :param observation_space: The env's observation space.
     :return: The common image shape ``(C, H, W)``.
@@ -52,7 +57,14 @@ def check_goal_image_space(observation_space: spaces.Space) -> tuple[int, int, i
     missing = [key for key in GOAL_KEYS if key not in observation_space.spaces]
     if missing:
         raise ValueError(f"Observation space is missing keys {missing}; a goal env provides {GOAL_KEYS}.")
-    shapes = {key: check_image_space(observation_space[key], f"observation_space['{key}']") for key in GOAL_KEYS}
+    keys = [*GOAL_KEYS, PREVIOUS_FRAME_KEY] if PREVIOUS_FRAME_KEY in observation_space.spaces else GOAL_KEYS
+    unknown = sorted(set(observation_space.spaces) - set(keys))
+    if unknown:
+        raise ValueError(
+            f"Observation space has keys {unknown} the policy would not use; it takes {GOAL_KEYS} and optionally "
+            f"{PREVIOUS_FRAME_KEY!r}. Drop them (e.g. gymnasium.wrappers.FilterObservation)."
+        )
+    shapes = {key: check_image_space(observation_space[key], f"observation_space['{key}']") for key in keys}
     if len(set(shapes.values())) != 1:
         raise ValueError(f"Goal and observation images must have the same shape, got {shapes}; render them at one size.")
     return shapes["observation"]
@@ -131,7 +143,8 @@ class PixelEncoder(nn.Module):
 class GoalImageEncoder(BaseFeaturesExtractor):
     """
     Features extractor that embeds the current frame and the goal frame with ONE shared :class:`PixelEncoder`,
-    in a single batched pass, and concatenates the two latents. ``achieved_goal`` is not a policy input.
+    in a single batched pass, and concatenates the two latents. ``achieved_goal`` is not a policy input. If the
+    space has ``previous_observation``, its latent goes between the two (``[z_t, z_{t-1}, z_goal]``).
 
     On a plain image ``Box`` space (the ``CnnPolicy``) it embeds the single frame.
 
@@ -154,7 +167,8 @@ class GoalImageEncoder(BaseFeaturesExtractor):
     ) -> None:
         if isinstance(observation_space, spaces.Dict):
             image_shape = check_goal_image_space(observation_space)
-            self.image_keys: tuple[str, ...] | None = POLICY_IMAGE_KEYS
+            with_previous = PREVIOUS_FRAME_KEY in observation_space.spaces
+            self.image_keys: tuple[str, ...] | None = POLICY_IMAGE_KEYS_WITH_PREVIOUS if with_previous else POLICY_IMAGE_KEYS
         else:
             image_shape = check_image_space(observation_space, "observation_space")
             self.image_keys = None
@@ -183,6 +197,24 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         if self.image_keys is None:
             return latents
         return th.cat(latents.chunk(len(self.image_keys)), dim=1)
+
+    def translate(self, images: th.Tensor, pad: int, generator: th.Generator | None = None) -> th.Tensor:
+        """
+        Random translation (paper Algorithm 1) of frames stacked by :meth:`stack_images`. Each frame gets its own
+        offset, except that a sample's previous frame shares the offset of its current frame: the motion between
+        the two is the velocity signal, which independent offsets of up to ``2 * pad`` pixels would drown.
+
+        :param images: ``(K * B, C, H, W)`` frames in the order of :meth:`stack_images`.
+        :param pad: Maximum shift in pixels.
+        :param generator: Optional torch generator for the offsets.
+        :return: ``(K * B, C, H + 2 * pad, W + 2 * pad)`` translated frames, same order.
+        """
+        if self.image_keys != POLICY_IMAGE_KEYS_WITH_PREVIOUS or pad == 0:
+            return random_translate(images, pad, generator)
+        current, previous, goal = images.chunk(3)
+        pair = random_translate(th.cat([current, previous], dim=1), pad, generator)  # one offset per (t, t-1) pair
+        channels = images.shape[1]
+        return th.cat([pair[:, :channels], pair[:, channels:], random_translate(goal, pad, generator)])
 
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         return self.merge_latents(self.pixel_encoder(self.stack_images(observations)))

@@ -17,10 +17,15 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
 
-from sb3_pixgoal.common.augmentations import random_translate
 from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
 from sb3_pixgoal.common.curl import duplicate_frames
-from sb3_pixgoal.common.encoders import check_goal_image_space, check_image_space, load_pixel_encoder, save_pixel_encoder
+from sb3_pixgoal.common.encoders import (
+    POLICY_IMAGE_KEYS_WITH_PREVIOUS,
+    check_goal_image_space,
+    check_image_space,
+    load_pixel_encoder,
+    save_pixel_encoder,
+)
 from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy
 
 SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
@@ -217,7 +222,7 @@ class ContrastiveTD3(TD3):
 
     def _encode_augmented(self, images: th.Tensor) -> th.Tensor:
         encoder = self.policy.encoder
-        return encoder.merge_latents(encoder.pixel_encoder(random_translate(images, self.augmentation_pad)))
+        return encoder.merge_latents(encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad)))
 
     def _check_finite(self, **losses: th.Tensor) -> None:
         for name, loss in losses.items():
@@ -244,7 +249,10 @@ class ContrastiveTD3(TD3):
                 next_latents = getattr(data, "next_latents", None)
                 if online_reward and next_latents is not None:
                     # The buffer labelled the reward with these very EMA latents of (next frame, goal): reuse them.
-                    next_features = th.cat([next_latents, data.goal_latents], dim=1)
+                    middle = []  # the next step's previous frame is this step's frame
+                    if encoder.image_keys == POLICY_IMAGE_KEYS_WITH_PREVIOUS:
+                        middle = [encoder_target.pixel_encoder(data.observations["observation"])]
+                    next_features = th.cat([next_latents, *middle, data.goal_latents], dim=1)
                 else:
                     next_features = encoder_target(data.next_observations)
                 noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(
@@ -259,7 +267,7 @@ class ContrastiveTD3(TD3):
                 target_q = data.rewards + (1 - data.dones) * discounts * next_q
 
             # CRUCIAL: obs and goal frames go through the shared encoder in ONE batched pass.
-            latents = encoder.pixel_encoder(random_translate(images, self.augmentation_pad))
+            latents = encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad))
             features = encoder.merge_latents(latents)
             q_input = th.cat([features, data.actions], dim=1)
             critic_loss = sum(F.mse_loss(q_net(q_input), target_q) for q_net in self.critic.q_networks)
@@ -267,7 +275,7 @@ class ContrastiveTD3(TD3):
             loss = critic_loss
             if "contrastive" in routes:
                 with th.no_grad():
-                    positives = encoder_target.pixel_encoder(random_translate(images, self.augmentation_pad))
+                    positives = encoder_target.pixel_encoder(encoder.translate(images, self.augmentation_pad))
                 contrastive_loss = self.policy.curl_head.loss(latents, positives, duplicate_frames(images))
                 loss = loss + self.contrastive_coef * contrastive_loss
                 logs["contrastive_loss"].append(contrastive_loss.item())

@@ -27,8 +27,8 @@ class ContrastiveTD3Policy(TD3Policy):
     :param lr_schedule: Learning rate schedule of the actor and critic heads.
     :param net_arch: Hidden layers of the actor and critic heads.
     :param activation_fn: Activation function of the heads.
-    :param features_extractor_class: Encoder class (must expose ``pixel_encoder``, ``stack_images`` and
-        ``merge_latents`` like :class:`GoalImageEncoder`).
+    :param features_extractor_class: Encoder class (must expose ``pixel_encoder``, ``stack_images``,
+        ``merge_latents`` and ``translate`` like :class:`GoalImageEncoder`).
     :param features_extractor_kwargs: Encoder options (``features_dim``, ``n_filters``, ``strides``,
         ``augmentation_pad``).
     :param normalize_images: Must stay True: SB3 then scales frames to [0, 1] when acting, as the encoder does with

@@ -23,6 +23,7 @@ class DMCPixelGoalEnv(PixelGoalEnv):
     :param distance_threshold: Success radius on the true state (default 0.03).
     :param pixel_threshold: Changed-pixel fraction threshold of :meth:`compute_reward` (None: calibrated default).
     :param render_mode: None or ``"rgb_array"``.
+    :param previous_frame: Add the previous frame as ``previous_observation`` (see :class:`PixelGoalEnv`).
     """
 
     domain: ClassVar[str]
@@ -41,6 +42,7 @@ class DMCPixelGoalEnv(PixelGoalEnv):
         distance_threshold: float | None = None,
         pixel_threshold: float | None = None,
         render_mode: str | None = None,
+        previous_frame: bool = False,
     ) -> None:
         try:  # dm_control also loads a GL backend at import
             from dm_control import suite
@@ -52,7 +54,9 @@ class DMCPixelGoalEnv(PixelGoalEnv):
         self.model: mujoco.MjModel = self.physics.model.ptr
         self.data: mujoco.MjData = self.physics.data.ptr
         self.dt = action_repeat * float(self.model.opt.timestep)
-        super().__init__(image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode)
+        super().__init__(
+            image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode, previous_frame
+        )
 
         hide_geom(self.model, "target")
         for name, (radius, rgba) in self.geom_style.items():

@@ -26,6 +26,7 @@ class PixelGoalFetchReachEnv(PixelGoalEnv):
     :param distance_threshold: Success radius on the gripper position (default 0.05 m).
     :param pixel_threshold: Changed-pixel fraction threshold of :meth:`compute_reward` (None: calibrated default).
     :param render_mode: None or ``"rgb_array"``.
+    :param previous_frame: Add the previous frame as ``previous_observation`` (see :class:`PixelGoalEnv`).
     """
 
     act_dim = 4
@@ -46,6 +47,7 @@ class PixelGoalFetchReachEnv(PixelGoalEnv):
         distance_threshold: float | None = None,
         pixel_threshold: float | None = None,
         render_mode: str | None = None,
+        previous_frame: bool = False,
     ) -> None:
         from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
 
@@ -53,7 +55,9 @@ class PixelGoalFetchReachEnv(PixelGoalEnv):
         self.model: mujoco.MjModel = self._fetch.model
         self.data: mujoco.MjData = self._fetch.data
         self.dt = action_repeat * self._fetch.n_substeps * float(self.model.opt.timestep)
-        super().__init__(image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode)
+        super().__init__(
+            image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode, previous_frame
+        )
 
         # Hide the goal marker and the mocap's green cross-hair (both would give the goal away), and colour the
         # gripper red on a dark table so it stands out at 64x64.

@@ -1,0 +1,120 @@
+"""``previous_frame=True``: the env's previous frame, rebuilt by the buffer, encoded beside the current frame."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+
+import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
+from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY, GoalImageEncoder
+
+SHAPE = (3, 36, 36)
+KEYS = ("observation", "achieved_goal", "desired_goal", PREVIOUS_FRAME_KEY)
+
+
+def test_env_previous_frame():
+    assert PREVIOUS_FRAME_KEY not in gym.make("PixelGoalPointMass-v0", image_size=36).observation_space.spaces
+    env = gym.make("PixelGoalPointMass-v0", image_size=36, episode_length=4, previous_frame=True)
+    assert set(env.observation_space.spaces) == set(KEYS)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(obs[PREVIOUS_FRAME_KEY], obs["observation"])
+    for _ in range(3):
+        next_obs, *_ = env.step(np.ones(2, dtype=np.float32))
+        np.testing.assert_array_equal(next_obs[PREVIOUS_FRAME_KEY], obs["observation"])
+        assert not np.array_equal(next_obs["observation"], obs["observation"])  # the mass moved
+        obs = next_obs
+
+
+def _frame(value: int) -> np.ndarray:
+    frame = np.zeros(SHAPE, np.uint8)
+    frame[0, 0, 0], frame[0, 0, 1] = value % 256, value // 256
+    return frame
+
+
+def _value(frames: th.Tensor) -> np.ndarray:
+    return frames[:, 0, 0, 0].numpy().astype(int) + 256 * frames[:, 0, 0, 1].numpy().astype(int)
+
+
+def _obs(value: int, previous: int, goal: int) -> dict[str, np.ndarray]:
+    frame = _frame(value)[None]
+    return {
+        "observation": frame,
+        "achieved_goal": frame,
+        "desired_goal": _frame(goal)[None],
+        PREVIOUS_FRAME_KEY: _frame(previous)[None],
+    }
+
+
+def _buffer() -> EncoderHerReplayBuffer:
+    image = spaces.Box(0, 255, SHAPE, np.uint8)
+    space = spaces.Dict({key: image for key in KEYS})
+    buffer = EncoderHerReplayBuffer(64, space, spaces.Box(-1, 1, (2,)), None, device="cpu", reward_fn="cosine_dense")
+    buffer.set_encoder(lambda frames: frames.flatten(1)[:, :2].float() + 1.0)
+    return buffer
+
+
+def test_buffer_rebuilds_previous_frames():
+    buffer = _buffer()
+    value = 1
+    for episode in range(6):  # episodes of 5 steps; frame values are unique, previous = value - 1 within an episode
+        goal = 10_000 + episode
+        for t in range(5):
+            previous = value if t == 0 else value - 1
+            buffer.add(
+                _obs(value, previous, goal),
+                _obs(value + 1, value, goal),
+                np.zeros((1, 2)),
+                np.zeros(1),
+                np.array([t == 4]),
+                [{}],
+            )
+            value += 1
+        value += 1  # the next episode starts from a new frame
+    assert buffer.frames.nbytes == 64 * np.prod(SHAPE)  # no extra storage
+    first_frames = {1 + 6 * episode for episode in range(6)}
+    for _ in range(5):
+        batch = buffer.sample(32)
+        obs, previous = _value(batch.observations["observation"]), _value(batch.observations[PREVIOUS_FRAME_KEY])
+        expected = np.where(np.isin(obs, list(first_frames)), obs, obs - 1)
+        np.testing.assert_array_equal(previous, expected)
+        np.testing.assert_array_equal(_value(batch.next_observations[PREVIOUS_FRAME_KEY]), obs)
+
+
+def test_buffer_checks_previous_frames():
+    buffer = _buffer()
+    with pytest.raises(ValueError, match="must be the first frame itself"):
+        buffer.add(_obs(1, 0, 99), _obs(2, 1, 99), np.zeros((1, 2)), np.zeros(1), np.array([False]), [{}])
+    with pytest.raises(ValueError, match="one step before the next observation"):
+        buffer.add(_obs(1, 1, 99), _obs(2, 2, 99), np.zeros((1, 2)), np.zeros(1), np.array([False]), [{}])
+    extra = spaces.Dict({key: spaces.Box(0, 255, SHAPE, np.uint8) for key in (*KEYS, "depth")})
+    with pytest.raises(ValueError, match="optionally 'previous_observation'"):
+        EncoderHerReplayBuffer(64, extra, spaces.Box(-1, 1, (2,)), None, device="cpu")
+
+
+def test_encoder_features_and_shared_translation():
+    image = spaces.Box(0, 255, SHAPE, np.uint8)
+    encoder = GoalImageEncoder(spaces.Dict({key: image for key in KEYS}), features_dim=8, n_filters=(4,), strides=(2,))
+    assert encoder.features_dim == 24 and encoder.image_keys == ("observation", PREVIOUS_FRAME_KEY, "desired_goal")
+    frames = th.randint(0, 256, (64, *SHAPE), dtype=th.uint8)
+    images = encoder.stack_images({"observation": frames, PREVIOUS_FRAME_KEY: frames.clone(), "desired_goal": frames.clone()})
+    current, previous, goal = encoder.translate(images, 2).chunk(3)
+    assert th.equal(current, previous)  # one offset per (t, t-1) pair
+    assert not th.equal(current, goal)  # the goal has its own offsets
+
+
+def test_contrastive_td3_with_previous_frame(tiny_policy_kwargs, tmp_path):
+    env = gym.make("PixelGoalPointMass-v0", image_size=36, episode_length=5, previous_frame=True)
+    model = ContrastiveTD3(
+        "MultiInputPolicy", env, policy_kwargs=tiny_policy_kwargs, buffer_size=200, learning_starts=10, batch_size=8,
+        seed=0, device="cpu", replay_buffer_kwargs=dict(reward_fn="cosine_sqrt_dense"),
+    )  # fmt: skip
+    assert model.critic.q_networks[0][0].in_features == 3 * 16 + 2
+    model.learn(20)
+    assert model._n_updates > 0 and np.isfinite(model.logger.name_to_value["train/critic_loss"])
+    obs, _ = env.reset(seed=1)
+    action, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "model")
+    loaded = ContrastiveTD3.load(tmp_path / "model", device="cpu")
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
