@@ -4,7 +4,8 @@ Milliseconds per gradient update (batch 128, 64x64 frames, this CPU) and replay 
 (a) ContrastiveTD3 + EncoderHerReplayBuffer (one shared encoder, CURL loss, encoder rewards);
 (b) SB3 TD3 + HerReplayBuffer with MultiInputPolicy defaults (one NatureCNN per image key, per network);
 (c) SB3 TD3 + HerReplayBuffer given our encoder architecture (separate copies for actor and critic, SB3's way);
-plus (a) with bfloat16 convolutions (``precision="bfloat16"``).
+plus (a) with bfloat16 convolutions (``precision="bfloat16"``) and (a) with the previous frame as a policy input
+(``previous_frame=True``: three frames per sample through the encoder instead of two).
 
 Usage: ``python benchmarks/bench_update.py [--updates 20] [--env PixelGoalReacher-v0]``. Last line: one JSON object.
 """
@@ -50,13 +51,14 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
-    def env() -> gym.Env:
-        return gym.make(args.env, image_size=64)
+    def env(**kwargs: bool) -> gym.Env:
+        return gym.make(args.env, image_size=64, **kwargs)
 
     common = dict(buffer_size=args.buffer_size, learning_starts=10**9, seed=0, device="cpu")
     her = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(n_sampled_goal=4))
     ours = ContrastiveTD3("MultiInputPolicy", env(), **common)
     ours_bf16 = ContrastiveTD3("MultiInputPolicy", env(), precision="bfloat16", **common)
+    ours_previous = ContrastiveTD3("MultiInputPolicy", env(previous_frame=True), **common)
     sb3_default = TD3("MultiInputPolicy", env(), **common, **her)
     sb3_same_encoder = TD3(
         "MultiInputPolicy",
@@ -66,7 +68,13 @@ def main() -> None:
         policy_kwargs=dict(features_extractor_class=GoalImageEncoder, net_arch=[256, 256]),
     )
     result = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}
-    models = dict(ours=ours, ours_bfloat16=ours_bf16, sb3_default=sb3_default, sb3_same_encoder=sb3_same_encoder)
+    models = dict(
+        ours=ours,
+        ours_bfloat16=ours_bf16,
+        ours_previous_frame=ours_previous,
+        sb3_default=sb3_default,
+        sb3_same_encoder=sb3_same_encoder,
+    )
     for model in models.values():
         model.learn(args.fill_steps)  # fill the buffer without training (learning_starts is never reached)
         model.train(gradient_steps=3, batch_size=args.batch_size)  # warm-up: allocations, first-call overheads
