@@ -3,11 +3,15 @@ Markdown table of every run under ``runs/`` (one row per ``runs/<row>/``): seeds
 evaluation, final, last-3-evaluation mean and best eval success rate (mean over seeds), updates to first reach 90%
 and wall-clock time (summed over resumed segments).
 
-Usage: ``python benchmarks/results_table.py [runs]``. Last line: one JSON object with the same figures.
+With ``--curves ROW [ROW ...]``, instead: each seed's success rate at every evaluation (gradient updates rounded
+to the thousand; the closing evaluation one update after a periodic one is dropped), and per row the mean and
+standard deviation over the seeds evaluated at that point.
+
+Usage: ``python benchmarks/results_table.py [runs] [--curves ROW ...]``. Last line: one JSON object with the figures.
 """
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -35,8 +39,52 @@ def run_summary(folder: Path) -> dict | None:
     )
 
 
+def seed_curve(folder: Path) -> dict[int, float]:
+    """
+    :param folder: A seed folder with ``evaluations.jsonl``.
+    :return: Thousands of gradient updates -> success rate, the first evaluation at each.
+    """
+    curve: dict[int, float] = {}
+    for evaluation in read_evaluations(folder):
+        curve.setdefault(round(evaluation["n_updates"] / 1000), evaluation["success_rate"])
+    return curve
+
+
+def print_curves(root: Path, rows: list[str]) -> dict:
+    """
+    Print one markdown table of the seeds' curves of ``rows`` (see the module docstring).
+
+    :return: Row -> ``{"seeds": {seed: curve}, "mean": {k: mean}, "std": {k: std}}``.
+    """
+    curves = {
+        row: {f.name: seed_curve(f) for f in sorted((root / row).glob("seed*")) if (f / "evaluations.jsonl").exists()}
+        for row in rows
+    }
+    points = sorted({k for seeds in curves.values() for curve in seeds.values() for k in curve})
+    print("| row | seed | " + " | ".join(f"{k}k" for k in points) + " |")
+    print("| --- | --- | " + " | ".join("---" for _ in points) + " |")
+    summary = {}
+    for row, seeds in curves.items():
+        for seed, curve in seeds.items():
+            print(f"| {row} | {seed} | " + " | ".join(f"{curve[k]:.2f}" if k in curve else "" for k in points) + " |")
+        values = {k: [curve[k] for curve in seeds.values() if k in curve] for k in points}
+        mean = {k: float(np.mean(v)) for k, v in values.items() if len(v) > 1}
+        std = {k: float(np.std(v)) for k, v in values.items() if len(v) > 1}
+        cells = [f"{mean[k]:.2f} +- {std[k]:.2f} ({len(values[k])})" if k in mean else "" for k in points]
+        print(f"| {row} | mean +- std (seeds) | " + " | ".join(cells) + " |")
+        summary[row] = dict(seeds=seeds, mean=mean, std=std)
+    return summary
+
+
 def main() -> None:
-    root = Path(sys.argv[1] if len(sys.argv) > 1 else "runs")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("root", nargs="?", default="runs")
+    parser.add_argument("--curves", nargs="+", default=None, metavar="ROW", help="Per-seed curves of these rows.")
+    args = parser.parse_args()
+    root = Path(args.root)
+    if args.curves:
+        print(json.dumps(print_curves(root, args.curves)))
+        return
     table = {}
     print(
         "| row | seeds | updates | eval episodes | final success | mean of last 3 evals | best success | updates to 90% "
