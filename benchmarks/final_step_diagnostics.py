@@ -19,6 +19,7 @@ import numpy as np
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.callbacks import make_eval_pairs, rollout_episode
+from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
 
@@ -47,8 +48,10 @@ def main() -> None:
     args = parser.parse_args()
 
     _, env_kwargs = load_zoo_entry(args.env)
-    env = StateRecorder(gym.make(args.env, **env_kwargs))
     model = ContrastiveTD3.load(args.model, device="cpu")
+    # a model trained with previous_frame=True needs an env that provides that frame
+    env_kwargs["previous_frame"] = PREVIOUS_FRAME_KEY in model.observation_space.spaces
+    env = StateRecorder(gym.make(args.env, **env_kwargs))
     radius = env.unwrapped.distance_threshold
     episodes = []
     for start, goal in make_eval_pairs(env, args.n_eval, args.n_eval, args.seed):

@@ -115,6 +115,10 @@ def test_contrastive_td3_with_previous_frame(tiny_policy_kwargs, tmp_path):
     assert model._n_updates > 0 and np.isfinite(model.logger.name_to_value["train/critic_loss"])
     obs, _ = env.reset(seed=1)
     action, _ = model.predict(obs, deterministic=True)
+    from sb3_pixgoal.cli.heatmap import policy_actions  # the action field of `heatmap --actions`, mass at rest
+
+    frames = np.stack([env.reset(seed=k)[0]["observation"] for k in range(3)])
+    assert policy_actions(model, frames, obs["desired_goal"]).shape == (3, 2)
     model.save(tmp_path / "model")
     loaded = ContrastiveTD3.load(tmp_path / "model", device="cpu")
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
