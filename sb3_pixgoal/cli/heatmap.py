@@ -97,25 +97,23 @@ def plot_heatmap(
     axes[0].imshow(goal_frame.transpose(1, 2, 0))
     axes[0].set_title(f"goal ({goal_state[0]:+.2f}, {goal_state[1]:+.2f})")
     axes[0].axis("off")
+
+    def finish_panel(ax: Any, title: str) -> None:
+        ax.scatter(*goal_state[:2], marker="*", s=250, c="red", edgecolors="white", label="goal")
+        ax.set_title(title)
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.set_aspect("equal")
+        ax.legend(loc="upper right", fontsize=8)
+
     for ax, (name, values) in zip(axes[1 : 1 + len(distances)], distances.items(), strict=True):
         points = ax.scatter(states[:, 0], states[:, 1], c=values, cmap="viridis", s=12)
-        ax.scatter(*goal_state[:2], marker="*", s=250, c="red", edgecolors="white", label="goal")
-        ax.set_title(f"latent {name} distance to the goal")
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
-        ax.set_aspect("equal")
-        ax.legend(loc="upper right", fontsize=8)
+        finish_panel(ax, f"latent {name} distance to the goal")
         fig.colorbar(points, ax=ax, shrink=0.85)
     if actions is not None:
-        ax = axes[-1]
         shown = slice(0, 300)  # more arrows than that hide each other
-        ax.quiver(*states[shown].T, *actions[shown].T, angles="xy", scale_units="xy", scale=25.0, width=0.004)
-        ax.scatter(*goal_state[:2], marker="*", s=250, c="red", edgecolors="white", label="goal")
-        ax.set_title("policy action at rest (1.0 = 0.04 m)")
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
-        ax.set_aspect("equal")
-        ax.legend(loc="upper right", fontsize=8)
+        axes[-1].quiver(*states[shown].T, *actions[shown].T, angles="xy", scale_units="xy", scale=25.0, width=0.004)
+        finish_panel(axes[-1], "policy action at rest (1.0 = 0.04 m)")
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -139,7 +137,12 @@ def heatmap(args: argparse.Namespace) -> dict:
 
     if args.actions and not args.model:
         raise ValueError("--actions plots a policy: give --model (a ContrastiveTD3 .zip), not --encoder.")
-    encode = encoder_from_args(args)
+    model = None
+    if args.actions:  # load the model once, for its reward encoder and its actions
+        from sb3_pixgoal.cli.evaluate import load_model
+
+        model = load_model(args.model, "contrastive_td3", args.device)
+    encode = model.policy.encode_target if model is not None else encoder_from_args(args)
     env = gym.make(args.env, image_size=args.image_size)
     if args.goal_x is not None or args.goal_y is not None:
         if args.goal_x is None or args.goal_y is None:
@@ -160,10 +163,8 @@ def heatmap(args: argparse.Namespace) -> dict:
     true_distance = np.linalg.norm(states_array - goal_state, axis=1)
     summary: dict = dict(env=args.env, n_points=args.n_points, goal_state=goal_state.tolist())
     actions = None
-    if args.actions:
-        from sb3_pixgoal.cli.evaluate import load_model
-
-        actions = policy_actions(load_model(args.model, "contrastive_td3", args.device), np.stack(frames), goal_frame)
+    if model is not None:
+        actions = policy_actions(model, np.stack(frames), goal_frame)
         if actions.shape[1] != states_array.shape[1]:
             raise ValueError(f"--actions needs actions in the state's (x, y) axes; got {actions.shape[1]}-d actions.")
         to_goal = goal_state - states_array
