@@ -56,6 +56,9 @@ for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGo
 # The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
 for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
     ROWS[f"previous_frame-{_short}"] = dict(env=_env, env_kwargs=dict(previous_frame=True))
+# HER's DDPG action penalty against the bang-bang policy that overshoots wall and corner goals.
+for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
+    ROWS[f"action_l2-{_short}"] = dict(env=_env, action_l2=1.0)
 # Drop-off study (paper IV.D): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)

@@ -239,3 +239,24 @@ def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
 def test_normalize_images_must_stay_on(tiny_policy_kwargs):
     with pytest.raises(ValueError, match="normalize_images"):
         make_model(bitflip_env(), {**tiny_policy_kwargs, "normalize_images": False})
+
+
+def _mean_action_norm(model: ContrastiveTD3) -> float:
+    observations = model.replay_buffer.sample(64).observations  # type: ignore[union-attr]
+    with th.no_grad():
+        return model.actor(observations).abs().mean().item()
+
+
+def test_action_l2_shrinks_actions_and_is_logged(tiny_policy_kwargs):
+    plain = make_model(bitflip_env(), tiny_policy_kwargs, seed=1, policy_delay=1)
+    penalised = make_model(bitflip_env(), tiny_policy_kwargs, seed=1, policy_delay=1, action_l2=50.0)
+    plain.learn(120)
+    penalised.learn(120)
+    assert "train/action_l2_loss" not in plain.logger.name_to_value
+    assert 0.0 <= penalised.logger.name_to_value["train/action_l2_loss"] <= 1.0
+    assert _mean_action_norm(penalised) < 0.5 * _mean_action_norm(plain)
+
+
+def test_negative_action_l2_is_an_error(tiny_policy_kwargs):
+    with pytest.raises(ValueError, match=r"action_l2=-1\.0 is negative"):
+        make_model(bitflip_env(), tiny_policy_kwargs, action_l2=-1.0)

@@ -59,6 +59,8 @@ class ContrastiveTD3(TD3):
         encoder saved by :meth:`save_encoder` / ``save_pixel_encoder``, frozen and used for rewards only.
     :param precision: ``"float32"`` or ``"bfloat16"`` convolutions in the encoder (see ``PixelEncoder``); the
         heads, latents, rewards and TD targets stay float32.
+    :param action_l2: Weight of the mean squared action (in ``[-1, 1]`` units) added to the actor loss, as in
+        HER's DDPG (``action_l2``); 0 is plain TD3. It keeps the policy from saturating where the Q gradient is flat.
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.
@@ -106,7 +108,10 @@ class ContrastiveTD3(TD3):
         encoder_gradients: str = "critic+contrastive",
         reward_encoder: str | None = None,
         precision: str = "float32",
+        action_l2: float = 0.0,
     ) -> None:
+        if action_l2 < 0:
+            raise ValueError(f"action_l2={action_l2} is negative; it is a penalty weight, use 0 to disable it.")
         if encoder_gradients not in ENCODER_GRADIENTS:
             raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
         if env is not None:
@@ -132,6 +137,7 @@ class ContrastiveTD3(TD3):
         self.augmentation_pad = extractor_kwargs["augmentation_pad"]
         self.encoder_gradients = encoder_gradients
         self.reward_encoder = reward_encoder
+        self.action_l2 = action_l2
         super().__init__(
             policy,
             env,
@@ -238,7 +244,7 @@ class ContrastiveTD3(TD3):
         encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
         routes = set(self.encoder_gradients.split("+"))
         online_reward = self.policy.reward_encoder is None
-        logs: dict[str, list[float]] = {"critic_loss": [], "actor_loss": [], "contrastive_loss": []}
+        logs: dict[str, list[float]] = {"critic_loss": [], "actor_loss": [], "contrastive_loss": [], "action_l2_loss": []}
 
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -296,8 +302,13 @@ class ContrastiveTD3(TD3):
                     actor_features = self._encode_augmented(images)
                 else:
                     actor_features = features.detach()
-                actor_q_input = th.cat([actor_features, self.actor.mu(actor_features)], dim=1)
+                actions = self.actor.mu(actor_features)
+                actor_q_input = th.cat([actor_features, actions], dim=1)
                 actor_loss = -self.critic.q_networks[0](actor_q_input).mean()
+                if self.action_l2 > 0:
+                    action_l2_loss = actions.pow(2).mean()
+                    actor_loss = actor_loss + self.action_l2 * action_l2_loss
+                    logs["action_l2_loss"].append(action_l2_loss.item())
                 self._check_finite(actor_loss=actor_loss)
                 logs["actor_loss"].append(actor_loss.item())
                 self.actor.optimizer.zero_grad()
