@@ -177,6 +177,11 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         self.latent_dim = features_dim
         self.pixel_encoder = PixelEncoder(image_shape, features_dim, n_filters, strides, augmentation_pad, precision)
 
+    @property
+    def with_previous_frame(self) -> bool:
+        """Whether the policy also sees the previous frame (``[z_t, z_{t-1}, z_goal]``)."""
+        return self.image_keys == POLICY_IMAGE_KEYS_WITH_PREVIOUS
+
     def stack_images(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         """
         :param observations: A batch of observations (dict or tensor).
@@ -209,7 +214,7 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         :param generator: Optional torch generator for the offsets.
         :return: ``(K * B, C, H + 2 * pad, W + 2 * pad)`` translated frames, same order.
         """
-        if self.image_keys != POLICY_IMAGE_KEYS_WITH_PREVIOUS or pad == 0:
+        if not self.with_previous_frame or pad == 0:
             return random_translate(images, pad, generator)
         current, previous, goal = images.chunk(3)
         pair = random_translate(th.cat([current, previous], dim=1), pad, generator)  # one offset per (t, t-1) pair

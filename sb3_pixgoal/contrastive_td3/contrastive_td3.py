@@ -20,7 +20,6 @@ from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_
 from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
 from sb3_pixgoal.common.curl import duplicate_frames
 from sb3_pixgoal.common.encoders import (
-    POLICY_IMAGE_KEYS_WITH_PREVIOUS,
     check_goal_image_space,
     check_image_space,
     load_pixel_encoder,
@@ -256,7 +255,7 @@ class ContrastiveTD3(TD3):
                 if online_reward and next_latents is not None:
                     # The buffer labelled the reward with these very EMA latents of (next frame, goal): reuse them.
                     middle = []  # the next step's previous frame is this step's frame
-                    if encoder.image_keys == POLICY_IMAGE_KEYS_WITH_PREVIOUS:
+                    if encoder.with_previous_frame:
                         middle = [encoder_target.pixel_encoder(data.observations["observation"])]
                     next_features = th.cat([next_latents, *middle, data.goal_latents], dim=1)
                 else:
