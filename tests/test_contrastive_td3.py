@@ -241,7 +241,7 @@ def test_normalize_images_must_stay_on(tiny_policy_kwargs):
         make_model(bitflip_env(), {**tiny_policy_kwargs, "normalize_images": False})
 
 
-def _mean_action_norm(model: ContrastiveTD3) -> float:
+def _mean_abs_action(model: ContrastiveTD3) -> float:
     observations = model.replay_buffer.sample(64).observations  # type: ignore[union-attr]
     with th.no_grad():
         return model.actor(observations).abs().mean().item()
@@ -254,7 +254,7 @@ def test_action_l2_shrinks_actions_and_is_logged(tiny_policy_kwargs):
     penalised.learn(120)
     assert "train/action_l2_loss" not in plain.logger.name_to_value
     assert 0.0 <= penalised.logger.name_to_value["train/action_l2_loss"] <= 1.0
-    assert _mean_action_norm(penalised) < 0.5 * _mean_action_norm(plain)
+    assert _mean_abs_action(penalised) < 0.5 * _mean_abs_action(plain)
 
 
 def test_negative_action_l2_is_an_error(tiny_policy_kwargs):
