@@ -201,6 +201,12 @@ def test_bad_options():
         ContrastiveTD3("MultiInputPolicy", bitflip_env(), encoder_gradients="actor", device="cpu")
     with pytest.raises(ValueError, match="channel-last"):
         ContrastiveTD3("CnnPolicy", _SpaceEnv(_image((36, 36, 3))), buffer_size=100, device="cpu")
+    with pytest.raises(ValueError, match="freeze_reward_encoder_at=0"):
+        ContrastiveTD3("MultiInputPolicy", bitflip_env(), freeze_reward_encoder_at=0, device="cpu")
+    with pytest.raises(ValueError, match="pass only one of them"):
+        ContrastiveTD3(
+            "MultiInputPolicy", bitflip_env(), freeze_reward_encoder_at=5, reward_encoder="encoder.pt", device="cpu"
+        )
 
 
 def test_bfloat16_precision_learns_with_float32_heads(tiny_policy_kwargs):

@@ -1,4 +1,6 @@
-"""Save/load round trips of ContrastiveTD3, its replay buffer and a pretrained reward encoder."""
+"""Save/load round trips of ContrastiveTD3, its replay buffer and a pretrained or frozen reward encoder."""
+
+import copy
 
 import numpy as np
 import torch as th
@@ -87,6 +89,40 @@ def test_pretrained_reward_encoder_is_frozen(tmp_path, tiny_policy_kwargs):
     loaded = ContrastiveTD3.load(tmp_path / "model.zip", env=bitflip_env(), device="cpu")
     for a, b in zip(saved.state_dict().values(), loaded.policy.reward_encoder.state_dict().values(), strict=True):
         assert th.equal(a, b)
+
+
+def _same_weights(a: th.nn.Module, b: th.nn.Module) -> bool:
+    return all(th.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
+
+
+def test_freeze_reward_encoder_at(tmp_path, tiny_policy_kwargs):
+    probe = make_model(tiny_policy_kwargs)
+    probe.learn(35)
+    freeze_at = probe._n_updates  # the run below freezes at the very end of its first learn()
+    assert freeze_at > 0
+
+    model = make_model(tiny_policy_kwargs, freeze_reward_encoder_at=freeze_at)
+    frames = th.as_tensor(_observations()["observation"])
+    assert not model.policy.reward_encoder_frozen
+    th.testing.assert_close(model.policy.encode_target(frames), model.policy.encoder_target.pixel_encoder(frames))
+    model.save(tmp_path / "online.zip")
+    model.learn(35)
+    assert model._n_updates == freeze_at and model.policy.reward_encoder_frozen
+    assert model.logger.name_to_value["train/reward_encoder_frozen"] == 1.0
+    assert _same_weights(model.policy.reward_encoder, model.policy.encoder_target.pixel_encoder)
+    frozen = copy.deepcopy(model.policy.reward_encoder)
+
+    model.learn(20, reset_num_timesteps=False)
+    assert model._n_updates > freeze_at
+    # The EMA encoder moved on; the reward encoder did not, and it is the one that labels the rewards.
+    assert _same_weights(model.policy.reward_encoder, frozen)
+    assert not _same_weights(model.policy.encoder_target.pixel_encoder, frozen)
+    th.testing.assert_close(model.policy.encode_target(frames), frozen(frames))
+
+    model.save(tmp_path / "frozen.zip")
+    loaded = ContrastiveTD3.load(tmp_path / "frozen.zip", env=bitflip_env(), device="cpu")
+    assert loaded.policy.reward_encoder_frozen and _same_weights(loaded.policy.reward_encoder, frozen)
+    assert not ContrastiveTD3.load(tmp_path / "online.zip", device="cpu").policy.reward_encoder_frozen
 
 
 def test_load_without_env_predicts(tmp_path, tiny_policy_kwargs):

@@ -56,6 +56,9 @@ class ContrastiveTD3(TD3):
         Default "critic+contrastive" (CURL's routing: the actor reads detached latents).
     :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
         encoder saved by :meth:`save_encoder` / ``save_pixel_encoder``, frozen and used for rewards only.
+    :param freeze_reward_encoder_at: None keeps the rewards online for the whole run. A number of gradient updates
+        freezes them then: a copy of the EMA encoder labels every later reward (the paper's drop-off, section IV.D:
+        the online reward grows sharper as the contrastive loss keeps falling). The encoder goes on training.
     :param precision: ``"float32"`` or ``"bfloat16"`` convolutions in the encoder (see ``PixelEncoder``); the
         heads, latents, rewards and TD targets stay float32.
     :param action_l2: Weight of the mean squared action (in ``[-1, 1]`` units) added to the actor loss, as in
@@ -108,7 +111,18 @@ class ContrastiveTD3(TD3):
         reward_encoder: str | None = None,
         precision: str = "float32",
         action_l2: float = 0.0,
+        freeze_reward_encoder_at: int | None = None,
     ) -> None:
+        if freeze_reward_encoder_at is not None and freeze_reward_encoder_at < 1:
+            raise ValueError(
+                f"freeze_reward_encoder_at={freeze_reward_encoder_at}: give a number of updates >= 1, "
+                "or None for online rewards throughout."
+            )
+        if freeze_reward_encoder_at is not None and reward_encoder is not None:
+            raise ValueError(
+                "freeze_reward_encoder_at freezes the online reward encoder, but reward_encoder= loads a frozen one "
+                "already: pass only one of them."
+            )
         if action_l2 < 0:
             raise ValueError(f"action_l2={action_l2} is negative; it is a penalty weight, use 0 to disable it.")
         if encoder_gradients not in ENCODER_GRADIENTS:
@@ -137,6 +151,7 @@ class ContrastiveTD3(TD3):
         self.encoder_gradients = encoder_gradients
         self.reward_encoder = reward_encoder
         self.action_l2 = action_l2
+        self.freeze_reward_encoder_at = freeze_reward_encoder_at
         super().__init__(
             policy,
             env,
@@ -207,6 +222,10 @@ class ContrastiveTD3(TD3):
             # Fresh weights from the file; load() then restores the saved ones (the file may be gone by then).
             assert self.policy.reward_encoder is not None
             self.policy.reward_encoder.load_state_dict(load_pixel_encoder(self.reward_encoder).state_dict())
+        if self.freeze_reward_encoder_at is not None:
+            # Built now so that load() finds it in the state dict; _n_updates is already restored by then.
+            self.policy.add_reward_encoder()
+            self.policy.reward_encoder_frozen = self._n_updates >= self.freeze_reward_encoder_at
         self._attach_reward_encoder()
 
     def _attach_reward_encoder(self) -> None:
@@ -242,7 +261,6 @@ class ContrastiveTD3(TD3):
         self._update_learning_rates()
         encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
         routes = set(self.encoder_gradients.split("+"))
-        online_reward = self.policy.reward_encoder is None
         logs: dict[str, list[float]] = {"critic_loss": [], "actor_loss": [], "contrastive_loss": [], "action_l2_loss": []}
 
         for _ in range(gradient_steps):
@@ -252,7 +270,7 @@ class ContrastiveTD3(TD3):
 
             with th.no_grad():
                 next_latents = getattr(data, "next_latents", None)
-                if online_reward and next_latents is not None:
+                if not self.policy.reward_encoder_frozen and next_latents is not None:
                     # The buffer labelled the reward with these very EMA latents of (next frame, goal): reuse them.
                     middle = []  # the next step's previous frame is this step's frame
                     if encoder.with_previous_frame:
@@ -319,8 +337,11 @@ class ContrastiveTD3(TD3):
                 polyak_update(self._head_params, self._head_target_params, self.tau)
 
             polyak_update(self._encoder_params, self._encoder_target_params, self.encoder_tau)
+            if self._n_updates == self.freeze_reward_encoder_at:
+                self.policy.freeze_reward_encoder()
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/reward_encoder_frozen", float(self.policy.reward_encoder_frozen))
         for key, values in logs.items():
             if values:
                 self.logger.record(f"train/{key}", float(np.mean(values)))

@@ -40,6 +40,7 @@ class ContrastiveTD3Policy(TD3Policy):
     :param encoder_lr: Initial learning rate of the encoder (the algorithm schedules it).
     :param contrastive_lr: Initial learning rate of the bilinear ``W`` (the algorithm schedules it).
     :param reward_encoder_kwargs: Architecture of a frozen, pretrained reward encoder, or None for online rewards.
+        ``ContrastiveTD3(freeze_reward_encoder_at=...)`` adds one later instead (see :meth:`freeze_reward_encoder`).
     """
 
     def __init__(
@@ -101,6 +102,8 @@ class ContrastiveTD3Policy(TD3Policy):
         self.reward_encoder: PixelEncoder | None = None
         if self.reward_encoder_kwargs is not None:
             self.reward_encoder = PixelEncoder(**self.reward_encoder_kwargs).eval().requires_grad_(False)
+        #: True while ``reward_encoder`` labels the rewards; False while the EMA encoder does (online rewards).
+        self.reward_encoder_frozen = self.reward_encoder is not None
 
         # One optimizer per part, each over its own parameters only, so gradient routing is decided in train().
         initial_lr = lr_schedule(1)
@@ -127,11 +130,29 @@ class ContrastiveTD3Policy(TD3Policy):
     def encode_target(self, images: th.Tensor) -> th.Tensor:
         """
         :param images: ``(N, C, H, W)`` un-augmented uint8 frames.
-        :return: Their latents under the reward encoder: the frozen pretrained one if loaded, else the EMA encoder.
+        :return: Their latents under the reward encoder: the frozen one once there is one, else the EMA encoder.
         """
-        if self.reward_encoder is not None:
+        if self.reward_encoder_frozen:
+            assert self.reward_encoder is not None
             return self.reward_encoder(images)
         return self.encoder_target.pixel_encoder(images)
+
+    def add_reward_encoder(self) -> None:
+        """Give the policy an (unused, not yet frozen) reward encoder of the EMA encoder's architecture."""
+        pixel_encoder = self.encoder_target.pixel_encoder
+        self.reward_encoder = PixelEncoder(**pixel_encoder.kwargs).to(self.device).eval().requires_grad_(False)
+
+    @th.no_grad()
+    def freeze_reward_encoder(self) -> None:
+        """
+        Freeze the online reward: copy the EMA encoder into the reward encoder, which labels every later reward.
+        The EMA encoder goes on training and still feeds the TD targets and the CURL positives.
+        """
+        if self.reward_encoder is None:
+            self.add_reward_encoder()
+        assert self.reward_encoder is not None
+        self.reward_encoder.load_state_dict(self.encoder_target.pixel_encoder.state_dict())
+        self.reward_encoder_frozen = True
 
     def set_training_mode(self, mode: bool) -> None:
         self.actor.set_training_mode(mode)
