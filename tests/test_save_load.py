@@ -108,6 +108,8 @@ def test_freeze_reward_encoder_at(tmp_path, tiny_policy_kwargs):
     model.save(tmp_path / "online.zip")
     model.learn(35)
     assert model._n_updates == freeze_at and model.policy.reward_encoder_frozen
+    # Up to the freeze it is the online run, update for update (the reward encoder's init draws no random numbers).
+    assert _same_weights(model.policy.encoder, probe.policy.encoder)
     assert model.logger.name_to_value["train/reward_encoder_frozen"] == 1.0
     assert _same_weights(model.policy.reward_encoder, model.policy.encoder_target.pixel_encoder)
     frozen = copy.deepcopy(model.policy.reward_encoder)

@@ -139,8 +139,10 @@ class ContrastiveTD3Policy(TD3Policy):
 
     def add_reward_encoder(self) -> None:
         """Give the policy an (unused, not yet frozen) reward encoder of the EMA encoder's architecture."""
-        pixel_encoder = self.encoder_target.pixel_encoder
-        self.reward_encoder = PixelEncoder(**pixel_encoder.kwargs).to(self.device).eval().requires_grad_(False)
+        # Its init must not draw from the global RNG: a run is then the same as an online one up to the freeze.
+        with th.random.fork_rng(devices=[]):
+            reward_encoder = PixelEncoder(**self.encoder_target.pixel_encoder.kwargs)
+        self.reward_encoder = reward_encoder.to(self.device).eval().requires_grad_(False)
 
     @th.no_grad()
     def freeze_reward_encoder(self) -> None:
