@@ -64,9 +64,9 @@ for _coef in (0.1, 1.0):
 # Drop-off study (paper IV.D): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
-# FetchReach's drop-off: the online reward stops at N updates, frozen from a copy of the EMA encoder.
-for _freeze in (5000,):
-    ROWS[f"dropoff-freeze_{_freeze}-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_reward_encoder_at=_freeze)
+# FetchReach's drop-off: the shipped config freezes the reward encoder at 5000 updates ("main-fetch_reach", first run
+# as dropoff-freeze_5000-fetch_reach); this row keeps the reward online throughout, the config before the fix.
+ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_reward_encoder_at=None)
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
 
