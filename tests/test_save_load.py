@@ -28,6 +28,10 @@ def make_model(policy_kwargs, **kwargs) -> ContrastiveTD3:
     )
 
 
+def _same_weights(a: th.nn.Module, b: th.nn.Module) -> bool:
+    return all(th.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
+
+
 def _observations(n: int = 8) -> dict[str, np.ndarray]:
     env = bitflip_env()
     samples = [env.observation_space.sample() for _ in range(n)]
@@ -44,8 +48,7 @@ def test_save_load_same_actions_and_continue(tmp_path, tiny_policy_kwargs):
     loaded = ContrastiveTD3.load(tmp_path / "model.zip", env=bitflip_env(), device="cpu")
     assert np.array_equal(actions, loaded.predict(obs, deterministic=True)[0])
     assert loaded.encoder_tau == 0.1 and loaded.contrastive_coef == 0.5
-    for a, b in zip(model.policy.state_dict().values(), loaded.policy.state_dict().values(), strict=True):
-        assert th.equal(a, b)
+    assert _same_weights(model.policy, loaded.policy)
     # The optimizers come back too, and the shared encoder is still one module.
     assert loaded.policy.actor.features_extractor is loaded.policy.encoder
     assert loaded.policy.critic.features_extractor is loaded.policy.encoder
@@ -80,19 +83,13 @@ def test_pretrained_reward_encoder_is_frozen(tmp_path, tiny_policy_kwargs):
     online_before = [p.detach().clone() for p in model.policy.encoder.parameters()]
     model.learn(60)
     assert model._n_updates > 0
-    for a, b in zip(saved.state_dict().values(), model.policy.reward_encoder.state_dict().values(), strict=True):
-        assert th.equal(a, b)
+    assert _same_weights(saved, model.policy.reward_encoder)
     # The actor/critic still train their own encoder (paper III.B).
     assert any(not th.equal(a, b) for a, b in zip(online_before, model.policy.encoder.parameters(), strict=True))
 
     model.save(tmp_path / "model.zip")
     loaded = ContrastiveTD3.load(tmp_path / "model.zip", env=bitflip_env(), device="cpu")
-    for a, b in zip(saved.state_dict().values(), loaded.policy.reward_encoder.state_dict().values(), strict=True):
-        assert th.equal(a, b)
-
-
-def _same_weights(a: th.nn.Module, b: th.nn.Module) -> bool:
-    return all(th.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
+    assert _same_weights(saved, loaded.policy.reward_encoder)
 
 
 def test_freeze_reward_encoder_at(tmp_path, tiny_policy_kwargs):

@@ -38,8 +38,8 @@ PixelGoalPointMass-v0:
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
-  # Its online reward sharpens after the policy is good and success then falls (docs/results.md, "The drop-off
-  # after long training"): freeze the reward encoder at the updates where every seed of the online reward peaked.
+  # Its online reward sharpens after the policy is good and success then falls (docs/results.md, "The drop-off on
+  # FetchReach, and its fix"): freeze the reward encoder at the updates where every seed of the online reward peaked.
   freeze_reward_encoder_at: 5000
   # One native FetchReach step is already 20 physics substeps (0.04 s) and may move the gripper 5 cm.
   env_kwargs:
