@@ -108,6 +108,20 @@ def test_crash_mid_write_is_never_read(tmp_path, monkeypatch, tiny_policy_kwargs
     assert read_manifest(save_path)["num_timesteps"] == resumed.num_timesteps == 30
 
 
+def test_resume_loses_no_update(tmp_path, tiny_policy_kwargs):
+    model = tiny_model(tiny_policy_kwargs)  # learning_starts=5: steps 6, 7, ... each end with one update
+    save_path = tmp_path / "checkpoints"
+    model.learn(20, callback=AtomicCheckpointCallback(10, str(save_path), keep_last=2))
+    assert read_manifest(str(save_path))["n_updates"] == model._n_updates == 15
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    # The 10-step checkpoint holds the weights after step 10's update, not before it.
+    resumed = ContrastiveTD3.load(save_path / "rl_model_10_steps.zip", env=env)
+    assert resumed.num_timesteps == 10 and resumed._n_updates == 5
+    resumed.load_replay_buffer(save_path / "rl_model_replay_buffer_10_steps.pkl")
+    resumed.learn(10, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 20 and resumed._n_updates == model._n_updates
+
+
 def test_resume_logger_appends_and_drops_partial_row(tmp_path):
     (tmp_path / "progress.csv").write_text("a,b\n1,2\n3,")
     logger = resume_logger(str(tmp_path), ["csv"])

@@ -82,8 +82,8 @@ class AtomicCheckpointCallback(BaseCallback):
     manifest, so :func:`load_latest_checkpoint` never reads a half-written file. Checkpoints older than the
     ``keep_last`` newest are deleted once the manifest no longer names them.
 
-    :param save_freq: Checkpoint every this many env steps (``num_timesteps``, so the cadence survives a resume), at
-        the end of the rollout that reaches it, when the replay buffer holds every step taken.
+    :param save_freq: Checkpoint every this many env steps (``num_timesteps``, so the cadence survives a resume), once
+        the rollout that reaches it is stored and trained on (at the start of the next one, or at the end of training).
     :param save_path: Folder of the checkpoints.
     :param save_replay_buffer: Also save the replay buffer (needed to resume off-policy training faithfully).
     :param keep_last: Complete checkpoints kept on disk (at least 1).
@@ -121,8 +121,10 @@ class AtomicCheckpointCallback(BaseCallback):
     def _on_step(self) -> bool:
         return True
 
-    def _on_rollout_end(self) -> None:
-        # Not in _on_step: SB3 calls it before storing the step's transition, so the buffer would lag by one.
+    def _on_rollout_start(self) -> None:
+        # Not in _on_step (before the step's transition is stored) nor at rollout end (before the step's gradient
+        # update): here the buffer and the weights both include the last step, so a resume loses no update.
+        self.num_timesteps = self.model.num_timesteps
         if self.num_timesteps // self.save_freq > max(self._last_saved, 0) // self.save_freq:
             self.save()
 
