@@ -17,6 +17,7 @@ from stable_baselines3 import TD3
 from sb3_pixgoal import ContrastiveTD3, PixelEncoder, load_pixel_encoder, save_pixel_encoder
 from sb3_pixgoal.cli import build_parser, main
 from sb3_pixgoal.cli.evaluate import load_model, pairs_digest
+from sb3_pixgoal.cli.plot import aggregate
 from sb3_pixgoal.common.callbacks import make_eval_pairs
 from sb3_pixgoal.common.datasets import load_dataset, save_dataset
 
@@ -327,6 +328,16 @@ def test_plot(workdir: Path) -> None:
     # a peak between grid points is kept exactly, not smoothed by interpolation
     write_run(workdir / "peak" / "seed0", [0.1, 1.0, 0.3])
     assert cli("plot", str(workdir / "peak"), "--output", str(path))["groups"]["peak"]["best_mean"] == 1.0
+    # seeds of different lengths: the summary stops at the shortest, the curve goes on over the longer ones
+    write_run(workdir / "ragged" / "seed0", [0.0, 0.2])
+    write_run(workdir / "ragged" / "seed1", [0.0, 0.4, 0.8])
+    ragged = cli("plot", str(workdir / "ragged"), "--output", str(path))["groups"]["ragged"]
+    assert ragged["final_mean"] == pytest.approx(0.3) and ragged["all_seeds_until_updates"] == 200
+    grid, mean, _, low, high, count = aggregate(
+        [(np.array([1.0, 2.0]), np.array([0.0, 0.2])), (np.array([1.0, 3.0]), np.array([0.0, 0.8]))]
+    )
+    assert grid.tolist() == [1, 2, 3] and count.tolist() == [2, 2, 1]
+    assert mean.tolist() == pytest.approx([0.0, 0.3, 0.8]) and low[-1] == high[-1] == 0.8
     with pytest.raises(ValueError, match="one label per path"):
         cli("plot", str(runs / "cosine"), "--labels", "a", "b", "--output", str(path))
     with pytest.raises(FileNotFoundError):

@@ -37,18 +37,19 @@ def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path
 
 def aggregate(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, ...]:
     """
-    Summarise seeds on the union of their evaluation points (up to the shortest run), each seed interpolated there.
-    Seeds evaluated on the same schedule, or a single seed, are thus shown at their exact evaluations.
+    Summarise seeds on the union of their evaluation points, each seed interpolated there. A point past a seed's last
+    evaluation is summarised over the seeds that reach it, and ``count`` says how many. Seeds evaluated on the same
+    schedule, or a single seed, are thus shown at their exact evaluations.
 
     :param curves: ``(x, y)`` per seed, ``x`` increasing.
-    :return: ``grid, mean, std, min, max``.
+    :return: ``grid, mean, std, min, max, count``.
     """
-    end = min(x[-1] for x, _ in curves)
     start = max(x[0] for x, _ in curves)
     grid = np.unique(np.concatenate([x for x, _ in curves]))
-    grid = grid[(grid >= start) & (grid <= end)] if end > start else np.array([end])
-    values = np.stack([np.interp(grid, x, y) for x, y in curves])
-    return grid, values.mean(0), values.std(0), values.min(0), values.max(0)
+    grid = grid[grid >= start]
+    values = np.stack([np.where(grid <= x[-1], np.interp(grid, x, y), np.nan) for x, y in curves])
+    count = np.isfinite(values).sum(0)
+    return grid, np.nanmean(values, 0), np.nanstd(values, 0), np.nanmin(values, 0), np.nanmax(values, 0), count
 
 
 def plot(args: argparse.Namespace) -> dict:
@@ -56,7 +57,8 @@ def plot(args: argparse.Namespace) -> dict:
     Plot ``--metric`` against gradient updates and against env steps, one line (mean) and band per group.
 
     :param args: Parsed command-line arguments.
-    :return: Per group: runs, final mean and best mean of the metric; and the file.
+    :return: Per group: runs, the final and best mean of the metric over every seed (up to the shortest seed's last
+        update, ``all_seeds_until_updates``); and the file.
     """
     import matplotlib
 
@@ -76,17 +78,27 @@ def plot(args: argparse.Namespace) -> dict:
                 (np.array([e[x_key] for e in evals], float), np.array([e[args.metric] for e in evals], float))
                 for evals in evaluations
             ]
-            grid, mean, std, low, high = aggregate(curves)
+            grid, mean, std, low, high, count = aggregate(curves)
             lower, upper = (low, high) if args.band == "minmax" else (mean - std, mean + std)
-            (line,) = ax.plot(grid, mean, label=f"{label} (n={len(curves)})", marker="o" if len(grid) == 1 else None)
-            ax.fill_between(grid, lower, upper, color=line.get_color(), alpha=0.2)
+            full = count == len(curves)
+            last_full = int(np.flatnonzero(full)[-1])
+            (line,) = ax.plot(
+                grid[full], mean[full], label=f"{label} (n={len(curves)})", marker="o" if full.sum() == 1 else None
+            )
+            ax.fill_between(grid[full], lower[full], upper[full], color=line.get_color(), alpha=0.2)
+            if not full.all():  # past the shortest seed: the longer seeds alone, dashed
+                tail = slice(last_full, None)
+                ax.plot(grid[tail], mean[tail], color=line.get_color(), linestyle="--", label=f"{label} (fewer seeds)")
+                ax.fill_between(grid[tail], lower[tail], upper[tail], color=line.get_color(), alpha=0.08)
             ax.set_xlabel(x_label)
+            if x_key == "n_updates":  # over every seed, so groups compare like with like; the dashed tail is left out
+                summary["groups"][label] = dict(
+                    runs=[str(run) for run in runs],
+                    final_mean=float(mean[last_full]),
+                    best_mean=float(mean[full].max()),
+                    all_seeds_until_updates=int(grid[last_full]),
+                )
             ax.set_ylabel(args.metric.replace("_", " "))
-        summary["groups"][label] = dict(
-            runs=[str(run) for run in runs],
-            final_mean=float(mean[-1]),
-            best_mean=float(mean.max()),
-        )
     band = "min-max over seeds" if args.band == "minmax" else "mean ± std over seeds"
     for ax in axes:
         ax.grid(alpha=0.3)
