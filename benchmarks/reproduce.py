@@ -17,6 +17,7 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
+import torch as th
 from stable_baselines3.common.logger import configure
 
 import sb3_pixgoal  # noqa: F401
@@ -67,8 +68,11 @@ for _tau in (0.01,):
 # FetchReach's drop-off: the shipped config freezes the reward encoder at 5000 updates ("main-fetch_reach", first run
 # as dropoff-freeze_5000-fetch_reach); this row keeps the reward online throughout, the config before the fix.
 ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_reward_encoder_at=None)
+# Gradient routing on point_mass (paper Figure 6): with the online reward, and as in the paper with the pretrained one
+# (without the contrastive loss nothing else shapes the online reward's latent space).
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
+    ROWS[f"routing_pretrained-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, pretrained=True)
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
@@ -109,6 +113,7 @@ def pretrain_reward_encoder(env_id: str, env_kwargs: dict[str, Any], args: argpa
         return str(path)
     data = collect_dataset(gym.make(env_id, **env_kwargs), args.pretrain_episodes, seed=10_000 + args.seed, progress_bar=False)
     frames = np.concatenate([data["frames"].reshape(-1, *data["frames"].shape[2:]), data["goal_frames"]])
+    th.manual_seed(args.seed)  # the encoder's and the CURL head's initialisation, as `sb3-pixgoal pretrain-encoder`
     encoder = PixelEncoder(frames.shape[1:])
     losses = pretrain_encoder(encoder, frames, args.pretrain_updates, seed=args.seed, progress_bar=False)
     save_pixel_encoder(encoder, str(path))
@@ -155,8 +160,6 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="Torch threads (1 per run when running two at once).")
     args = parser.parse_args()
     if args.threads:
-        import torch as th
-
         th.set_num_threads(args.threads)
     if args.list or args.row is None:
         print("\n".join(ROWS))
