@@ -7,7 +7,12 @@ With ``--curves ROW [ROW ...]``, instead: each seed's success rate at every eval
 to the thousand; the closing evaluation one update after a periodic one is dropped), and per row the mean and
 standard deviation over the seeds evaluated at that point.
 
-Usage: ``python benchmarks/results_table.py [runs] [--curves ROW ...]``. Last line: one JSON object with the figures.
+With ``--windows ROW [ROW ...]``, instead: each seed's training diagnostics (the encoder reward's precision,
+recall and correlation against true-state success, mean reward, losses, training-episode success) averaged over
+windows of 2000 gradient updates.
+
+Usage: ``python benchmarks/results_table.py [runs] [--curves ROW ... | --windows ROW ...]``.
+Last line: one JSON object with the figures.
 """
 
 import argparse
@@ -16,7 +21,17 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_pixgoal.common.run_logs import read_evaluations, wall_clock_seconds
+from sb3_pixgoal.common.run_logs import read_evaluations, wall_clock_seconds, window_means
+
+WINDOW_KEYS = {
+    "precision": "train/reward_precision",
+    "recall": "train/reward_recall",
+    "correlation": "train/reward_correlation",
+    "reward": "train/reward_mean",
+    "critic loss": "train/critic_loss",
+    "contrastive loss": "train/contrastive_loss",
+    "training success": "rollout/success_rate",
+}
 
 
 def run_summary(folder: Path) -> dict | None:
@@ -76,14 +91,42 @@ def print_curves(root: Path, rows: list[str]) -> dict:
     return summary
 
 
+def print_windows(root: Path, rows: list[str], window: int = 2000) -> dict:
+    """
+    Print one markdown table of the training diagnostics of ``rows`` over windows of ``window`` updates.
+
+    :return: Row -> seed -> window start -> column name -> mean.
+    """
+    print("| row | seed | updates | " + " | ".join(WINDOW_KEYS) + " |")
+    print("| --- | --- | --- | " + " | ".join("---" for _ in WINDOW_KEYS) + " |")
+    summary: dict = {}
+    for row in rows:
+        for folder in sorted((root / row).glob("seed*")):
+            if not (folder / "progress.csv").exists():
+                continue
+            means = window_means(folder, list(WINDOW_KEYS.values()), window)
+            summary.setdefault(row, {})[folder.name] = {
+                start: {name: values[key] for name, key in WINDOW_KEYS.items() if key in values}
+                for start, values in means.items()
+            }
+            for start, values in means.items():
+                cells = [f"{values[key]:.3f}" if key in values else "" for key in WINDOW_KEYS.values()]
+                print(f"| {row} | {folder.name} | {start // 1000}-{(start + window) // 1000}k | " + " | ".join(cells) + " |")
+    return summary
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("root", nargs="?", default="runs")
     parser.add_argument("--curves", nargs="+", default=None, metavar="ROW", help="Per-seed curves of these rows.")
+    parser.add_argument("--windows", nargs="+", default=None, metavar="ROW", help="Training diagnostics of these rows.")
     args = parser.parse_args()
     root = Path(args.root)
     if args.curves:
         print(json.dumps(print_curves(root, args.curves)))
+        return
+    if args.windows:
+        print(json.dumps(print_windows(root, args.windows)))
         return
     table = {}
     print(

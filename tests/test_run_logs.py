@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from sb3_pixgoal.common.run_logs import read_evaluations, wall_clock_seconds
+from sb3_pixgoal.common.run_logs import read_evaluations, wall_clock_seconds, window_means
 
 
 def _write_evaluations(path, n_updates):
@@ -24,3 +24,15 @@ def test_wall_clock_adds_up_resumed_segments(tmp_path):
     assert wall_clock_seconds(tmp_path) == pytest.approx(27.0)
     (tmp_path / "progress.csv").write_text("train/n_updates\n1\n")
     assert wall_clock_seconds(tmp_path / "progress.csv") is None
+
+
+def test_window_means_keep_the_last_logged_rows_of_a_resume(tmp_path):
+    # updates 1500 and 2500 are logged twice (resumed from a checkpoint at 1000): the later rows replace them
+    rows = ["train/n_updates,train/reward_precision,train/contrastive_loss"]
+    rows += ["500,0.5,", "1500,0.0,1.0", "2500,0.0,", "1500,0.7,", "2500,0.9,", "4100,1.0,"]
+    (tmp_path / "progress.csv").write_text("\n".join(rows) + "\n")
+    means = window_means(tmp_path, ["train/reward_precision", "train/contrastive_loss"])
+    assert list(means) == [0, 2000, 4000]
+    assert means[0] == {"train/reward_precision": pytest.approx(0.6)}
+    assert means[2000] == {"train/reward_precision": pytest.approx(0.9)}
+    assert means[4000]["train/reward_precision"] == pytest.approx(1.0)

@@ -43,3 +43,31 @@ def wall_clock_seconds(path: str | Path) -> float | None:
     if not times:
         return None
     return sum(previous for previous, current in pairwise(times) if current < previous) + times[-1]
+
+
+def window_means(path: str | Path, keys: list[str], window: int = 2000) -> dict[int, dict[str, float]]:
+    """
+    Means of ``progress.csv`` columns over windows of gradient updates, to follow the training diagnostics
+    (``train/reward_precision``, ``train/critic_loss``, ...) of a run through time.
+
+    A resumed run logs again the updates since its checkpoint; the rows it logged last are the ones kept.
+
+    :param path: ``progress.csv``, or the run folder holding it.
+    :param keys: Columns to average; a column a window never logged is left out of that window.
+    :param window: Gradient updates per window.
+    :return: First update of each window -> column -> mean, in order of updates.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "progress.csv"
+    with open(path) as file_handler:
+        by_update = {
+            int(float(row["train/n_updates"])): row for row in csv.DictReader(file_handler) if row.get("train/n_updates")
+        }
+    windows: dict[int, dict[str, list[float]]] = {}
+    for n_updates in sorted(by_update):
+        values = windows.setdefault(n_updates // window * window, {})
+        for key in keys:
+            if by_update[n_updates].get(key):
+                values.setdefault(key, []).append(float(by_update[n_updates][key]))
+    return {start: {key: sum(v) / len(v) for key, v in values.items()} for start, values in windows.items()}
