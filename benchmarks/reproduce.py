@@ -51,7 +51,7 @@ ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=Tru
 for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
     ROWS[f"baseline-sb3_her-{_short}"] = dict(env=_env, baseline="sb3_her")
     ROWS[f"baseline-inverse-{_short}"] = dict(env=_env, baseline="inverse")
-# Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper IV.C, Figures 7-8).
+# Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper III.B, IV.B, Figures 7-8).
 for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
     ROWS[f"pretrained-{_short}"] = dict(env=_env, pretrained=True)
 # The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
@@ -62,7 +62,7 @@ for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGo
 for _coef in (0.1, 1.0):
     for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
         ROWS[f"action_l2_{_coef}-{_short}"] = dict(env=_env, action_l2=_coef)
-# Drop-off study (paper IV.D): a slower-moving momentum encoder, which labels the rewards and the critic targets.
+# Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
 # FetchReach's drop-off: the shipped config freezes the reward encoder at 5000 updates ("main-fetch_reach", first run

@@ -57,7 +57,7 @@ class ContrastiveTD3(TD3):
     :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
         encoder saved by :meth:`save_encoder` / ``save_pixel_encoder``, frozen and used for rewards only.
     :param freeze_reward_encoder_at: None keeps the rewards online for the whole run. A number of gradient updates
-        freezes them then: a copy of the EMA encoder labels every later reward (the paper's drop-off, section IV.D:
+        freezes them then: a copy of the EMA encoder labels every later reward (the paper's drop-off, section IV.B:
         the online reward grows sharper as the contrastive loss keeps falling). The encoder goes on training.
     :param precision: ``"float32"`` or ``"bfloat16"`` convolutions in the encoder (see ``PixelEncoder``); the
         heads, latents, rewards and TD targets stay float32.
