@@ -6,6 +6,12 @@ from itertools import pairwise
 from pathlib import Path
 
 
+def _run_file(path: str | Path, name: str) -> Path:
+    """:return: ``path`` itself, or the file ``name`` inside it if ``path`` is a run folder."""
+    path = Path(path)
+    return path / name if path.is_dir() else path
+
+
 def read_evaluations(path: str | Path) -> list[dict]:
     """
     Evaluations of a run, as the run that finished saw them.
@@ -16,9 +22,7 @@ def read_evaluations(path: str | Path) -> list[dict]:
     :param path: ``evaluations.jsonl``, or the run folder holding it.
     :return: The evaluations, in order of gradient updates (``n_updates``).
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / "evaluations.jsonl"
+    path = _run_file(path, "evaluations.jsonl")
     evaluations: list[dict] = []
     for line in path.read_text().splitlines():
         if line.strip():
@@ -35,9 +39,7 @@ def wall_clock_seconds(path: str | Path) -> float | None:
     :param path: ``progress.csv``, or the run folder holding it.
     :return: Seconds, or None if the file has no ``time/time_elapsed``.
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / "progress.csv"
+    path = _run_file(path, "progress.csv")
     with open(path) as file_handler:
         times = [float(row["time/time_elapsed"]) for row in csv.DictReader(file_handler) if row.get("time/time_elapsed")]
     if not times:
@@ -57,9 +59,7 @@ def window_means(path: str | Path, keys: list[str], window: int = 2000) -> dict[
     :param window: Gradient updates per window.
     :return: First update of each window -> column -> mean, in order of updates.
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / "progress.csv"
+    path = _run_file(path, "progress.csv")
     with open(path) as file_handler:
         by_update = {
             int(float(row["train/n_updates"])): row for row in csv.DictReader(file_handler) if row.get("train/n_updates")
