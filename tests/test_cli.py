@@ -338,6 +338,10 @@ def test_plot(workdir: Path) -> None:
     )
     assert grid.tolist() == [1, 2, 3] and count.tolist() == [2, 2, 1]
     assert mean.tolist() == pytest.approx([0.0, 0.3, 0.8]) and low[-1] == high[-1] == 0.8
+    write_run(workdir / "disjoint" / "seed0", [0.0, 0.2])
+    write_run(workdir / "disjoint" / "seed1", [0.5, 0.5], updates_per_eval=300)  # starts after seed0 ends
+    with pytest.raises(ValueError, match="share no n_updates range"):
+        cli("plot", str(workdir / "disjoint"), "--output", str(path))
     with pytest.raises(ValueError, match="one label per path"):
         cli("plot", str(runs / "cosine"), "--labels", "a", "b", "--output", str(path))
     with pytest.raises(FileNotFoundError):

@@ -81,6 +81,11 @@ def plot(args: argparse.Namespace) -> dict:
             grid, mean, std, low, high, count = aggregate(curves)
             lower, upper = (low, high) if args.band == "minmax" else (mean - std, mean + std)
             full = count == len(curves)
+            if not full.any():
+                raise ValueError(
+                    f"The seeds of group {label!r} share no {x_key} range (one ends before another starts); "
+                    "plot them as separate groups with --labels."
+                )
             last_full = int(np.flatnonzero(full)[-1])
             (line,) = ax.plot(
                 grid[full], mean[full], label=f"{label} (n={len(curves)})", marker="o" if full.sum() == 1 else None
