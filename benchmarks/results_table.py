@@ -122,6 +122,9 @@ def main() -> None:
     parser.add_argument("--windows", nargs="+", default=None, metavar="ROW", help="Training diagnostics of these rows.")
     args = parser.parse_args()
     root = Path(args.root)
+    missing = [row for row in (args.curves or args.windows or []) if not list((root / row).glob("seed*"))]
+    if missing:
+        parser.error(f"no seed folders under {', '.join(str(root / row) for row in missing)}; rows are folders of {root}.")
     if args.curves:
         print(json.dumps(print_curves(root, args.curves)))
         return
