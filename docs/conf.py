@@ -19,5 +19,3 @@ autodoc_typehints = "description"
 exclude_patterns = ["_build"]
 html_theme = "sphinx_rtd_theme"
 html_static_path = ["_static"]
-# SB3's own docstrings reference names Sphinx cannot resolve; our pages stay warning-free.
-suppress_warnings = ["myst.xref_missing"]
