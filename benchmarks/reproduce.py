@@ -73,6 +73,9 @@ ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_re
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
     ROWS[f"routing_pretrained-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, pretrained=True)
+# Critic-only routing, the best on point_mass, on the other envs.
+for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("fetch_reach", "PixelGoalFetchReach-v0")):
+    ROWS[f"routing-critic-{_short}"] = dict(env=_env, encoder_gradients="critic")
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
