@@ -59,7 +59,7 @@ for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGo
     ROWS[f"previous_frame-{_short}"] = dict(env=_env, env_kwargs=dict(previous_frame=True))
 # HER's DDPG action penalty against the bang-bang policy that overshoots wall and corner goals.
 # HER's 1.0 held the actions to an RMS of 0.18 on point_mass: its Q scale is larger than this dense reward's.
-for _coef in (0.1, 1.0):
+for _coef in (0.03, 0.1, 1.0):
     for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
         ROWS[f"action_l2_{_coef}-{_short}"] = dict(env=_env, action_l2=_coef)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
