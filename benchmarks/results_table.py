@@ -17,6 +17,7 @@ Last line: one JSON object with the figures.
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +104,8 @@ def print_windows(root: Path, rows: list[str], window: int = 2000) -> dict:
     for row in rows:
         for folder in sorted((root / row).glob("seed*")):
             if not (folder / "progress.csv").exists():
+                # Kept results without the training log have no diagnostics; say so rather than drop the seed quietly.
+                print(f"warning: {folder} has no progress.csv; its seed is left out of the windows.", file=sys.stderr)
                 continue
             means = window_means(folder, list(WINDOW_KEYS.values()), window)
             summary.setdefault(row, {})[folder.name] = {
