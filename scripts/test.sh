@@ -7,5 +7,6 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}"
 .venv/bin/pip install -q torch==2.13.0
 .venv/bin/pip install -q -e ".[tests,docs]"
 .venv/bin/ruff check sb3_pixgoal tests benchmarks
+.venv/bin/ruff format --check sb3_pixgoal tests benchmarks
 .venv/bin/python -m pytest -n 2 -q tests
 .venv/bin/sphinx-build -W -q -b html docs docs/_build/html
