@@ -73,9 +73,10 @@ ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_re
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
     ROWS[f"routing_pretrained-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, pretrained=True)
-# Critic-only routing, the best on point_mass, on the other envs.
-for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("fetch_reach", "PixelGoalFetchReach-v0")):
-    ROWS[f"routing-critic-{_short}"] = dict(env=_env, encoder_gradients="critic")
+# Critic-only routing, the best on point_mass, on FetchReach; reacher ships it since round 9 ("main-reacher"), and
+# this row keeps reacher's config before that, first run as main-reacher.
+ROWS["routing-critic-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", encoder_gradients="critic")
+ROWS["routing-critic+contrastive-reacher"] = dict(env="PixelGoalReacher-v0", encoder_gradients="critic+contrastive")
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
@@ -180,7 +181,15 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     if pretrained:
         hyperparams["reward_encoder"] = pretrain_reward_encoder(env_id, env_kwargs, args, out)
-    (out / "config.json").write_text(json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **hyperparams), indent=2, default=str))
+    config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **hyperparams), indent=2, default=str)
+    resumed = read_manifest(str(out / "checkpoints")) is not None
+    if resumed and (out / "config.json").exists() and json.loads((out / "config.json").read_text()) != json.loads(config):
+        # The checkpoint carries the old hyperparameters; rewriting config.json would misrecord the run.
+        raise SystemExit(
+            f"{out / 'config.json'} differs from what {args.row!r} now means (the zoo YAML or the row changed since "
+            "this run started). Resume it with the config it started with, or pass a new --output folder."
+        )
+    (out / "config.json").write_text(config)
 
     if baseline == "inverse":
         metrics = run_inverse_baseline(env_id, env_kwargs, args, out)
@@ -194,7 +203,6 @@ def main() -> None:
         env = GoalPoolWrapper(env, pool_ratio=0.5)
         callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
     checkpoints = str(out / "checkpoints")
-    resumed = read_manifest(checkpoints) is not None
     if resumed:  # a killed run continues from its last complete checkpoint (model + replay buffer)
         from stable_baselines3 import TD3
 

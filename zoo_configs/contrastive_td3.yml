@@ -13,7 +13,10 @@ PixelGoalReacher-v0: &pixgoal-defaults
   tau: 0.01
   encoder_tau: 0.05
   augmentation_pad: 2
-  encoder_gradients: 'critic+contrastive'
+  # Critic only: no contrastive loss, so the encoder, and the momentum encoder that labels the rewards, follow the
+  # critic alone. On reacher it was behind early and ended at 0.96 +- 0.05 over three seeds at 20k
+  # updates (docs/results.md, "Critic only on reacher"); point_mass and FetchReach keep critic+contrastive below.
+  encoder_gradients: 'critic'
   replay_buffer_class: "__import__('sb3_pixgoal').EncoderHerReplayBuffer"
   # cosine_sqrt_dense, not the paper's cosine_dense: it does not flatten out at the goal, and it led cosine_dense on
   # both reacher and point_mass with the same seed (docs/results.md, "Final-step precision")
@@ -35,9 +38,12 @@ PixelGoalReacher-v0: &pixgoal-defaults
 
 PixelGoalPointMass-v0:
   <<: *pixgoal-defaults
+  # Critic only was ahead from 9k updates but not at 20k here (docs/results.md, "Critic only, three seeds").
+  encoder_gradients: 'critic+contrastive'
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
+  encoder_gradients: 'critic+contrastive'
   # Its online reward sharpens after the policy is good and success then falls (docs/results.md, "The drop-off on
   # FetchReach, and its fix"): freeze the reward encoder at the updates where every seed of the online reward peaked.
   freeze_reward_encoder_at: 5000
