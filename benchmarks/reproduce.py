@@ -182,7 +182,8 @@ def main() -> None:
     if pretrained:
         hyperparams["reward_encoder"] = pretrain_reward_encoder(env_id, env_kwargs, args, out)
     config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **hyperparams), indent=2, default=str)
-    resumed = read_manifest(str(out / "checkpoints")) is not None
+    checkpoints = str(out / "checkpoints")
+    resumed = read_manifest(checkpoints) is not None
     if resumed and (out / "config.json").exists() and json.loads((out / "config.json").read_text()) != json.loads(config):
         # The checkpoint carries the old hyperparameters; rewriting config.json would misrecord the run.
         raise SystemExit(
@@ -202,7 +203,6 @@ def main() -> None:
     if curriculum:
         env = GoalPoolWrapper(env, pool_ratio=0.5)
         callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
-    checkpoints = str(out / "checkpoints")
     if resumed:  # a killed run continues from its last complete checkpoint (model + replay buffer)
         from stable_baselines3 import TD3
 
