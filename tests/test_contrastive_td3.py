@@ -266,3 +266,23 @@ def test_action_l2_shrinks_actions_and_is_logged(tiny_policy_kwargs):
 def test_negative_action_l2_is_an_error(tiny_policy_kwargs):
     with pytest.raises(ValueError, match=r"action_l2=-1\.0 is negative"):
         make_model(bitflip_env(), tiny_policy_kwargs, action_l2=-1.0)
+
+
+def test_action_l2_until_fades_the_weight_to_zero(tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs, seed=1, policy_delay=1, action_l2=0.5, action_l2_until=100)
+    model.learn(90)  # learning_starts of make_model leaves fewer than 100 updates: the weight is still positive
+    n_updates = model._n_updates
+    assert 0 < n_updates < 100
+    assert model._action_l2_weight() == pytest.approx(0.5 * (1 - n_updates / 100))
+    assert 0 < model.logger.name_to_value["train/action_l2_weight"] < 0.5
+    model.learn(200, reset_num_timesteps=False)
+    assert model._n_updates >= 100
+    assert model._action_l2_weight() == 0.0
+    assert "train/action_l2_loss" not in model.logger.name_to_value
+
+
+def test_action_l2_until_needs_a_penalty(tiny_policy_kwargs):
+    with pytest.raises(ValueError, match=r"action_l2_until=10 with action_l2=0\.0"):
+        make_model(bitflip_env(), tiny_policy_kwargs, action_l2_until=10)
+    with pytest.raises(ValueError, match=r"action_l2_until=0 with action_l2=0\.1"):
+        make_model(bitflip_env(), tiny_policy_kwargs, action_l2=0.1, action_l2_until=0)

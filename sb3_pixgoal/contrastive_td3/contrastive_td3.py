@@ -63,6 +63,9 @@ class ContrastiveTD3(TD3):
         heads, latents, rewards and TD targets stay float32.
     :param action_l2: Weight of the mean squared action (in ``[-1, 1]`` units) added to the actor loss, as in
         HER's DDPG (``action_l2``); 0 is plain TD3. It keeps the policy from saturating where the Q gradient is flat.
+    :param action_l2_until: None keeps ``action_l2`` for the whole run. A number of gradient updates makes the weight
+        fall linearly from ``action_l2`` to 0 at that update: the policy learns to stop early, and the critic alone
+        places its resting point at the end (a constant penalty holds it where the two gradients balance).
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.
@@ -111,6 +114,7 @@ class ContrastiveTD3(TD3):
         reward_encoder: str | None = None,
         precision: str = "float32",
         action_l2: float = 0.0,
+        action_l2_until: int | None = None,
         freeze_reward_encoder_at: int | None = None,
     ) -> None:
         if freeze_reward_encoder_at is not None and freeze_reward_encoder_at < 1:
@@ -125,6 +129,11 @@ class ContrastiveTD3(TD3):
             )
         if action_l2 < 0:
             raise ValueError(f"action_l2={action_l2} is negative; it is a penalty weight, use 0 to disable it.")
+        if action_l2_until is not None and (action_l2_until < 1 or action_l2 == 0):
+            raise ValueError(
+                f"action_l2_until={action_l2_until} with action_l2={action_l2}: give a number of updates >= 1 and a "
+                "positive action_l2 to fade, or None for a constant penalty."
+            )
         if encoder_gradients not in ENCODER_GRADIENTS:
             raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
         if env is not None:
@@ -151,6 +160,7 @@ class ContrastiveTD3(TD3):
         self.encoder_gradients = encoder_gradients
         self.reward_encoder = reward_encoder
         self.action_l2 = action_l2
+        self.action_l2_until = action_l2_until
         self.freeze_reward_encoder_at = freeze_reward_encoder_at
         super().__init__(
             policy,
@@ -228,6 +238,11 @@ class ContrastiveTD3(TD3):
             self.policy.reward_encoder_frozen = self._n_updates >= self.freeze_reward_encoder_at
         self._attach_reward_encoder()
 
+    def _action_l2_weight(self) -> float:
+        if self.action_l2_until is None:
+            return self.action_l2
+        return self.action_l2 * max(0.0, 1.0 - self._n_updates / self.action_l2_until)
+
     def _attach_reward_encoder(self) -> None:
         # A closure over the model (not the policy object) survives set_parameters/load; the buffer never pickles it.
         if isinstance(self.replay_buffer, EncoderHerReplayBuffer):
@@ -261,7 +276,13 @@ class ContrastiveTD3(TD3):
         self._update_learning_rates()
         encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
         routes = set(self.encoder_gradients.split("+"))
-        logs: dict[str, list[float]] = {"critic_loss": [], "actor_loss": [], "contrastive_loss": [], "action_l2_loss": []}
+        logs: dict[str, list[float]] = {
+            "critic_loss": [],
+            "actor_loss": [],
+            "contrastive_loss": [],
+            "action_l2_loss": [],
+            "action_l2_weight": [],
+        }
 
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -322,10 +343,12 @@ class ContrastiveTD3(TD3):
                 actions = self.actor.mu(actor_features)
                 actor_q_input = th.cat([actor_features, actions], dim=1)
                 actor_loss = -self.critic.q_networks[0](actor_q_input).mean()
-                if self.action_l2 > 0:
+                action_l2_weight = self._action_l2_weight()
+                if action_l2_weight > 0:
                     action_l2_loss = actions.pow(2).mean()
-                    actor_loss = actor_loss + self.action_l2 * action_l2_loss
+                    actor_loss = actor_loss + action_l2_weight * action_l2_loss
                     logs["action_l2_loss"].append(action_l2_loss.item())
+                    logs["action_l2_weight"].append(action_l2_weight)
                 self._check_finite(actor_loss=actor_loss)
                 logs["actor_loss"].append(actor_loss.item())
                 self.actor.optimizer.zero_grad()
