@@ -286,3 +286,11 @@ def test_action_l2_until_needs_a_penalty(tiny_policy_kwargs):
         make_model(bitflip_env(), tiny_policy_kwargs, action_l2_until=10)
     with pytest.raises(ValueError, match=r"action_l2_until=0 with action_l2=0\.1"):
         make_model(bitflip_env(), tiny_policy_kwargs, action_l2=0.1, action_l2_until=0)
+
+
+def test_shared_translation_reaches_the_extractor(tiny_policy_kwargs, tmp_path):
+    model = make_model(bitflip_env(), tiny_policy_kwargs, shared_translation=True)
+    model.learn(40)
+    assert model.policy.encoder.shared_translation and model._n_updates > 0
+    model.save(tmp_path / "model")
+    assert ContrastiveTD3.load(tmp_path / "model", device="cpu").policy.encoder.shared_translation

@@ -87,6 +87,23 @@ def test_goal_image_encoder_one_shared_pass():
     assert th.allclose(features, extractor(obs))
 
 
+@pytest.mark.parametrize("shared", [False, True])
+def test_shared_translation_moves_frame_and_goal_together(shared):
+    image = spaces.Box(0, 255, (3, 12, 12), np.uint8)
+    space = spaces.Dict(observation=image, achieved_goal=image, desired_goal=image)
+    extractor = GoalImageEncoder(space, features_dim=4, n_filters=(4,), strides=(2,), shared_translation=shared)
+    frames = th.randint(1, 256, (64, 3, 12, 12), dtype=th.uint8)  # no zero pixel: the offset is unambiguous
+    goals = th.randint(1, 256, (64, 3, 12, 12), dtype=th.uint8)
+    current, goal = extractor.translate(th.cat([frames, goals]), 2).chunk(2)
+    same = [_offset(current[k], frames[k], 2) == _offset(goal[k], goals[k], 2) for k in range(64)]
+    assert all(same) if shared else not all(same)
+
+
+def test_shared_translation_needs_a_goal_space():
+    with pytest.raises(ValueError, match="shared_translation=True translates a frame together with its goal"):
+        GoalImageEncoder(spaces.Box(0, 255, (3, 36, 36), np.uint8), shared_translation=True)
+
+
 def test_save_and_load_pixel_encoder(tmp_path):
     encoder = PixelEncoder((3, 36, 36), features_dim=8, n_filters=(4, 4), strides=(2, 2), augmentation_pad=1)
     save_pixel_encoder(encoder, str(tmp_path / "encoder.pt"))

@@ -154,6 +154,9 @@ class GoalImageEncoder(BaseFeaturesExtractor):
     :param strides: Stride of each convolution.
     :param augmentation_pad: Margin of the random-translation canvas, in pixels.
     :param precision: Arithmetic of the convolutions, see :class:`PixelEncoder`.
+    :param shared_translation: Translate all frames of a sample (current, previous, goal) by one offset instead of
+        one offset each (the paper's Algorithm 1). Where the goal is, relative to the current frame, is what the
+        policy acts on; independent offsets blur it by up to ``2 * pad`` pixels, about the success radius.
     """
 
     def __init__(
@@ -164,7 +167,14 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         strides: Sequence[int] = (2, 2, 2),
         augmentation_pad: int = 2,
         precision: str = "float32",
+        shared_translation: bool = False,
     ) -> None:
+        if shared_translation and not isinstance(observation_space, spaces.Dict):
+            raise ValueError(
+                "shared_translation=True translates a frame together with its goal frame, but this observation space "
+                f"has no goal ({observation_space}): use a Dict goal space (MultiInputPolicy) or leave it False."
+            )
+        self.shared_translation = shared_translation
         if isinstance(observation_space, spaces.Dict):
             image_shape = check_goal_image_space(observation_space)
             with_previous = PREVIOUS_FRAME_KEY in observation_space.spaces
@@ -207,19 +217,27 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         """
         Random translation (paper Algorithm 1) of frames stacked by :meth:`stack_images`. Each frame gets its own
         offset, except that a sample's previous frame shares the offset of its current frame: the motion between
-        the two is the velocity signal, which independent offsets of up to ``2 * pad`` pixels would drown.
+        the two is the velocity signal, which independent offsets of up to ``2 * pad`` pixels would drown. With
+        ``shared_translation`` the goal frame shares it too.
 
         :param images: ``(K * B, C, H, W)`` frames in the order of :meth:`stack_images`.
         :param pad: Maximum shift in pixels.
         :param generator: Optional torch generator for the offsets.
         :return: ``(K * B, C, H + 2 * pad, W + 2 * pad)`` translated frames, same order.
         """
-        if not self.with_previous_frame or pad == 0:
+        if self.image_keys is None or pad == 0:
             return random_translate(images, pad, generator)
-        current, previous, goal = images.chunk(3)
-        pair = random_translate(th.cat([current, previous], dim=1), pad, generator)  # one offset per (t, t-1) pair
-        channels = images.shape[1]
-        return th.cat([pair[:, :channels], pair[:, channels:], random_translate(goal, pad, generator)])
+        frames = images.chunk(len(self.image_keys))
+        if self.shared_translation:
+            groups = [frames]
+        elif self.with_previous_frame:
+            groups = [frames[:2], frames[2:]]
+        else:
+            return random_translate(images, pad, generator)
+        translated: list[th.Tensor] = []
+        for group in groups:  # frames of a group go side by side on the channels, so that they share one offset
+            translated += random_translate(th.cat(group, dim=1), pad, generator).chunk(len(group), dim=1)
+        return th.cat(translated)
 
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         return self.merge_latents(self.pixel_encoder(self.stack_images(observations)))

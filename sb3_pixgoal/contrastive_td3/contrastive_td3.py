@@ -52,6 +52,8 @@ class ContrastiveTD3(TD3):
     :param contrastive_learning_rate: Learning rate of the bilinear head ``W``.
     :param contrastive_coef: Weight of the contrastive loss in the encoder's gradient.
     :param augmentation_pad: Random translation margin in pixels (the encoder canvas is ``S + 2 * pad``).
+    :param shared_translation: One random offset for a sample's current and goal frames in the actor and critic
+        updates, instead of one each (see ``GoalImageEncoder``); the contrastive views stay independent.
     :param encoder_gradients: Which losses train the encoder: one of ``ENCODER_GRADIENTS``.
         Default "critic+contrastive" (CURL's routing: the actor reads detached latents).
     :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
@@ -110,6 +112,7 @@ class ContrastiveTD3(TD3):
         contrastive_learning_rate: float | Schedule = 1e-3,
         contrastive_coef: float = 1.0,
         augmentation_pad: int = 2,
+        shared_translation: bool = False,
         encoder_gradients: str = "critic+contrastive",
         reward_encoder: str | None = None,
         precision: str = "float32",
@@ -147,6 +150,7 @@ class ContrastiveTD3(TD3):
         policy_kwargs = dict(policy_kwargs or {})
         extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
         extractor_kwargs.setdefault("augmentation_pad", augmentation_pad)
+        extractor_kwargs.setdefault("shared_translation", shared_translation)
         extractor_kwargs.setdefault("precision", precision)
         policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
         if reward_encoder is not None:
