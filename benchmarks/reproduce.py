@@ -79,10 +79,10 @@ ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_re
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
     ROWS[f"routing_pretrained-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, pretrained=True)
-# Critic-only routing, the best on point_mass, on FetchReach; reacher ships it since round 9 ("main-reacher"), and
-# this row keeps reacher's config before that, first run as main-reacher.
-ROWS["routing-critic-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", encoder_gradients="critic")
-ROWS["routing-critic+contrastive-reacher"] = dict(env="PixelGoalReacher-v0", encoder_gradients="critic+contrastive")
+# Critic-only routing, the best on point_mass at 9k-17k, ships for reacher since round 9 and for FetchReach since
+# round 10 ("main-*"); these rows keep their configs before that, first run as main-reacher and main-fetch_reach.
+for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("fetch_reach", "PixelGoalFetchReach-v0")):
+    ROWS[f"routing-critic+contrastive-{_short}"] = dict(env=_env, encoder_gradients="critic+contrastive")
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:

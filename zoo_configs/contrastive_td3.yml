@@ -15,7 +15,7 @@ PixelGoalReacher-v0: &pixgoal-defaults
   augmentation_pad: 2
   # Critic only: no contrastive loss, so the encoder, and the momentum encoder that labels the rewards, follow the
   # critic alone. On reacher it was behind early and ended at 0.96 +- 0.05 over three seeds at 20k
-  # updates (docs/results.md, "Critic only on reacher"); point_mass and FetchReach keep critic+contrastive below.
+  # updates (docs/results.md, "Critic only on reacher"); FetchReach too, point_mass keeps critic+contrastive below.
   encoder_gradients: 'critic'
   replay_buffer_class: "__import__('sb3_pixgoal').EncoderHerReplayBuffer"
   # cosine_sqrt_dense, not the paper's cosine_dense: it does not flatten out at the goal, and it led cosine_dense on
@@ -43,7 +43,9 @@ PixelGoalPointMass-v0:
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
-  encoder_gradients: 'critic+contrastive'
+  # Critic only held 1.00 from 7k to 10k updates on three seeds, where critic+contrastive fell to 0.88 +- 0.12
+  # (docs/results.md, "Critic only on FetchReach").
+  encoder_gradients: 'critic'
   # Its online reward sharpens after the policy is good and success then falls (docs/results.md, "The drop-off on
   # FetchReach, and its fix"): freeze the reward encoder at the updates where every seed of the online reward peaked.
   freeze_reward_encoder_at: 5000
