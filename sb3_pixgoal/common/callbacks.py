@@ -51,7 +51,7 @@ def rollout_episode(
 
 def evaluate_goal_success(
     model: Any, envs: list[gym.Env], pairs: list[tuple[np.ndarray, np.ndarray]], deterministic: bool = True
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """
     Run the policy from each (start, goal) pair to the end of the episode, ``len(envs)`` episodes in lockstep
     (one batched policy call per step).
@@ -61,7 +61,9 @@ def evaluate_goal_success(
     :param pairs: The evaluation set, from :func:`make_eval_pairs`.
     :param deterministic: Deterministic actions.
     :return: ``success_rate`` (true-state success at the final step, the paper's figure), ``success_any``
-        (at any step), ``final_distance`` (mean), ``n_episodes``.
+        (at any step), ``final_distance`` (mean), ``n_episodes``, and ``success_by_goal``: the final-step success
+        rate of each distinct goal, in the order the goals first appear in ``pairs``. A goal missed from every start
+        moves the success rate by ``1 / n_goals`` at once, so this says which goals make the difference.
     """
     final, any_step, distances = [], [], []
     for first in range(0, len(pairs), len(envs)):
@@ -85,11 +87,20 @@ def evaluate_goal_success(
         final += [bool(info["is_success"]) for info in infos]
         distances += [float(info["distance"]) for info in infos]
         any_step += reached.tolist()
+    goals: list[np.ndarray] = []
+    goal_index = []
+    for _, goal in pairs:
+        known = [k for k, seen in enumerate(goals) if np.array_equal(seen, goal)]
+        if not known:
+            goals.append(goal)
+        goal_index.append(known[0] if known else len(goals) - 1)
+    by_goal = [float(np.mean([ok for ok, k in zip(final, goal_index, strict=True) if k == g])) for g in range(len(goals))]
     return dict(
         success_rate=float(np.mean(final)),
         success_any=float(np.mean(any_step)),
         final_distance=float(np.mean(distances)),
         n_episodes=len(pairs),
+        success_by_goal=by_goal,
     )
 
 
@@ -144,7 +155,7 @@ class GoalSuccessEvalCallback(BaseCallback):
         self.video_path = video_path
         self.deterministic = deterministic
         self.best_success_rate = -np.inf
-        self.evaluations: list[dict[str, float]] = []
+        self.evaluations: list[dict[str, Any]] = []
 
     def _init_callback(self) -> None:
         # A resumed run keeps its evaluation history, so a worse model never replaces the best one saved before.
@@ -159,7 +170,7 @@ class GoalSuccessEvalCallback(BaseCallback):
             self.evaluate()
         return True
 
-    def evaluate(self) -> dict[str, float]:
+    def evaluate(self) -> dict[str, Any]:
         """
         Run the evaluation now, log it and keep the best model.
 
