@@ -53,7 +53,7 @@ class ContrastiveTD3(TD3):
     :param contrastive_coef: Weight of the contrastive loss in the encoder's gradient.
     :param augmentation_pad: Random translation margin in pixels (the encoder canvas is ``S + 2 * pad``).
     :param shared_translation: One random offset for a sample's current and goal frames in the actor and critic
-        updates, instead of one each (see ``GoalImageEncoder``); the contrastive views stay independent.
+        updates, instead of one each (see ``GoalImageEncoder``); the contrastive positives still get a new draw.
     :param encoder_gradients: Which losses train the encoder: one of ``ENCODER_GRADIENTS``.
         Default "critic+contrastive" (CURL's routing: the actor reads detached latents).
     :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
@@ -66,8 +66,8 @@ class ContrastiveTD3(TD3):
     :param action_l2: Weight of the mean squared action (in ``[-1, 1]`` units) added to the actor loss, as in
         HER's DDPG (``action_l2``); 0 is plain TD3. It keeps the policy from saturating where the Q gradient is flat.
     :param action_l2_until: None keeps ``action_l2`` for the whole run. A number of gradient updates makes the weight
-        fall linearly from ``action_l2`` to 0 at that update: the policy learns to stop early, and the critic alone
-        places its resting point at the end (a constant penalty holds it where the two gradients balance).
+        fall linearly from ``action_l2`` to 0 at that update, so that the policy learns to stop early and the critic
+        alone places its resting point later (a constant penalty holds it where the two gradients balance).
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.
