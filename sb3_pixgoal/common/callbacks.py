@@ -90,11 +90,11 @@ def evaluate_goal_success(
     goals: list[np.ndarray] = []
     goal_index = []
     for _, goal in pairs:
-        known = [k for k, seen in enumerate(goals) if np.array_equal(seen, goal)]
-        if not known:
+        index = next((k for k, seen in enumerate(goals) if np.array_equal(seen, goal)), len(goals))
+        if index == len(goals):
             goals.append(goal)
-        goal_index.append(known[0] if known else len(goals) - 1)
-    by_goal = [float(np.mean([ok for ok, k in zip(final, goal_index, strict=True) if k == g])) for g in range(len(goals))]
+        goal_index.append(index)
+    by_goal = [float(np.mean(np.array(final)[np.array(goal_index) == k])) for k in range(len(goals))]
     return dict(
         success_rate=float(np.mean(final)),
         success_any=float(np.mean(any_step)),
