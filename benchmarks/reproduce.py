@@ -25,6 +25,7 @@ from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
 from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
+from sb3_pixgoal.common.run_logs import wall_clock_seconds
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
 # Row name -> env id and overrides of the algorithm / buffer kwargs.
@@ -237,7 +238,13 @@ def main() -> None:
     model.learn(max(total - model.num_timesteps, 0), callback=callbacks, reset_num_timesteps=not resumed)
     metrics = callback.evaluate()
     model.save(out / "final_model")
-    metrics.update(row=args.row, seed=args.seed, wall_clock_s=round(time.time() - start, 1))
+    # wall_clock_s: training time summed over every resumed segment; segment_wall_clock_s: this process only.
+    metrics.update(
+        row=args.row,
+        seed=args.seed,
+        wall_clock_s=wall_clock_seconds(out),
+        segment_wall_clock_s=round(time.time() - start, 1),
+    )
     (out / "final.json").write_text(json.dumps(metrics, indent=2))
     print(json.dumps(metrics))
 

@@ -142,6 +142,9 @@ def test_eval_fixed_set(tiny_model: tuple[str, str], workdir: Path) -> None:
     assert first["eval_set"] == second["eval_set"] == pairs_digest(make_eval_pairs(env, 2, 3, 0))
     for key in ("success_rate", "success_any", "final_distance"):
         assert first[key] == pytest.approx(second[key])
+    # One success rate per goal, whose mean over the equal-sized goal groups is the success rate.
+    assert len(first["success_by_goal"]) == 3 and first["success_by_goal"] == second["success_by_goal"]
+    assert np.mean(first["success_by_goal"]) == pytest.approx(first["success_rate"])
     written = json.loads((workdir / "eval1.json").read_text())
     assert written["eval_set"] == first["eval_set"] and written["success_rate"] == first["success_rate"]
     other_seed = cli(*args, "--seed", "1", "--output", "")

@@ -61,10 +61,10 @@ def evaluate(args: argparse.Namespace) -> dict:
     Evaluate a saved model on ``n_starts x n_goals`` seeded (start, goal) pairs, judged on the true state.
 
     :param args: Parsed command-line arguments.
-    :return: The metrics of ``evaluate_goal_success`` and the run's settings (also written to ``--output``).
+    :return: The metrics of ``evaluate_goal_success`` (``success_by_goal`` included) and the run's settings
+        (also written to ``--output``).
     """
     import gymnasium as gym
-    from tqdm.auto import tqdm
 
     import sb3_pixgoal  # noqa: F401  (registers the envs)
     from sb3_pixgoal.common.callbacks import evaluate_goal_success, make_eval_pairs
@@ -77,16 +77,10 @@ def evaluate(args: argparse.Namespace) -> dict:
     n_parallel = max(1, min(args.n_parallel, args.n_starts * args.n_goals))
     envs = [gym.make(args.env, **env_kwargs) for _ in range(n_parallel)]
     pairs = make_eval_pairs(envs[0], args.n_starts, args.n_goals, args.seed)
-    # Chunks of n_parallel episodes, so the bar moves; metrics are per-episode means, recombined by chunk size.
-    totals = dict(success_rate=0.0, success_any=0.0, final_distance=0.0)
-    chunks = [pairs[i : i + n_parallel] for i in range(0, len(pairs), n_parallel)]
-    for chunk in tqdm(chunks, desc="eval", unit=f"x{n_parallel} episodes", disable=args.no_progress):
-        metrics = evaluate_goal_success(model, envs, chunk, deterministic=not args.stochastic)
-        for key in totals:
-            totals[key] += metrics[key] * len(chunk)
-    summary: dict[str, Any] = {key: value / len(pairs) for key, value in totals.items()}
+    summary: dict[str, Any] = evaluate_goal_success(
+        model, envs, pairs, deterministic=not args.stochastic, progress_bar=not args.no_progress
+    )
     summary.update(
-        n_episodes=len(pairs),
         model=str(args.model),
         algo=args.algo,
         env=args.env,

@@ -50,7 +50,11 @@ def rollout_episode(
 
 
 def evaluate_goal_success(
-    model: Any, envs: list[gym.Env], pairs: list[tuple[np.ndarray, np.ndarray]], deterministic: bool = True
+    model: Any,
+    envs: list[gym.Env],
+    pairs: list[tuple[np.ndarray, np.ndarray]],
+    deterministic: bool = True,
+    progress_bar: bool = False,
 ) -> dict[str, Any]:
     """
     Run the policy from each (start, goal) pair to the end of the episode, ``len(envs)`` episodes in lockstep
@@ -60,13 +64,19 @@ def evaluate_goal_success(
     :param envs: Copies of the eval env (truncate-only episodes of one fixed length).
     :param pairs: The evaluation set, from :func:`make_eval_pairs`.
     :param deterministic: Deterministic actions.
+    :param progress_bar: Show a tqdm bar over the chunks of ``len(envs)`` episodes.
     :return: ``success_rate`` (true-state success at the final step, the paper's figure), ``success_any``
         (at any step), ``final_distance`` (mean), ``n_episodes``, and ``success_by_goal``: the final-step success
         rate of each distinct goal, in the order the goals first appear in ``pairs``. A goal missed from every start
         moves the success rate by ``1 / n_goals`` at once, so this says which goals make the difference.
     """
     final, any_step, distances = [], [], []
-    for first in range(0, len(pairs), len(envs)):
+    firsts = range(0, len(pairs), len(envs))
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        firsts = tqdm(firsts, desc="eval", unit=f"x{len(envs)} episodes")
+    for first in firsts:
         chunk = pairs[first : first + len(envs)]
         observations, reached = [], np.zeros(len(chunk), bool)
         for env, (start, goal) in zip(envs, chunk, strict=False):
