@@ -67,8 +67,10 @@ for _coef in (0.03, 0.1, 1.0):
 ROWS["action_l2_0.1_until_15000-point_mass"] = dict(env="PixelGoalPointMass-v0", action_l2=0.1, action_l2_until=15000)
 # One translation offset for a sample's current and goal frames (the paper's are independent): their relative offset is
 # what the policy must resolve, and independent offsets blur it by up to 4 px, the size of the 0.03 m radius.
-for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
-    ROWS[f"shared_translation-{_short}"] = dict(env=_env, shared_translation=True)
+# Point_mass ships it since round 11 ("main-point_mass", first run as shared_translation-point_mass); its row with
+# independent offsets keeps the config before that, first run as main-point_mass.
+ROWS["shared_translation-reacher"] = dict(env="PixelGoalReacher-v0", shared_translation=True)
+ROWS["independent_translation-point_mass"] = dict(env="PixelGoalPointMass-v0", shared_translation=False)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
