@@ -7,6 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from tqdm.auto import tqdm
 
 from sb3_pixgoal.common.run_logs import read_evaluations
 
@@ -71,11 +72,7 @@ def evaluate_goal_success(
         moves the success rate by ``1 / n_goals`` at once, so this says which goals make the difference.
     """
     final, any_step, distances = [], [], []
-    firsts = range(0, len(pairs), len(envs))
-    if progress_bar:
-        from tqdm.auto import tqdm
-
-        firsts = tqdm(firsts, desc="eval", unit=f"x{len(envs)} episodes")
+    firsts = tqdm(range(0, len(pairs), len(envs)), desc="eval", unit=f"x{len(envs)} episodes", disable=not progress_bar)
     for first in firsts:
         chunk = pairs[first : first + len(envs)]
         observations, reached = [], np.zeros(len(chunk), bool)
