@@ -9,7 +9,12 @@ from stable_baselines3.common.logger import configure
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, evaluate_goal_success, make_eval_pairs
+from sb3_pixgoal.common.callbacks import (
+    ONLINE_ACTOR_KEYS,
+    GoalSuccessEvalCallback,
+    evaluate_goal_success,
+    make_eval_pairs,
+)
 
 ENV_KWARGS = dict(image_size=36, episode_length=4)
 
@@ -93,3 +98,27 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
     assert [e["timesteps"] for e in resumed.evaluations] == [6, 12, 18]
     assert resumed.best_success_rate == 1.0
     assert (tmp_path / "best_model.zip").read_bytes() == best
+
+
+def test_callback_evaluates_the_online_actor_of_a_target_actor_model(tmp_path, tiny_policy_kwargs):
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    model = ContrastiveTD3(
+        "MultiInputPolicy", env, buffer_size=200, learning_starts=8, batch_size=8, policy_kwargs=tiny_policy_kwargs,
+        seed=0, device="cpu", predict_with_target_actor=True,
+    )  # fmt: skip
+    callback = GoalSuccessEvalCallback(
+        "PixelGoalPointMass-v0", n_starts=2, n_goals=2, eval_freq=12, env_kwargs=ENV_KWARGS, log_path=str(tmp_path),
+        verbose=0,
+    )  # fmt: skip
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    model.learn(12, callback=callback)
+    callback.evaluate()  # the model after its last update, for the comparison below
+    assert model.policy.predict_with_target_actor  # restored after the online evaluation
+    _, line = [json.loads(line) for line in (tmp_path / "evaluations.jsonl").read_text().splitlines()]
+    model.policy.predict_with_target_actor = False
+    online = evaluate_goal_success(model, callback.envs, callback.pairs)
+    assert line["online_actor"] == {key: online[key] for key in ONLINE_ACTOR_KEYS}
+    assert line["online_actor"]["final_distance"] != line["final_distance"]  # two actors, two rollouts
+    with open(tmp_path / "log" / "progress.csv") as file_handler:
+        rows = [row for row in csv.DictReader(file_handler) if row["eval/success_rate"] != ""]
+    assert float(rows[-1]["eval/online_actor_success_rate"]) == online["success_rate"]

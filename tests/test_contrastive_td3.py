@@ -294,3 +294,22 @@ def test_shared_translation_reaches_the_extractor(tiny_policy_kwargs, tmp_path):
     assert model.policy.encoder.shared_translation and model._n_updates > 0
     model.save(tmp_path / "model")
     assert ContrastiveTD3.load(tmp_path / "model", device="cpu").policy.encoder.shared_translation
+
+
+def test_predict_with_target_actor(tiny_policy_kwargs, tmp_path):
+    model = make_model(bitflip_env(), tiny_policy_kwargs, predict_with_target_actor=True)
+    model.learn(60)
+    policy = model.policy
+    obs = model.env.reset()
+    obs_tensor, _ = policy.obs_to_tensor(obs)
+    with th.no_grad():
+        online, target = policy.actor(obs_tensor).numpy(), policy.actor_target(obs_tensor).numpy()
+    assert not np.allclose(online, target)  # after 40 updates the Polyak average lags the online actor
+    # predict rescales [-1, 1] to the action space, which is [-1, 1] here
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], target, atol=1e-6)
+    policy.predict_with_target_actor = False
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], online, atol=1e-6)
+    policy.predict_with_target_actor = True
+    model.save(tmp_path / "model")
+    assert ContrastiveTD3.load(tmp_path / "model", device="cpu").policy.predict_with_target_actor
+    assert not make_model(bitflip_env(), tiny_policy_kwargs).policy.predict_with_target_actor

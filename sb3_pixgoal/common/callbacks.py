@@ -11,6 +11,9 @@ from tqdm.auto import tqdm
 
 from sb3_pixgoal.common.run_logs import read_evaluations
 
+#: What ``evaluations.jsonl`` keeps of the online actor's evaluation when the model predicts with its target actor.
+ONLINE_ACTOR_KEYS = ("success_rate", "success_any", "final_distance", "success_by_goal")
+
 
 def make_eval_pairs(env: gym.Env, n_starts: int, n_goals: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """
@@ -115,7 +118,9 @@ class GoalSuccessEvalCallback(BaseCallback):
     """
     Evaluate the deterministic policy every ``eval_freq`` steps on a FIXED, seeded set of ``n_starts x n_goals``
     (start, goal) pairs and log ``eval/success_rate`` (final step, true state), ``eval/success_any``,
-    ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. When training resumes (the
+    ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. A model that predicts with
+    its target actor (``predict_with_target_actor``) is evaluated with its online actor too
+    (``eval/online_actor_success_rate``, ``online_actor`` in ``evaluations.jsonl``). When training resumes (the
     model already has timesteps), the evaluations in ``log_path`` up to that step are read back, so the best model
     is judged against the whole run.
 
@@ -184,6 +189,16 @@ class GoalSuccessEvalCallback(BaseCallback):
         :return: The metrics of :func:`evaluate_goal_success`, with ``timesteps`` and ``n_updates``.
         """
         metrics = evaluate_goal_success(self.model, self.envs, self.pairs, self.deterministic)
+        policy = self.model.policy
+        if getattr(policy, "predict_with_target_actor", False):
+            # Same model, online actor: the two success rates of one run side by side.
+            policy.predict_with_target_actor = False
+            try:
+                online = evaluate_goal_success(self.model, self.envs, self.pairs, self.deterministic)
+            finally:
+                policy.predict_with_target_actor = True
+            metrics["online_actor"] = {key: online[key] for key in ONLINE_ACTOR_KEYS}
+            self.logger.record("eval/online_actor_success_rate", online["success_rate"])
         metrics.update(timesteps=self.num_timesteps, n_updates=getattr(self.model, "_n_updates", 0))
         self.evaluations.append(metrics)
         for key in ("success_rate", "success_any", "final_distance", "n_updates"):

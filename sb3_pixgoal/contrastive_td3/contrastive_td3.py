@@ -68,6 +68,9 @@ class ContrastiveTD3(TD3):
     :param action_l2_until: None keeps ``action_l2`` for the whole run. A number of gradient updates makes the weight
         fall linearly from ``action_l2`` to 0 at that update, so that the policy learns to stop early and the critic
         alone places its resting point later (a constant penalty holds it where the two gradients balance).
+    :param predict_with_target_actor: ``predict`` (evaluation, deployment) acts with the Polyak-averaged actor
+        (``tau``) and the momentum encoder instead of the online ones; training is unchanged. See
+        ``ContrastiveTD3Policy``.
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.
@@ -119,6 +122,7 @@ class ContrastiveTD3(TD3):
         action_l2: float = 0.0,
         action_l2_until: int | None = None,
         freeze_reward_encoder_at: int | None = None,
+        predict_with_target_actor: bool = False,
     ) -> None:
         if freeze_reward_encoder_at is not None and freeze_reward_encoder_at < 1:
             raise ValueError(
@@ -153,6 +157,7 @@ class ContrastiveTD3(TD3):
         extractor_kwargs.setdefault("shared_translation", shared_translation)
         extractor_kwargs.setdefault("precision", precision)
         policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
+        policy_kwargs.setdefault("predict_with_target_actor", predict_with_target_actor)
         if reward_encoder is not None:
             policy_kwargs["reward_encoder_kwargs"] = load_pixel_encoder(reward_encoder).kwargs
 

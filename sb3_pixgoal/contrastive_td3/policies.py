@@ -41,6 +41,8 @@ class ContrastiveTD3Policy(TD3Policy):
     :param contrastive_lr: Initial learning rate of the bilinear ``W`` (the algorithm schedules it).
     :param reward_encoder_kwargs: Architecture of a frozen, pretrained reward encoder, or None for online rewards.
         ``ContrastiveTD3(freeze_reward_encoder_at=...)`` adds one later instead (see :meth:`freeze_reward_encoder`).
+    :param predict_with_target_actor: Act with TD3's Polyak-averaged actor and the momentum encoder instead of the
+        online ones, in ``predict`` (evaluation, deployment). Training and its exploration keep the online actor.
     """
 
     def __init__(
@@ -60,6 +62,7 @@ class ContrastiveTD3Policy(TD3Policy):
         encoder_lr: float | None = None,
         contrastive_lr: float = 1e-3,
         reward_encoder_kwargs: dict[str, Any] | None = None,
+        predict_with_target_actor: bool = False,
     ) -> None:
         if not normalize_images:
             raise ValueError("ContrastiveTD3Policy needs normalize_images=True (frames in [0, 1], as in training).")
@@ -68,6 +71,7 @@ class ContrastiveTD3Policy(TD3Policy):
         self.encoder_lr = encoder_lr
         self.contrastive_lr = contrastive_lr
         self.reward_encoder_kwargs = reward_encoder_kwargs
+        self.predict_with_target_actor = predict_with_target_actor
         super().__init__(
             observation_space,
             action_space,
@@ -123,8 +127,13 @@ class ContrastiveTD3Policy(TD3Policy):
             encoder_lr=self.encoder_lr,
             contrastive_lr=self.contrastive_lr,
             reward_encoder_kwargs=self.reward_encoder_kwargs,
+            predict_with_target_actor=self.predict_with_target_actor,
         )
         return data
+
+    def _predict(self, observation: th.Tensor | dict[str, th.Tensor], deterministic: bool = False) -> th.Tensor:
+        # The online actor follows each critic step; its Polyak average moves slowly and smooths out those swings.
+        return (self.actor_target if self.predict_with_target_actor else self.actor)(observation)
 
     @th.no_grad()
     def encode_target(self, images: th.Tensor) -> th.Tensor:
