@@ -151,6 +151,13 @@ def test_eval_fixed_set(tiny_model: tuple[str, str], workdir: Path) -> None:
     assert other_seed["eval_set"] != first["eval_set"] and "output" not in other_seed
 
 
+def test_eval_online_or_target_actor(tiny_model: tuple[str, str]) -> None:
+    args = ["eval", tiny_model[0], "--env", ENV_ID, "--n-starts", "2", "--n-goals", "2", "--episode-length", "5"]
+    saved, online, target = (cli(*args, "--actor", actor, "--output", "", *QUIET) for actor in ("saved", "online", "target"))
+    assert saved["final_distance"] == online["final_distance"]  # the model was saved acting with its online actor
+    assert target["final_distance"] != online["final_distance"] and target["actor"] == "target"
+
+
 def test_eval_other_algo(workdir: Path) -> None:
     model = TD3("MultiInputPolicy", gym.make(ENV_ID, image_size=36, episode_length=5), buffer_size=10, device="cpu")
     model.save(workdir / "td3.zip")
@@ -172,6 +179,8 @@ def test_eval_other_algo(workdir: Path) -> None:
         *QUIET,
     )
     assert summary["n_episodes"] == 2 and summary["algo"] == "td3"
+    with pytest.raises(ValueError, match="--actor target needs a ContrastiveTD3 model"):
+        cli("eval", str(workdir / "td3.zip"), "--algo", "td3", "--env", ENV_ID, "--actor", "target", *QUIET)
     with pytest.raises(ValueError, match="Unknown --algo"):
         load_model(str(workdir / "td3.zip"), "ppo2")
 

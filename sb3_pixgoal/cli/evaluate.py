@@ -41,6 +41,25 @@ def load_model(path: str, algo: str = "contrastive_td3", device: str = "cpu") ->
     return algo_class.load(path, device=device)
 
 
+def choose_actor(model: Any, actor: str) -> None:
+    """
+    Make a ContrastiveTD3 model act with its online or its target (Polyak-averaged) actor.
+
+    :param model: A loaded model.
+    :param actor: ``"saved"`` keeps the model's own setting (``predict_with_target_actor``), ``"online"`` or
+        ``"target"`` override it.
+    """
+    if actor == "saved":
+        return
+    policy = getattr(model, "policy", None)
+    if not hasattr(policy, "predict_with_target_actor"):
+        raise ValueError(
+            f"--actor {actor} needs a ContrastiveTD3 model (it has a target actor); {type(model).__name__} has none: "
+            "leave --actor at 'saved'."
+        )
+    policy.predict_with_target_actor = actor == "target"
+
+
 def image_size_of(model: Any, default: int) -> int:
     """The side of the model's observation images, or ``default`` when it has no image observation space."""
     space = getattr(model, "observation_space", None)
@@ -70,6 +89,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     from sb3_pixgoal.common.callbacks import evaluate_goal_success, make_eval_pairs
 
     model = load_model(args.model, args.algo, args.device)
+    choose_actor(model, args.actor)
     image_size = args.image_size or image_size_of(model, 64)
     env_kwargs = dict(image_size=image_size, episode_length=args.episode_length)
     if args.action_repeat is not None:
@@ -83,6 +103,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     summary.update(
         model=str(args.model),
         algo=args.algo,
+        actor=args.actor,
         env=args.env,
         seed=args.seed,
         n_starts=args.n_starts,
@@ -110,6 +131,13 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     )
     parser.add_argument("model", help="Saved model (.zip).")
     parser.add_argument("--algo", default="contrastive_td3", choices=sorted(ALGOS), help="Class that loads the model.")
+    parser.add_argument(
+        "--actor",
+        default="saved",
+        choices=("saved", "online", "target"),
+        help="ContrastiveTD3: act with the online or the target (Polyak-averaged) actor; 'saved' keeps the model's "
+        "predict_with_target_actor.",
+    )
     parser.add_argument("--env", default="PixelGoalReacher-v0", help="Registered env id.")
     parser.add_argument("--n-starts", type=int, default=10, help="Seeded start states (paper: 10).")
     parser.add_argument("--n-goals", type=int, default=10, help="Seeded goal states (paper: 10).")
