@@ -5,13 +5,14 @@ and wall-clock time (summed over resumed segments).
 
 With ``--curves ROW [ROW ...]``, instead: each seed's success rate at every evaluation (gradient updates rounded
 to the thousand; the closing evaluation one update after a periodic one is dropped), and per row the mean and
-standard deviation over the seeds evaluated at that point.
+standard deviation over the seeds evaluated at that point; ``--metric online_actor_success_rate`` shows the online
+actor of runs that act with their target actor.
 
 With ``--windows ROW [ROW ...]``, instead: each seed's training diagnostics (the encoder reward's precision,
 recall and correlation against true-state success, mean reward, losses, training-episode success) averaged over
 windows of 2000 gradient updates.
 
-Usage: ``python benchmarks/results_table.py [runs] [--curves ROW ... | --windows ROW ...]``.
+Usage: ``python benchmarks/results_table.py [runs] [--curves ROW ... [--metric M] | --windows ROW ...]``.
 Last line: one JSON object with the figures.
 """
 
@@ -22,7 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_pixgoal.common.run_logs import read_evaluations, wall_clock_seconds, window_means
+from sb3_pixgoal.common.run_logs import (
+    EVALUATION_METRICS,
+    evaluation_metric,
+    read_evaluations,
+    wall_clock_seconds,
+    window_means,
+)
 
 WINDOW_KEYS = {
     "precision": "train/reward_precision",
@@ -55,25 +62,27 @@ def run_summary(folder: Path) -> dict | None:
     )
 
 
-def seed_curve(folder: Path) -> dict[int, float]:
+def seed_curve(folder: Path, metric: str = "success_rate") -> dict[int, float]:
     """
     :param folder: A seed folder with ``evaluations.jsonl``.
-    :return: Thousands of gradient updates -> success rate, the first evaluation at each.
+    :param metric: A name of ``EVALUATION_METRICS``.
+    :return: Thousands of gradient updates -> the metric, the first evaluation at each.
     """
     curve: dict[int, float] = {}
     for evaluation in read_evaluations(folder):
-        curve.setdefault(round(evaluation["n_updates"] / 1000), evaluation["success_rate"])
+        curve.setdefault(round(evaluation["n_updates"] / 1000), evaluation_metric(evaluation, metric))
     return curve
 
 
-def print_curves(root: Path, rows: list[str]) -> dict:
+def print_curves(root: Path, rows: list[str], metric: str = "success_rate") -> dict:
     """
     Print one markdown table of the seeds' curves of ``rows`` (see the module docstring).
 
+    :param metric: What the curves show, a name of ``EVALUATION_METRICS``.
     :return: Row -> ``{"seeds": {seed: curve}, "mean": {k: mean}, "std": {k: std}}``.
     """
     curves = {
-        row: {f.name: seed_curve(f) for f in sorted((root / row).glob("seed*")) if (f / "evaluations.jsonl").exists()}
+        row: {f.name: seed_curve(f, metric) for f in sorted((root / row).glob("seed*")) if (f / "evaluations.jsonl").exists()}
         for row in rows
     }
     points = sorted({k for seeds in curves.values() for curve in seeds.values() for k in curve})
@@ -123,13 +132,14 @@ def main() -> None:
     parser.add_argument("root", nargs="?", default="runs")
     parser.add_argument("--curves", nargs="+", default=None, metavar="ROW", help="Per-seed curves of these rows.")
     parser.add_argument("--windows", nargs="+", default=None, metavar="ROW", help="Training diagnostics of these rows.")
+    parser.add_argument("--metric", default="success_rate", choices=EVALUATION_METRICS, help="What --curves shows.")
     args = parser.parse_args()
     root = Path(args.root)
     missing = [row for row in (args.curves or args.windows or []) if not list((root / row).glob("seed*"))]
     if missing:
         parser.error(f"no seed folders under {', '.join(str(root / row) for row in missing)}; rows are folders of {root}.")
     if args.curves:
-        print(json.dumps(print_curves(root, args.curves)))
+        print(json.dumps(print_curves(root, args.curves, args.metric)))
         return
     if args.windows:
         print(json.dumps(print_windows(root, args.windows)))

@@ -358,6 +358,16 @@ def test_plot(workdir: Path) -> None:
         cli("plot", str(runs / "cosine"), "--labels", "a", "b", "--output", str(path))
     with pytest.raises(FileNotFoundError):
         cli("plot", str(workdir / "data"), "--output", str(path))
+    # a run acting with its target actor: its online actor's curve from the same lines
+    write_run(workdir / "target" / "seed0", [0.5, 1.0])
+    lines = (workdir / "target" / "seed0" / "evaluations.jsonl").read_text().splitlines()
+    online = [json.dumps(dict(json.loads(line), online_actor=dict(success_rate=0.25))) for line in lines]
+    (workdir / "target" / "seed0" / "evaluations.jsonl").write_text("\n".join(online) + "\n")
+    args = ("plot", str(workdir / "target"), "--output", str(path))
+    assert cli(*args)["groups"]["target"]["final_mean"] == 1.0
+    assert cli(*args, "--metric", "online_actor_success_rate")["groups"]["target"]["final_mean"] == 0.25
+    with pytest.raises(ValueError, match="has no online_actor"):
+        cli("plot", str(runs / "cosine"), "--metric", "online_actor_success_rate", "--output", str(path))
 
 
 def test_select_goals_from_dataset(dataset: str, tiny_encoder: str, workdir: Path) -> None:

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_pixgoal.common.run_logs import read_evaluations
+from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, read_evaluations
 
 X_AXES = (("n_updates", "gradient updates"), ("timesteps", "env steps"))
 
@@ -75,7 +75,10 @@ def plot(args: argparse.Namespace) -> dict:
             raise ValueError(f"Every evaluations.jsonl of group {label!r} is empty.")
         for ax, (x_key, x_label) in zip(axes, X_AXES, strict=True):
             curves = [
-                (np.array([e[x_key] for e in evals], float), np.array([e[args.metric] for e in evals], float))
+                (
+                    np.array([e[x_key] for e in evals], float),
+                    np.array([evaluation_metric(e, args.metric) for e in evals], float),
+                )
                 for evals in evaluations
             ]
             grid, mean, std, low, high, count = aggregate(curves)
@@ -130,7 +133,10 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("runs", nargs="+", help="Run folders (with evaluations.jsonl) or folders of run folders.")
     parser.add_argument("--labels", nargs="+", default=None, help="Group label of each path (same label = same group).")
     parser.add_argument(
-        "--metric", default="success_rate", choices=["success_rate", "success_any", "final_distance"], help="y axis."
+        "--metric",
+        default="success_rate",
+        choices=EVALUATION_METRICS,
+        help="y axis; online_actor_success_rate: the online actor of a run acting with its target actor.",
     )
     parser.add_argument("--band", default="minmax", choices=["minmax", "std"], help="Spread shown over seeds.")
     parser.add_argument("--title", default="", help="Title prefix.")

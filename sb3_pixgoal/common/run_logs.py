@@ -12,6 +12,27 @@ def _run_file(path: str | Path, name: str) -> Path:
     return path / name if path.is_dir() else path
 
 
+#: Metrics of an ``evaluations.jsonl`` line: the deployed policy's, and the online actor's of a model that predicts
+#: with its target actor (``online_actor`` in the line).
+EVALUATION_METRICS = ("success_rate", "success_any", "final_distance", "online_actor_success_rate")
+
+
+def evaluation_metric(evaluation: dict, metric: str) -> float:
+    """
+    :param evaluation: One line of ``evaluations.jsonl``.
+    :param metric: A name of :data:`EVALUATION_METRICS`.
+    :return: Its value in that line.
+    """
+    if metric == "online_actor_success_rate":
+        if "online_actor" not in evaluation:
+            raise ValueError(
+                f"The evaluation at {evaluation.get('n_updates')} updates has no online_actor: only runs of a model "
+                "with predict_with_target_actor=True score their online actor too."
+            )
+        return evaluation["online_actor"]["success_rate"]
+    return evaluation[metric]
+
+
 def read_evaluations(path: str | Path) -> list[dict]:
     """
     Evaluations of a run, as the run that finished saw them.
