@@ -366,6 +366,11 @@ def test_plot(workdir: Path) -> None:
     args = ("plot", str(workdir / "target"), "--output", str(path))
     assert cli(*args)["groups"]["target"]["final_mean"] == 1.0
     assert cli(*args, "--metric", "online_actor_success_rate")["groups"]["target"]["final_mean"] == 0.25
+    twice = ("plot", str(workdir / "target"), str(workdir / "target"), "--output", str(path), "--metric", "success_rate")
+    both = cli(*twice, "online_actor_success_rate", "--labels", "target", "online")["groups"]
+    assert {label: group["final_mean"] for label, group in both.items()} == {"target": 1.0, "online": 0.25}
+    with pytest.raises(ValueError, match="would mix success_rate and final_distance"):
+        cli(*twice, "final_distance")
     with pytest.raises(ValueError, match="has no online_actor"):
         cli("plot", str(runs / "cosine"), "--metric", "online_actor_success_rate", "--output", str(path))
 

@@ -35,6 +35,24 @@ def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path
     return groups
 
 
+def group_metrics(paths: list[str], labels: list[str] | None, metrics: list[str]) -> dict[str, str]:
+    """
+    :param paths: The run paths of :func:`find_runs`.
+    :param labels: Their labels, or None.
+    :param metrics: One metric for every path, or one per path.
+    :return: Group label -> the metric its curve shows.
+    """
+    if len(metrics) not in (1, len(paths)):
+        raise ValueError(f"Got {len(metrics)} --metric for {len(paths)} run paths; give one, or one per path.")
+    chosen: dict[str, str] = {}
+    for i, path in enumerate(paths):
+        (label,) = find_runs([path], None if labels is None else [labels[i]])
+        metric = metrics[0] if len(metrics) == 1 else metrics[i]
+        if chosen.setdefault(label, metric) != metric:
+            raise ValueError(f"Group {label!r} would mix {chosen[label]} and {metric}; give its paths one --metric.")
+    return chosen
+
+
 def aggregate(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, ...]:
     """
     Summarise seeds on the union of their evaluation points, each seed interpolated there. A point past a seed's last
@@ -54,10 +72,11 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, 
 
 def plot(args: argparse.Namespace) -> dict:
     """
-    Plot ``--metric`` against gradient updates and against env steps, one line (mean) and band per group.
+    Plot ``--metric`` against gradient updates and against env steps, one line (mean) and band per group; with one
+    metric per path, the same runs can appear twice (say a target-actor run's two actors).
 
     :param args: Parsed command-line arguments.
-    :return: Per group: runs, the final and best mean of the metric over every seed (up to the shortest seed's last
+    :return: Per group: runs, metric, the final and best mean of the metric over every seed (up to the shortest seed's last
         update, ``all_seeds_until_updates``); and the file.
     """
     import matplotlib
@@ -66,8 +85,9 @@ def plot(args: argparse.Namespace) -> dict:
     import matplotlib.pyplot as plt
 
     groups = find_runs(args.runs, args.labels)
+    metrics = group_metrics(args.runs, args.labels, args.metric)
     fig, axes = plt.subplots(1, len(X_AXES), figsize=(6 * len(X_AXES), 4), constrained_layout=True)
-    summary: dict = dict(output=str(args.output), metric=args.metric, groups={})
+    summary: dict = dict(output=str(args.output), groups={})
     for label, runs in groups.items():
         evaluations = [read_evaluations(run) for run in runs]
         evaluations = [evals for evals in evaluations if evals]
@@ -77,7 +97,7 @@ def plot(args: argparse.Namespace) -> dict:
             curves = [
                 (
                     np.array([e[x_key] for e in evals], float),
-                    np.array([evaluation_metric(e, args.metric) for e in evals], float),
+                    np.array([evaluation_metric(e, metrics[label]) for e in evals], float),
                 )
                 for evals in evaluations
             ]
@@ -102,11 +122,12 @@ def plot(args: argparse.Namespace) -> dict:
             if x_key == "n_updates":  # over every seed, so groups compare like with like; the dashed tail is left out
                 summary["groups"][label] = dict(
                     runs=[str(run) for run in runs],
+                    metric=metrics[label],
                     final_mean=float(mean[last_full]),
                     best_mean=float(mean[full].max()),
                     all_seeds_until_updates=int(grid[last_full]),
                 )
-            ax.set_ylabel(args.metric.replace("_", " "))
+            ax.set_ylabel(" / ".join(dict.fromkeys(metrics.values())).replace("_", " "))
     band = "min-max over seeds" if args.band == "minmax" else "mean ± std over seeds"
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -134,9 +155,11 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--labels", nargs="+", default=None, help="Group label of each path (same label = same group).")
     parser.add_argument(
         "--metric",
-        default="success_rate",
+        nargs="+",
+        default=["success_rate"],
         choices=EVALUATION_METRICS,
-        help="y axis; online_actor_success_rate: the online actor of a run acting with its target actor.",
+        help="y axis, one for every path or one per path; online_actor_success_rate: the online actor of a run "
+        "acting with its target actor.",
     )
     parser.add_argument("--band", default="minmax", choices=["minmax", "std"], help="Spread shown over seeds.")
     parser.add_argument("--title", default="", help="Title prefix.")
