@@ -3,7 +3,7 @@ Why do episodes that reach the goal fail at the final step? Roll a saved model o
 describe the end of each episode on the hidden true state: does the agent rest just outside the success radius (a
 precision limit of the latents) or keep moving through the goal (it cannot see its velocity in one frame)?
 
-Usage: ``python benchmarks/final_step_diagnostics.py MODEL.zip ENV_ID [--n-eval 10] [--last 10]``.
+Usage: ``python benchmarks/final_step_diagnostics.py MODEL.zip ENV_ID [--n-eval 10] [--last 10] [--actor target]``.
 Last line: one JSON object.
 """
 
@@ -18,6 +18,7 @@ import numpy as np
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.cli.evaluate import choose_actor
 from sb3_pixgoal.common.callbacks import make_eval_pairs, rollout_episode
 from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
 from sb3_pixgoal.zoo_config import load_zoo_entry
@@ -45,10 +46,14 @@ def main() -> None:
     parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
     parser.add_argument("--seed", type=int, default=1234, help="Seed of the evaluation set (reproduce.py's).")
     parser.add_argument("--last", type=int, default=10, help="Final steps described.")
+    parser.add_argument(
+        "--actor", default="saved", choices=("saved", "online", "target"), help="As in `sb3-pixgoal eval --actor`."
+    )
     args = parser.parse_args()
 
     _, env_kwargs = load_zoo_entry(args.env)
     model = ContrastiveTD3.load(args.model, device="cpu")
+    choose_actor(model, args.actor)
     # a model trained with previous_frame=True needs an env that provides that frame
     env_kwargs["previous_frame"] = PREVIOUS_FRAME_KEY in model.observation_space.spaces
     env = StateRecorder(gym.make(args.env, **env_kwargs))
@@ -83,6 +88,7 @@ def main() -> None:
     summary = dict(
         env=args.env,
         model=args.model,
+        actor=args.actor,
         success_radius=radius,
         n_episodes=len(episodes),
         success_rate=mean(episodes, "final"),
