@@ -76,8 +76,8 @@ def plot(args: argparse.Namespace) -> dict:
     metric per path, the same runs can appear twice (say a target-actor run's two actors).
 
     :param args: Parsed command-line arguments.
-    :return: Per group: runs, metric, the final and best mean of the metric over every seed (up to the shortest seed's last
-        update, ``all_seeds_until_updates``); and the file.
+    :return: Per group: runs, metric, the final and best mean of the metric over every seed (up to the shortest
+        seed's last update, ``all_seeds_until_updates``); and the file.
     """
     import matplotlib
 
@@ -85,7 +85,7 @@ def plot(args: argparse.Namespace) -> dict:
     import matplotlib.pyplot as plt
 
     groups = find_runs(args.runs, args.labels)
-    metrics = group_metrics(args.runs, args.labels, args.metric)
+    metrics = group_metrics(args.runs, args.labels, [args.metric] if isinstance(args.metric, str) else args.metric)
     fig, axes = plt.subplots(1, len(X_AXES), figsize=(6 * len(X_AXES), 4), constrained_layout=True)
     summary: dict = dict(output=str(args.output), groups={})
     for label, runs in groups.items():
