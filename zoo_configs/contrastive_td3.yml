@@ -41,7 +41,7 @@ PixelGoalPointMass-v0:
   # Critic only was ahead from 9k updates but not at 20k here (docs/results.md, "Critic only, three seeds").
   encoder_gradients: 'critic+contrastive'
   # One translation offset for the current and goal frames: independent ones blur their relative position by up to
-  # 4 px, about the success radius. 0.96 +- 0.06 at 19k updates on seeds 0-2 (0.93 on seeds 0-5), against 0.90 for
+  # 4 px, about the success radius. 0.96 +- 0.06 at 19k updates on seeds 0-2 (0.92 at 20k with seed 3), against 0.90 for
   # independent offsets (docs/results.md, "Shared translation (point_mass)").
   shared_translation: True
 

@@ -69,8 +69,8 @@ class ContrastiveTD3(TD3):
         fall linearly from ``action_l2`` to 0 at that update, so that the policy learns to stop early and the critic
         alone places its resting point later (a constant penalty holds it where the two gradients balance).
     :param predict_with_target_actor: ``predict`` (evaluation, deployment) acts with the Polyak-averaged actor
-        (``tau``) and the momentum encoder instead of the online ones; training is unchanged. See
-        ``ContrastiveTD3Policy``.
+        (``tau``) and the momentum encoder instead of the online ones. SB3 collects rollouts through ``predict``, so
+        exploration follows it too; the updates are unchanged. See ``ContrastiveTD3Policy``.
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.

@@ -42,7 +42,8 @@ class ContrastiveTD3Policy(TD3Policy):
     :param reward_encoder_kwargs: Architecture of a frozen, pretrained reward encoder, or None for online rewards.
         ``ContrastiveTD3(freeze_reward_encoder_at=...)`` adds one later instead (see :meth:`freeze_reward_encoder`).
     :param predict_with_target_actor: Act with TD3's Polyak-averaged actor and the momentum encoder instead of the
-        online ones, in ``predict`` (evaluation, deployment). Training and its exploration keep the online actor.
+        online ones, in ``predict`` (evaluation, deployment, and SB3's rollouts, which call it: exploration follows
+        the target actor too, plus the action noise). The updates themselves are unchanged.
     """
 
     def __init__(
