@@ -18,7 +18,7 @@ import numpy as np
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.cli.evaluate import choose_actor
+from sb3_pixgoal.cli.evaluate import ACTORS, choose_actor
 from sb3_pixgoal.common.callbacks import make_eval_pairs, rollout_episode
 from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
 from sb3_pixgoal.zoo_config import load_zoo_entry
@@ -46,9 +46,7 @@ def main() -> None:
     parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
     parser.add_argument("--seed", type=int, default=1234, help="Seed of the evaluation set (reproduce.py's).")
     parser.add_argument("--last", type=int, default=10, help="Final steps described.")
-    parser.add_argument(
-        "--actor", default="saved", choices=("saved", "online", "target"), help="As in `sb3-pixgoal eval --actor`."
-    )
+    parser.add_argument("--actor", default="saved", choices=ACTORS, help="As in `sb3-pixgoal eval --actor`.")
     args = parser.parse_args()
 
     _, env_kwargs = load_zoo_entry(args.env)

@@ -18,6 +18,9 @@ ALGOS: dict[str, str] = {
     "inverse": "sb3_pixgoal.baselines.inverse_model:InverseModel",
 }
 
+#: ``--actor`` choices: the model's own ``predict_with_target_actor``, or an override (see :func:`choose_actor`).
+ACTORS = ("saved", "online", "target")
+
 #: ``custom_objects`` that load an off-policy model for prediction only.
 PREDICT_ONLY: dict[str, Any] = dict(replay_buffer_class=None, replay_buffer_kwargs={}, buffer_size=1)
 
@@ -134,7 +137,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument(
         "--actor",
         default="saved",
-        choices=("saved", "online", "target"),
+        choices=ACTORS,
         help="ContrastiveTD3: act with the online or the target (Polyak-averaged) actor; 'saved' keeps the model's "
         "predict_with_target_actor.",
     )

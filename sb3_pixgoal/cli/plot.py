@@ -10,6 +10,11 @@ from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, r
 X_AXES = (("n_updates", "gradient updates"), ("timesteps", "env steps"))
 
 
+def default_label(path: Path) -> str:
+    """:return: The group of a run folder (its parent's name), or of a folder of runs (its own name)."""
+    return path.resolve().parent.name if (path / "evaluations.jsonl").is_file() else path.resolve().name
+
+
 def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path]]:
     """
     Group run folders: by ``labels`` (one per path) if given, else by the parent folder's name. A path without
@@ -26,9 +31,10 @@ def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path
     for i, name in enumerate(paths):
         path = Path(name)
         if (path / "evaluations.jsonl").is_file():
-            runs, label = [path], path.resolve().parent.name
+            runs = [path]
         else:
-            runs, label = sorted(file.parent for file in path.rglob("evaluations.jsonl")), path.resolve().name
+            runs = sorted(file.parent for file in path.rglob("evaluations.jsonl"))
+        label = default_label(path)
         if not runs:
             raise FileNotFoundError(f"No evaluations.jsonl in or below {path}; pass folders written with log_path=.")
         groups.setdefault(labels[i] if labels is not None else label, []).extend(runs)
@@ -46,7 +52,7 @@ def group_metrics(paths: list[str], labels: list[str] | None, metrics: list[str]
         raise ValueError(f"Got {len(metrics)} --metric for {len(paths)} run paths; give one, or one per path.")
     chosen: dict[str, str] = {}
     for i, path in enumerate(paths):
-        (label,) = find_runs([path], None if labels is None else [labels[i]])
+        label = default_label(Path(path)) if labels is None else labels[i]
         metric = metrics[0] if len(metrics) == 1 else metrics[i]
         if chosen.setdefault(label, metric) != metric:
             raise ValueError(f"Group {label!r} would mix {chosen[label]} and {metric}; give its paths one --metric.")
