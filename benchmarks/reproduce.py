@@ -72,9 +72,11 @@ ROWS["action_l2_0.1_until_15000-point_mass"] = dict(env="PixelGoalPointMass-v0",
 ROWS["shared_translation-reacher"] = dict(env="PixelGoalReacher-v0", shared_translation=True)
 ROWS["independent_translation-point_mass"] = dict(env="PixelGoalPointMass-v0", shared_translation=False)
 # Act with TD3's Polyak-averaged actor: the misses are whole goals that flip between evaluations 2k updates apart.
-# The online actor of the same runs is evaluated too (online_actor in evaluations.jsonl).
-for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
-    ROWS[f"target_actor-{_short}"] = dict(env=_env, predict_with_target_actor=True)
+# The online actor of the same runs is evaluated too (online_actor in evaluations.jsonl). Point_mass ships it since
+# round 13 ("main-point_mass", first run as target_actor-point_mass); its online-actor row keeps the config before that,
+# first run as main-point_mass.
+ROWS["target_actor-reacher"] = dict(env="PixelGoalReacher-v0", predict_with_target_actor=True)
+ROWS["online_actor-point_mass"] = dict(env="PixelGoalPointMass-v0", predict_with_target_actor=False)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)

@@ -44,6 +44,10 @@ PixelGoalPointMass-v0:
   # 4 px, about the success radius. 0.96 +- 0.06 at 19k updates on seeds 0-2 (0.92 at 20k with seed 3), against 0.90 for
   # independent offsets (docs/results.md, "Shared translation (point_mass)").
   shared_translation: True
+  # Act (and explore) with TD3's Polyak-averaged actor: the online actor's misses are whole goals that come and go
+  # between evaluations. 0.96 +- 0.04 at 20k updates on three fresh seeds (4-6), against 0.92 +- 0.04 for the online
+  # actor on seeds 0-3 (docs/results.md, "Acting with the target actor (point_mass)").
+  predict_with_target_actor: True
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
