@@ -45,8 +45,8 @@ PixelGoalPointMass-v0:
   # independent offsets (docs/results.md, "Shared translation (point_mass)").
   shared_translation: True
   # Act (and explore) with TD3's Polyak-averaged actor: the online actor's misses are whole goals that come and go
-  # between evaluations. 0.96 +- 0.04 at 20k updates on three fresh seeds (4-6), against 0.92 +- 0.04 for the online
-  # actor on seeds 0-3 (docs/results.md, "Acting with the target actor (point_mass)").
+  # between evaluations. 0.946 +- 0.043 at 20k updates on five fresh seeds (4-8; 0.96 on 4-6), against 0.92 +- 0.04 for
+  # the online actor on seeds 0-3 (docs/results.md, "Acting with the target actor (point_mass)").
   predict_with_target_actor: True
 
 PixelGoalFetchReach-v0:
