@@ -26,7 +26,7 @@ from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
 from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
-from sb3_pixgoal.zoo_config import load_zoo_entry
+from sb3_pixgoal.zoo_config import linear_schedule, load_zoo_entry
 
 # Row name -> env id and overrides of the algorithm / buffer kwargs.
 ROWS: dict[str, dict[str, Any]] = {
@@ -77,6 +77,11 @@ ROWS["independent_translation-point_mass"] = dict(env="PixelGoalPointMass-v0", s
 # first run as main-point_mass.
 ROWS["target_actor-reacher"] = dict(env="PixelGoalReacher-v0", predict_with_target_actor=True)
 ROWS["online_actor-point_mass"] = dict(env="PixelGoalPointMass-v0", predict_with_target_actor=False)
+# Every learning rate (heads, encoder, bilinear W) linear to 0 at the last update (the zoo's lin_1e-3): the evaluations
+# of one point_mass seed swing by 0.1-0.2 between 2k updates at the constant 1e-3.
+ROWS["lr_linear-point_mass"] = dict(
+    env="PixelGoalPointMass-v0", learning_rate=linear_schedule(1e-3), contrastive_learning_rate=linear_schedule(1e-3)
+)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)

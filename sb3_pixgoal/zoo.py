@@ -38,13 +38,25 @@ COMMANDS = ("train", "enjoy")
 
 class PixGoalExperimentManager(ExperimentManager):
     """
-    rl-zoo3's ``ExperimentManager``, with the YAML's ``env_kwargs`` (and ``-params env_kwargs:...``) reaching the
-    evaluation env too, and an optimisation worker that does not fail at its end for want of pandas.
+    rl-zoo3's ``ExperimentManager``, with ``lin_`` schedules for every learning rate of ContrastiveTD3, the YAML's
+    ``env_kwargs`` (and ``-params env_kwargs:...``) reaching the evaluation env too, and an optimisation
+    worker that does not fail at its end for want of pandas.
 
     rl-zoo3 2.9 gives its eval env only ``--env-kwargs`` / ``--eval-env-kwargs`` from the command line, so a config
     with ``image_size: 36`` would be trained at 36 px and evaluated (and Optuna trials scored) at the default 64 px,
     which fails at the first evaluation.
     """
+
+    @staticmethod
+    def _preprocess_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
+        # rl-zoo3 reads lin_<value> for learning_rate only; ContrastiveTD3 has two more learning rates.
+        from sb3_pixgoal.zoo_config import SCHEDULE_KEYS, parse_schedule
+
+        hyperparams = ExperimentManager._preprocess_schedules(hyperparams)
+        for key in SCHEDULE_KEYS:
+            if key in hyperparams:
+                hyperparams[key] = parse_schedule(key, hyperparams[key])
+        return hyperparams
 
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, list[BaseCallback], Any]:
         processed = super()._preprocess_hyperparams(hyperparams)

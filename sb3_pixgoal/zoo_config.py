@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from stable_baselines3.common.utils import LinearSchedule
 
 #: File name of the shipped zoo config.
 CONFIG_NAME = "contrastive_td3.yml"
@@ -44,8 +45,40 @@ def find_zoo_config() -> str:
     )
 
 
+#: Entry keys that may hold a schedule string (``lin_<initial value>``).
+SCHEDULE_KEYS = ("learning_rate", "encoder_learning_rate", "contrastive_learning_rate")
 #: Entry keys only rl-zoo3 understands; not ContrastiveTD3 arguments.
 ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_wrapper", "normalize", "monitor_kwargs", "callback", "frame_stack")
+
+
+def linear_schedule(initial_value: float) -> LinearSchedule:
+    """
+    The zoo's ``lin_<initial value>``: linear from ``initial_value`` at the start of ``learn`` to 0 at its end.
+
+    :param initial_value: Value at progress remaining 1.
+    :return: SB3's schedule, a function of the progress remaining (1 to 0)
+    """
+    return LinearSchedule(initial_value, 0.0, 1.0)
+
+
+def parse_schedule(key: str, value: Any) -> Any:
+    """
+    Turn an entry's ``lin_<float>`` string into :func:`linear_schedule`, as rl-zoo3 does; other values pass through.
+
+    A number left as a string is read as a float: PyYAML loads ``1e-3`` (no dot) as the string ``"1e-3"``.
+
+    :param key: Entry key (for the error message).
+    :param value: Entry value.
+    :return: The schedule, the number, or ``value`` unchanged if it is not a string
+    :raises ValueError: For a string that is neither a number nor ``lin_<float>``
+    """
+    if not isinstance(value, str):
+        return value
+    prefix, _, number = value.partition("_")
+    try:
+        return linear_schedule(float(number)) if prefix == "lin" else float(value)
+    except ValueError:
+        raise ValueError(f"{key}: {value!r} is not a number or a linear schedule; write e.g. 1e-3 or lin_1e-3.") from None
 
 
 def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -55,7 +88,8 @@ def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any]
     :param env_id: Registered env id (the entry's key).
     :param path: Config file; None uses :func:`find_zoo_config`.
     :return: ``(algorithm_kwargs, env_kwargs)``: ContrastiveTD3 keyword arguments (the zoo's ``dict(...)``
-        strings evaluated, the buffer class left to ContrastiveTD3's default) and the env's constructor kwargs.
+        strings evaluated, ``lin_<value>`` learning rates as :func:`linear_schedule`, the buffer class left to
+        ContrastiveTD3's default) and the env's constructor kwargs.
     """
     path = path or find_zoo_config()
     entries = yaml.safe_load(Path(path).read_text())
@@ -65,5 +99,8 @@ def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any]
     for key in ("replay_buffer_kwargs", "policy_kwargs"):
         if isinstance(entry.get(key), str):
             entry[key] = eval(entry[key], {"dict": dict})  # the zoo's convention: "dict(...)" strings
+    for key in SCHEDULE_KEYS:
+        if key in entry:
+            entry[key] = parse_schedule(key, entry[key])
     entry.pop("replay_buffer_class", None)  # EncoderHerReplayBuffer, ContrastiveTD3's default on goal envs
     return entry, dict(entry.pop("env_kwargs", None) or {})
