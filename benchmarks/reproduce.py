@@ -82,6 +82,9 @@ ROWS["online_actor-point_mass"] = dict(env="PixelGoalPointMass-v0", predict_with
 ROWS["lr_linear-point_mass"] = dict(
     env="PixelGoalPointMass-v0", learning_rate=linear_schedule(1e-3), contrastive_learning_rate=linear_schedule(1e-3)
 )
+# Half the control period at the same episode duration (10 s): a bang-bang policy's overshoot into a wall, and its
+# limit cycle at a goal, scale with the distance covered per step (up to 0.02 m at action_repeat 10).
+ROWS["action_repeat_5-point_mass"] = dict(env="PixelGoalPointMass-v0", env_kwargs=dict(action_repeat=5, episode_length=100))
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
