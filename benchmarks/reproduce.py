@@ -85,6 +85,9 @@ ROWS["lr_linear-point_mass"] = dict(
 # Half the control period at the same episode duration (10 s): a bang-bang policy's overshoot into a wall, and its
 # limit cycle at a goal, scale with the distance covered per step (up to 0.02 m at action_repeat 10).
 ROWS["action_repeat_5-point_mass"] = dict(env="PixelGoalPointMass-v0", env_kwargs=dict(action_repeat=5, episode_length=100))
+# Two env steps per gradient update: the same 20k updates learn from 800 episodes instead of 400 (more goals, more
+# wall visits), at the cost of the extra env steps. Run with --eval-freq 4000 to evaluate every 2k updates.
+ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
@@ -171,12 +174,27 @@ def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) 
     )
 
 
+def steps_per_update(model: Any) -> int:
+    """
+    Env steps per gradient update, so that ``--updates`` counts updates whatever ``train_freq`` a row sets.
+
+    :param model: An off-policy SB3 model.
+    :return: ``train_freq / gradient_steps`` (at least 1).
+    """
+    if model.train_freq.unit.value != "step":
+        raise SystemExit(f"train_freq must count steps to convert --updates into env steps, got {model.train_freq}")
+    gradient_steps = model.gradient_steps if model.gradient_steps > 0 else model.train_freq.frequency
+    return max(model.train_freq.frequency // gradient_steps, 1)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("row", nargs="?")
     parser.add_argument("--list", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--updates", type=int, default=20_000, help="Gradient updates (one per env step).")
+    parser.add_argument(
+        "--updates", type=int, default=20_000, help="Gradient updates (one per env step unless the row sets train_freq)."
+    )
     parser.add_argument("--eval-freq", type=int, default=2000, help="Env steps between evaluations.")
     parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
     parser.add_argument("--output", default="runs")
@@ -250,7 +268,7 @@ def main() -> None:
     )
     callbacks.append(callback)
     start = time.time()
-    total = model.learning_starts + args.updates
+    total = model.learning_starts + args.updates * steps_per_update(model)
     model.learn(max(total - model.num_timesteps, 0), callback=callbacks, reset_num_timesteps=not resumed)
     metrics = callback.evaluate()
     model.save(out / "final_model")
