@@ -9,6 +9,7 @@ Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval
 
 import argparse
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -174,17 +175,17 @@ def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) 
     )
 
 
-def steps_per_update(model: Any) -> int:
+def steps_per_update(model: Any) -> float:
     """
     Env steps per gradient update, so that ``--updates`` counts updates whatever ``train_freq`` a row sets.
 
     :param model: An off-policy SB3 model.
-    :return: ``train_freq / gradient_steps`` (at least 1).
+    :return: ``train_freq / gradient_steps`` (``gradient_steps`` -1 means one update per env step).
     """
     if model.train_freq.unit.value != "step":
         raise SystemExit(f"train_freq must count steps to convert --updates into env steps, got {model.train_freq}")
     gradient_steps = model.gradient_steps if model.gradient_steps > 0 else model.train_freq.frequency
-    return max(model.train_freq.frequency // gradient_steps, 1)
+    return model.train_freq.frequency / gradient_steps
 
 
 def main() -> None:
@@ -268,7 +269,7 @@ def main() -> None:
     )
     callbacks.append(callback)
     start = time.time()
-    total = model.learning_starts + args.updates * steps_per_update(model)
+    total = model.learning_starts + math.ceil(args.updates * steps_per_update(model))
     model.learn(max(total - model.num_timesteps, 0), callback=callbacks, reset_num_timesteps=not resumed)
     metrics = callback.evaluate()
     model.save(out / "final_model")
