@@ -2,9 +2,10 @@
 Run one row of the results tables (docs/results.md) by name, writing logs under ``runs/<row>/seed<k>/``.
 Resumable: run the same command again after a crash and it continues from the last checkpoint.
 
-Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]``;
-``python benchmarks/reproduce.py --list`` shows the rows. Hyperparameters come from ``zoo_configs/contrastive_td3.yml``
-(the shipped config), with the row's overrides on top; every seed uses the same values.
+Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
+gradient updates); ``python benchmarks/reproduce.py --list`` shows the rows. Hyperparameters come from
+``zoo_configs/contrastive_td3.yml`` (the shipped config), with the row's overrides on top; every seed uses the same
+values.
 """
 
 import argparse
@@ -87,7 +88,7 @@ ROWS["lr_linear-point_mass"] = dict(
 # limit cycle at a goal, scale with the distance covered per step (up to 0.02 m at action_repeat 10).
 ROWS["action_repeat_5-point_mass"] = dict(env="PixelGoalPointMass-v0", env_kwargs=dict(action_repeat=5, episode_length=100))
 # Two env steps per gradient update: the same 20k updates learn from 800 episodes instead of 400 (more goals, more
-# wall visits), at the cost of the extra env steps. Run with --eval-freq 4000 to evaluate every 2k updates.
+# wall visits), at the cost of the extra env steps.
 ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
@@ -177,7 +178,8 @@ def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) 
 
 def steps_per_update(model: Any) -> float:
     """
-    Env steps per gradient update, so that ``--updates`` counts updates whatever ``train_freq`` a row sets.
+    Env steps per gradient update, so that ``--updates``, ``--eval-freq`` and ``--checkpoint-freq`` count updates
+    whatever ``train_freq`` a row sets.
 
     :param model: An off-policy SB3 model.
     :return: ``train_freq / gradient_steps`` (``gradient_steps`` -1 means one update per env step).
@@ -196,10 +198,10 @@ def main() -> None:
     parser.add_argument(
         "--updates", type=int, default=20_000, help="Gradient updates (one per env step unless the row sets train_freq)."
     )
-    parser.add_argument("--eval-freq", type=int, default=2000, help="Env steps between evaluations.")
+    parser.add_argument("--eval-freq", type=int, default=2000, help="Gradient updates between evaluations.")
     parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
     parser.add_argument("--output", default="runs")
-    parser.add_argument("--checkpoint-freq", type=int, default=2000, help="Env steps between resumable checkpoints.")
+    parser.add_argument("--checkpoint-freq", type=int, default=2000, help="Gradient updates between resumable checkpoints.")
     parser.add_argument("--inverse-episodes", type=int, default=200, help="Random-policy episodes for the inverse model.")
     parser.add_argument("--pretrain-episodes", type=int, default=200, help="Random-policy episodes, pretrained rows.")
     parser.add_argument("--pretrain-updates", type=int, default=5000, help="CURL steps of the pretrained reward encoder.")
@@ -256,12 +258,14 @@ def main() -> None:
     else:
         model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
         model.set_logger(configure(str(out), ["csv", "log"]))
-    callbacks.append(AtomicCheckpointCallback(args.checkpoint_freq, checkpoints, keep_last=1))
+    # The callbacks count env steps.
+    env_steps = steps_per_update(model)
+    callbacks.append(AtomicCheckpointCallback(math.ceil(args.checkpoint_freq * env_steps), checkpoints, keep_last=1))
     callback = GoalSuccessEvalCallback(
         env_id,
         n_starts=args.n_eval,
         n_goals=args.n_eval,
-        eval_freq=args.eval_freq,
+        eval_freq=math.ceil(args.eval_freq * env_steps),
         seed=1234,
         env_kwargs=env_kwargs,
         log_path=str(out),
@@ -269,7 +273,7 @@ def main() -> None:
     )
     callbacks.append(callback)
     start = time.time()
-    total = model.learning_starts + math.ceil(args.updates * steps_per_update(model))
+    total = model.learning_starts + math.ceil(args.updates * env_steps)
     model.learn(max(total - model.num_timesteps, 0), callback=callbacks, reset_num_timesteps=not resumed)
     metrics = callback.evaluate()
     model.save(out / "final_model")
