@@ -27,6 +27,7 @@ def test_random_translate_keeps_every_pixel_on_a_zero_canvas():
     images = th.randint(1, 256, (64, 3, 10, 12), dtype=th.uint8)
     out = random_translate(images, pad=3)
     assert out.shape == (64, 3, 16, 18) and out.dtype == th.uint8
+    assert out.is_contiguous(memory_format=th.channels_last)  # the fast layout for CPU convolutions
     offsets = []
     for canvas, image in zip(out, images, strict=True):
         found = _offset(canvas, image, 3)

@@ -9,7 +9,7 @@ from stable_baselines3.common.preprocessing import is_image_space, is_image_spac
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_pixgoal.common.augmentations import center_translate, random_translate
+from sb3_pixgoal.common.augmentations import center_translate, random_offsets, random_translate
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 #: The frame before ``observation``, in the observations of envs made with ``previous_frame=True``.
@@ -114,7 +114,9 @@ class PixelEncoder(nn.Module):
         layers: list[nn.Module] = []
         in_channels = image_shape[0]
         for out_channels, stride in zip(n_filters, strides, strict=True):
-            layers += [nn.Conv2d(in_channels, out_channels, 3, stride=stride), nn.ReLU()]
+            # In place: a conv's backward needs its input, not its output, and the activations are the bulk of
+            # an update's memory traffic.
+            layers += [nn.Conv2d(in_channels, out_channels, 3, stride=stride), nn.ReLU(inplace=True)]
             in_channels = out_channels
         self.convs = nn.Sequential(*layers, nn.Flatten())
         canvas = th.zeros(1, image_shape[0], image_shape[1] + 2 * augmentation_pad, image_shape[2] + 2 * augmentation_pad)
@@ -128,10 +130,10 @@ class PixelEncoder(nn.Module):
             either un-augmented or already on the translation canvas.
         :return: Latents ``(N, features_dim)``.
         """
-        if images.dtype == th.uint8:
-            images = images.float() / 255.0
         if images.shape[-2:] == self.image_shape[1:]:
             images = center_translate(images, self.augmentation_pad)
+        if images.dtype == th.uint8:
+            images = images.float().div_(255.0)  # the canvas stays uint8 up to here: a quarter of the bytes to move
         images = images.contiguous(memory_format=th.channels_last)
         if self.conv_dtype == th.float32:
             return self.head(self.convs(images))
@@ -227,17 +229,17 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         """
         if self.image_keys is None or pad == 0:
             return random_translate(images, pad, generator)
-        frames = images.chunk(len(self.image_keys))
+        n_frames = len(self.image_keys)
+        batch = images.shape[0] // n_frames
         if self.shared_translation:
-            groups = [frames]
+            offsets = random_offsets(batch, pad, images.device, generator).repeat(1, n_frames)
         elif self.with_previous_frame:
-            groups = [frames[:2], frames[2:]]
+            current = random_offsets(batch, pad, images.device, generator)
+            others = random_offsets((n_frames - 2) * batch, pad, images.device, generator)
+            offsets = th.cat([current, current, others], dim=1)
         else:
-            return random_translate(images, pad, generator)
-        translated: list[th.Tensor] = []
-        for group in groups:  # frames of a group go side by side on the channels, so that they share one offset
-            translated += random_translate(th.cat(group, dim=1), pad, generator).chunk(len(group), dim=1)
-        return th.cat(translated)
+            offsets = None
+        return random_translate(images, pad, generator, offsets)
 
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         return self.merge_latents(self.pixel_encoder(self.stack_images(observations)))
