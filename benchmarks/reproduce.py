@@ -87,6 +87,10 @@ ROWS["lr_linear-point_mass"] = dict(
 # Half the control period at the same episode duration (10 s): a bang-bang policy's overshoot into a wall, and its
 # limit cycle at a goal, scale with the distance covered per step (up to 0.02 m at action_repeat 10).
 ROWS["action_repeat_5-point_mass"] = dict(env="PixelGoalPointMass-v0", env_kwargs=dict(action_repeat=5, episode_length=100))
+# ... with the discount horizon of the shipped config in seconds: 1 / (1 - gamma) steps of 0.1 s, 4 s (0.975 ** 2 ~ 0.95).
+ROWS["action_repeat_5_gamma_0.975-point_mass"] = dict(
+    env="PixelGoalPointMass-v0", env_kwargs=dict(action_repeat=5, episode_length=100), gamma=0.975
+)
 # Two env steps per gradient update: the same 20k updates learn from 800 episodes instead of 400 (more goals, more
 # wall visits), at the cost of the extra env steps.
 ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
