@@ -46,10 +46,10 @@ def test_kill_and_resume(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1", MUJOCO_GL="egl")
     with open(tmp_path / "first.log", "w") as log:
         process = subprocess.Popen([*train, *flags], stdout=log, stderr=subprocess.STDOUT, env=env)
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 300  # a guard against a hang, not a speed target: slow CPUs start slowly
         while not (run / "checkpoints" / MANIFEST).exists():
             assert process.poll() is None, (tmp_path / "first.log").read_text()[-3000:]
-            assert time.monotonic() < deadline, "no checkpoint within 90 s"
+            assert time.monotonic() < deadline, "no checkpoint within 300 s"
             time.sleep(0.02)
         process.send_signal(signal.SIGKILL)
         assert process.wait(timeout=30) == -signal.SIGKILL
@@ -58,7 +58,7 @@ def test_kill_and_resume(tmp_path):
     assert json.loads((run / "args.json").read_text())["timesteps"] == total
     before = progress_timesteps(run / "progress.csv")
 
-    result = subprocess.run([*train, "--resume", str(run)], capture_output=True, text=True, env=env, timeout=150)
+    result = subprocess.run([*train, "--resume", str(run)], capture_output=True, text=True, env=env, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads(result.stdout.strip().splitlines()[-1])
     assert summary["resumed_from"] == killed_at  # lost less than one checkpoint interval

@@ -190,7 +190,7 @@ def test_optuna_two_workers_share_sqlite(tmp_path: Path) -> None:
                 text=True,
             )
         )
-    outputs = [worker.communicate(timeout=150)[0] for worker in workers]
+    outputs = [worker.communicate(timeout=600)[0] for worker in workers]  # a guard against a hang
     for worker, output in zip(workers, outputs, strict=True):
         assert worker.returncode == 0, output[-4000:]
 
