@@ -6,7 +6,7 @@ import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
 
-from sb3_pixgoal.common.augmentations import center_translate, random_translate
+from sb3_pixgoal.common.augmentations import center_translate, random_offsets, random_translate
 from sb3_pixgoal.common.curl import CurlHead, duplicate_frames
 from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder, load_pixel_encoder, save_pixel_encoder
 from sb3_pixgoal.common.pretraining import pretrain_encoder
@@ -39,6 +39,14 @@ def test_random_translate_keeps_every_pixel_on_a_zero_canvas():
     assert len(set(offsets)) > 20
     assert {dy for dy, _ in offsets} == set(range(7))
     assert th.equal(random_translate(images, 0), images)
+    # Given offsets: images that share a column of offsets move together.
+    offsets = random_offsets(32, 3).repeat(1, 2)
+    first, second = random_translate(images, 3, offsets=offsets).chunk(2)
+    assert all(_offset(a, i, 3) == _offset(b, j, 3) for a, b, i, j in zip(first, second, *images.chunk(2), strict=True))
+    with pytest.raises(ValueError, match=r"offsets must be a \(2, 64\) tensor of integers in \[0, 6\]"):
+        random_translate(images, 3, offsets=random_offsets(32, 3))
+    with pytest.raises(ValueError, match="offsets must be"):
+        random_translate(images, 3, offsets=offsets + 7)
 
 
 def test_center_translate_is_the_unshifted_view():

@@ -3,7 +3,7 @@
 import torch as th
 
 
-def random_offsets(n: int, pad: int, device: th.device | str, generator: th.Generator | None = None) -> th.Tensor:
+def random_offsets(n: int, pad: int, device: th.device | str = "cpu", generator: th.Generator | None = None) -> th.Tensor:
     """
     Draw the canvas offsets of :func:`random_translate`.
 
@@ -37,6 +37,11 @@ def random_translate(
     n, _, h, w = images.shape
     if offsets is None:
         offsets = random_offsets(n, pad, images.device, generator)
+    elif offsets.shape != (2, n) or bool(((offsets < 0) | (offsets > 2 * pad)).any()):
+        raise ValueError(
+            f"offsets must be a (2, {n}) tensor of integers in [0, {2 * pad}] (one row and one column shift per image, "
+            f"see random_offsets), got shape {tuple(offsets.shape)}."
+        )
     # A canvas at offset o is the window at 2 * pad - o of the frame padded by 2 * pad: one gather of whole windows,
     # 4-5x faster on the CPU than scattering pixels into the canvas with three broadcast index tensors.
     padded = th.nn.functional.pad(images.permute(0, 2, 3, 1), (0, 0, 2 * pad, 2 * pad, 2 * pad, 2 * pad))
