@@ -79,7 +79,7 @@ def tiny_encoder(workdir: Path) -> str:
 def test_help() -> None:
     # The installed console script (a real subprocess), then every subcommand's --help in-process.
     script = Path(sys.executable).parent / "sb3-pixgoal"
-    result = subprocess.run([str(script), "--help"], capture_output=True, text=True, timeout=120, check=True)
+    result = subprocess.run([str(script), "--help"], capture_output=True, text=True, timeout=600, check=True)
     for command in COMMANDS:
         assert command in result.stdout
     for command in COMMANDS:

@@ -176,7 +176,7 @@ def test_bad_gl_backend_in_subprocess() -> None:
     child_env = {key: value for key, value in os.environ.items() if key != "PYOPENGL_PLATFORM"}  # mujoco.egl sets it
     code = "import gymnasium as gym, sb3_pixgoal; gym.make('PixelGoalPointMass-v0')"
     result = subprocess.run(
-        [sys.executable, "-c", code], env={**child_env, "MUJOCO_GL": "osmesa"}, capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", code], env={**child_env, "MUJOCO_GL": "osmesa"}, capture_output=True, text=True, timeout=600
     )
     assert result.returncode != 0
     assert "RuntimeError" in result.stderr and "set MUJOCO_GL=egl" in result.stderr

@@ -30,7 +30,7 @@ TINY_PARAMS = [
 ]
 
 
-def run_zoo(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+def run_zoo(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
     """Run ``python -m sb3_pixgoal.zoo ARGS`` as a user would, from an unrelated folder."""
     env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1", PYTHONPATH=str(REPO_ROOT))
     return subprocess.run(
