@@ -262,14 +262,15 @@ def main() -> None:
     else:
         model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
         model.set_logger(configure(str(out), ["csv", "log"]))
-    # The callbacks count env steps.
-    env_steps = steps_per_update(model)
-    callbacks.append(AtomicCheckpointCallback(math.ceil(args.checkpoint_freq * env_steps), checkpoints, keep_last=1))
+    env_steps_per_update = steps_per_update(model)  # the callbacks count env steps
+    callbacks.append(
+        AtomicCheckpointCallback(math.ceil(args.checkpoint_freq * env_steps_per_update), checkpoints, keep_last=1)
+    )
     callback = GoalSuccessEvalCallback(
         env_id,
         n_starts=args.n_eval,
         n_goals=args.n_eval,
-        eval_freq=math.ceil(args.eval_freq * env_steps),
+        eval_freq=math.ceil(args.eval_freq * env_steps_per_update),
         seed=1234,
         env_kwargs=env_kwargs,
         log_path=str(out),
@@ -277,7 +278,7 @@ def main() -> None:
     )
     callbacks.append(callback)
     start = time.time()
-    total = model.learning_starts + math.ceil(args.updates * env_steps)
+    total = model.learning_starts + math.ceil(args.updates * env_steps_per_update)
     model.learn(max(total - model.num_timesteps, 0), callback=callbacks, reset_num_timesteps=not resumed)
     metrics = callback.evaluate()
     model.save(out / "final_model")

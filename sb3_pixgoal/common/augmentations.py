@@ -38,9 +38,13 @@ def random_translate(
     if offsets is None:
         offsets = random_offsets(n, pad, images.device, generator)
     elif offsets.shape != (2, n) or bool(((offsets < 0) | (offsets > 2 * pad)).any()):
+        # An offset above 2 * pad would index from the end of the windows: a wrong canvas, not an error.
+        got = f"shape {tuple(offsets.shape)}"
+        if offsets.shape == (2, n):
+            got = f"values {offsets.min().item()}-{offsets.max().item()}"
         raise ValueError(
             f"offsets must be a (2, {n}) tensor of integers in [0, {2 * pad}] (one row and one column shift per image, "
-            f"see random_offsets), got shape {tuple(offsets.shape)}."
+            f"see random_offsets), got {got}."
         )
     # A canvas at offset o is the window at 2 * pad - o of the frame padded by 2 * pad: one gather of whole windows,
     # 4-5x faster on the CPU than scattering pixels into the canvas with three broadcast index tensors.
