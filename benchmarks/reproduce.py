@@ -51,7 +51,11 @@ for _short, _env in (("point_mass", "PixelGoalPointMass-v0"), ("fetch_reach", "P
 # Diverse-goal curriculum (paper V) against env-sampled goals ("main-point_mass").
 ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=True)
 # Baselines on the same evaluation: stock SB3 TD3 + HerReplayBuffer (pixel-space env reward), the inverse model.
-for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
+for _short, _env in (
+    ("reacher", "PixelGoalReacher-v0"),
+    ("point_mass", "PixelGoalPointMass-v0"),
+    ("fetch_reach", "PixelGoalFetchReach-v0"),
+):
     ROWS[f"baseline-sb3_her-{_short}"] = dict(env=_env, baseline="sb3_her")
     ROWS[f"baseline-inverse-{_short}"] = dict(env=_env, baseline="inverse")
 # Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper III.B, IV.B, Figures 7-8).
