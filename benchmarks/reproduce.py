@@ -30,11 +30,12 @@ from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoo
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
 from sb3_pixgoal.zoo_config import linear_schedule, load_zoo_entry
 
+# Short name of each env in the row names -> registered env id.
+ENV_IDS = {"reacher": "PixelGoalReacher-v0", "point_mass": "PixelGoalPointMass-v0", "fetch_reach": "PixelGoalFetchReach-v0"}
+
 # Row name -> env id and overrides of the algorithm / buffer kwargs.
-ROWS: dict[str, dict[str, Any]] = {
-    "main-reacher": dict(env="PixelGoalReacher-v0"),
-    "main-point_mass": dict(env="PixelGoalPointMass-v0"),
-    "main-fetch_reach": dict(env="PixelGoalFetchReach-v0"),
+ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in ENV_IDS.items()}
+ROWS |= {
     "oracle-reacher": dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn="oracle")),
     "oracle-point_mass": dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(reward_fn="oracle")),
 }
@@ -46,29 +47,25 @@ for _eps in (0.95, 0.97, 0.99):
 for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
     ROWS[f"reward-{_fn}"] = dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn=_fn))
 # The final-step precision study: the paper's cosine_dense, which flattens out at the goal, on the other envs.
-for _short, _env in (("point_mass", "PixelGoalPointMass-v0"), ("fetch_reach", "PixelGoalFetchReach-v0")):
-    ROWS[f"reward-cosine_dense-{_short}"] = dict(env=_env, replay_buffer_kwargs=dict(reward_fn="cosine_dense"))
+for _short in ("point_mass", "fetch_reach"):
+    ROWS[f"reward-cosine_dense-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="cosine_dense"))
 # Diverse-goal curriculum (paper V) against env-sampled goals ("main-point_mass").
 ROWS["curriculum-point_mass"] = dict(env="PixelGoalPointMass-v0", curriculum=True)
 # Baselines on the same evaluation: stock SB3 TD3 + HerReplayBuffer (pixel-space env reward), the inverse model.
-for _short, _env in (
-    ("reacher", "PixelGoalReacher-v0"),
-    ("point_mass", "PixelGoalPointMass-v0"),
-    ("fetch_reach", "PixelGoalFetchReach-v0"),
-):
+for _short, _env in ENV_IDS.items():
     ROWS[f"baseline-sb3_her-{_short}"] = dict(env=_env, baseline="sb3_her")
     ROWS[f"baseline-inverse-{_short}"] = dict(env=_env, baseline="inverse")
 # Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper III.B, IV.B, Figures 7-8).
-for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
-    ROWS[f"pretrained-{_short}"] = dict(env=_env, pretrained=True)
+for _short in ("reacher", "point_mass"):
+    ROWS[f"pretrained-{_short}"] = dict(env=ENV_IDS[_short], pretrained=True)
 # The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
-for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
-    ROWS[f"previous_frame-{_short}"] = dict(env=_env, env_kwargs=dict(previous_frame=True))
+for _short in ("reacher", "point_mass"):
+    ROWS[f"previous_frame-{_short}"] = dict(env=ENV_IDS[_short], env_kwargs=dict(previous_frame=True))
 # HER's DDPG action penalty against the bang-bang policy that overshoots wall and corner goals.
 # HER's 1.0 held the actions to an RMS of 0.18 on point_mass: its Q scale is larger than this dense reward's.
 for _coef in (0.03, 0.1, 1.0):
-    for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("point_mass", "PixelGoalPointMass-v0")):
-        ROWS[f"action_l2_{_coef}-{_short}"] = dict(env=_env, action_l2=_coef)
+    for _short in ("reacher", "point_mass"):
+        ROWS[f"action_l2_{_coef}-{_short}"] = dict(env=ENV_IDS[_short], action_l2=_coef)
 # 0.1 fixed the corner goal but held the mass 6 mm outside another goal's radius: fade it out instead.
 ROWS["action_l2_0.1_until_15000-point_mass"] = dict(env="PixelGoalPointMass-v0", action_l2=0.1, action_l2_until=15000)
 # One translation offset for a sample's current and goal frames (the paper's are independent): their relative offset is
@@ -111,8 +108,8 @@ for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "cr
     ROWS[f"routing_pretrained-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, pretrained=True)
 # Critic-only routing, the best on point_mass at 9k-17k, ships for reacher since round 9 and for FetchReach since
 # round 10 ("main-*"); these rows keep their configs before that, first run as main-reacher and main-fetch_reach.
-for _short, _env in (("reacher", "PixelGoalReacher-v0"), ("fetch_reach", "PixelGoalFetchReach-v0")):
-    ROWS[f"routing-critic+contrastive-{_short}"] = dict(env=_env, encoder_gradients="critic+contrastive")
+for _short in ("reacher", "fetch_reach"):
+    ROWS[f"routing-critic+contrastive-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive")
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
