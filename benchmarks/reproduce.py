@@ -95,6 +95,9 @@ ROWS["action_repeat_5_gamma_0.975-point_mass"] = dict(
 # Two env steps per gradient update: the same 20k updates learn from 800 episodes instead of 400 (more goals, more
 # wall visits), at the cost of the extra env steps.
 ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
+# HER's exploration: 20% uniformly random actions (HER's paper, appendix). The wall misses rest pressed into the wall,
+# where the policy's saturated action plus its 0.1 noise never tries leaving it.
+ROWS["random_action_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", random_action_prob=0.2)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)

@@ -288,6 +288,25 @@ def test_action_l2_until_needs_a_penalty(tiny_policy_kwargs):
         make_model(bitflip_env(), tiny_policy_kwargs, action_l2=0.1, action_l2_until=0)
 
 
+def test_random_action_prob_replaces_the_noisy_policy_action(tiny_policy_kwargs):
+    def buffer_actions(random_action_prob: float) -> np.ndarray:
+        model = make_model(bitflip_env(), tiny_policy_kwargs, random_action_prob=random_action_prob)
+        model.learn(60)  # past learning_starts (20), so the policy and its noise act
+        return np.stack([model._sample_action(model.learning_starts)[1] for _ in range(400)])
+
+    noisy, mixed, random = buffer_actions(0.0), buffer_actions(0.5), buffer_actions(1.0)
+    # Policy actions sit still up to the 0.1 noise; random ones cover [-1, 1] uniformly (std 0.577).
+    assert noisy.std(axis=0).max() < 0.2
+    assert random.std(axis=0).min() > 0.5 and np.abs(random).max() <= 1.0
+    moved = (np.abs(mixed - np.median(mixed, axis=0)) > 0.5).any(axis=-1).mean()
+    assert 0.25 < moved < 0.75
+
+
+def test_random_action_prob_must_be_a_probability(tiny_policy_kwargs):
+    with pytest.raises(ValueError, match=r"random_action_prob=1\.5 is not a probability"):
+        make_model(bitflip_env(), tiny_policy_kwargs, random_action_prob=1.5)
+
+
 def test_shared_translation_reaches_the_extractor(tiny_policy_kwargs, tmp_path):
     model = make_model(bitflip_env(), tiny_policy_kwargs, shared_translation=True)
     model.learn(40)

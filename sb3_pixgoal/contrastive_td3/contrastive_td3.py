@@ -71,6 +71,9 @@ class ContrastiveTD3(TD3):
     :param predict_with_target_actor: ``predict`` (evaluation, deployment) acts with the Polyak-averaged actor
         (``tau``) and the momentum encoder instead of the online ones. SB3 collects rollouts through ``predict``, so
         exploration follows it too; the updates are unchanged. See ``ContrastiveTD3Policy``.
+    :param random_action_prob: Chance that an exploration step after ``learning_starts`` takes a uniformly random
+        action instead of the policy's noisy one, HER's exploration (``random_eps``). Gaussian noise cannot turn a
+        saturated action around, so without it a policy that presses into a wall never tries leaving it.
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.
@@ -123,6 +126,7 @@ class ContrastiveTD3(TD3):
         action_l2_until: int | None = None,
         freeze_reward_encoder_at: int | None = None,
         predict_with_target_actor: bool = False,
+        random_action_prob: float = 0.0,
     ) -> None:
         if freeze_reward_encoder_at is not None and freeze_reward_encoder_at < 1:
             raise ValueError(
@@ -141,6 +145,8 @@ class ContrastiveTD3(TD3):
                 f"action_l2_until={action_l2_until} with action_l2={action_l2}: give a number of updates >= 1 and a "
                 "positive action_l2 to fade, or None for a constant penalty."
             )
+        if not 0.0 <= random_action_prob <= 1.0:
+            raise ValueError(f"random_action_prob={random_action_prob} is not a probability: give a value in [0, 1].")
         if encoder_gradients not in ENCODER_GRADIENTS:
             raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
         if env is not None:
@@ -171,6 +177,7 @@ class ContrastiveTD3(TD3):
         self.action_l2 = action_l2
         self.action_l2_until = action_l2_until
         self.freeze_reward_encoder_at = freeze_reward_encoder_at
+        self.random_action_prob = random_action_prob
         super().__init__(
             policy,
             env,
@@ -251,6 +258,18 @@ class ContrastiveTD3(TD3):
         if self.action_l2_until is None:
             return self.action_l2
         return self.action_l2 * max(0.0, 1.0 - self._n_updates / self.action_l2_until)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        if self.random_action_prob > 0 and self.num_timesteps >= learning_starts:
+            # np.random, like SB3's action noise: seeded by set_random_seed.
+            random = np.random.rand(n_envs) < self.random_action_prob
+            if random.any():
+                buffer_action[random] = np.random.uniform(-1.0, 1.0, (int(random.sum()), *buffer_action.shape[1:]))
+                action[random] = self.policy.unscale_action(buffer_action[random])
+        return action, buffer_action
 
     def _attach_reward_encoder(self) -> None:
         # A closure over the model (not the policy object) survives set_parameters/load; the buffer never pickles it.
