@@ -35,10 +35,8 @@ ENV_IDS = {"reacher": "PixelGoalReacher-v0", "point_mass": "PixelGoalPointMass-v
 
 # Row name -> env id and overrides of the algorithm / buffer kwargs.
 ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in ENV_IDS.items()}
-ROWS |= {
-    "oracle-reacher": dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn="oracle")),
-    "oracle-point_mass": dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(reward_fn="oracle")),
-}
+for _short in ("reacher", "point_mass"):
+    ROWS[f"oracle-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="oracle"))
 for _eps in (0.95, 0.97, 0.99):
     ROWS[f"reward-cosine_sparse_{_eps}"] = dict(
         env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn="cosine_sparse", reward_eps=_eps)
