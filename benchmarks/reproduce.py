@@ -96,6 +96,9 @@ ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2
 # HER's exploration: 20% uniformly random actions (HER's paper, appendix). The wall misses rest pressed into the wall,
 # where the policy's saturated action plus its 0.1 noise never tries leaving it.
 ROWS["random_action_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", random_action_prob=0.2)
+# Half TD3's target policy smoothing (0.2, clip 0.5): the critic's target averages over the next action, which
+# flattens Q in the action where the last centimetres to a goal need a precise one.
+ROWS["target_noise_0.1-point_mass"] = dict(env="PixelGoalPointMass-v0", target_policy_noise=0.1, target_noise_clip=0.25)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
