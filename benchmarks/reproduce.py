@@ -59,6 +59,13 @@ for _short in ("reacher", "point_mass"):
 # The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
 for _short in ("reacher", "point_mass"):
     ROWS[f"previous_frame-{_short}"] = dict(env=ENV_IDS[_short], env_kwargs=dict(previous_frame=True))
+# The same on point_mass's round-13 config, pinned so the row keeps its meaning if the zoo entry changes again.
+ROWS["previous_frame-target_actor-point_mass"] = dict(
+    env="PixelGoalPointMass-v0",
+    env_kwargs=dict(previous_frame=True),
+    shared_translation=True,
+    predict_with_target_actor=True,
+)
 # HER's DDPG action penalty against the bang-bang policy that overshoots wall and corner goals.
 # HER's 1.0 held the actions to an RMS of 0.18 on point_mass: its Q scale is larger than this dense reward's.
 for _coef in (0.03, 0.1, 1.0):
