@@ -106,6 +106,9 @@ ROWS["random_action_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", random_
 # Half TD3's target policy smoothing (0.2, clip 0.5): the critic's target averages over the next action, which
 # flattens Q in the action where the last centimetres to a goal need a precise one.
 ROWS["target_noise_0.1-point_mass"] = dict(env="PixelGoalPointMass-v0", target_policy_noise=0.1, target_noise_clip=0.25)
+# Half the translation: the contrastive loss makes a frame's latent invariant to shifts of up to 2 * pad pixels
+# between anchor and positive, 4 px at pad 2, about the success radius and the misses' resting error.
+ROWS["augmentation_pad_1-point_mass"] = dict(env="PixelGoalPointMass-v0", augmentation_pad=1)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
