@@ -3,8 +3,11 @@ Why do episodes that reach the goal fail at the final step? Roll a saved model o
 describe the end of each episode on the hidden true state: does the agent rest just outside the success radius (a
 precision limit of the latents) or keep moving through the goal (it cannot see its velocity in one frame)?
 
-Usage: ``python benchmarks/final_step_diagnostics.py MODEL.zip ENV_ID [--n-eval 10] [--last 10] [--actor target]``.
-Last line: one JSON object.
+With ``--start-at-goal`` every episode starts at rest on its goal instead (one episode per goal): a policy that
+knows where the goal is stays there, one that misplaces it leaves for its resting point.
+
+Usage: ``python benchmarks/final_step_diagnostics.py MODEL.zip ENV_ID [--n-eval 10] [--last 10] [--actor target]
+[--start-at-goal]``. Last line: one JSON object.
 """
 
 import argparse
@@ -15,6 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
@@ -39,6 +43,33 @@ class StateRecorder(gym.Wrapper):
         return result
 
 
+@th.no_grad()
+def critic_at(model: ContrastiveTD3, observation: dict[str, np.ndarray], grid: int = 21) -> dict[str, float | list]:
+    """
+    The online critic's first Q-net on one observation: for no action, for the acting actor's and for the best of a
+    ``grid`` x ``grid`` lattice of actions (2-d action spaces). At rest on the goal, a critic that places the goal
+    right scores no action about as high as any.
+    """
+    policy = model.policy
+    obs_tensor, _ = policy.obs_to_tensor(observation)
+    features = policy.encoder(obs_tensor)
+    n_actions = model.action_space.shape[0]
+    actions = {"zero": th.zeros(1, n_actions), "policy": policy._predict(obs_tensor)}
+    if n_actions == 2:
+        axis = th.linspace(-1.0, 1.0, grid)
+        actions["lattice"] = th.cartesian_prod(axis, axis)
+    q = {
+        name: policy.critic.q_networks[0](th.cat([features.expand(len(a), -1), a], dim=1)).squeeze(1)
+        for name, a in actions.items()
+    }
+    out: dict[str, float | list] = dict(q_zero_action=float(q["zero"][0]), q_policy_action=float(q["policy"][0]))
+    out["policy_action"] = np.round(actions["policy"][0].numpy(), 3).tolist()
+    if "lattice" in q:
+        best = int(q["lattice"].argmax())
+        out.update(q_best_lattice_action=float(q["lattice"][best]), best_lattice_action=actions["lattice"][best].tolist())
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model")
@@ -47,6 +78,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1234, help="Seed of the evaluation set (reproduce.py's).")
     parser.add_argument("--last", type=int, default=10, help="Final steps described.")
     parser.add_argument("--actor", default="saved", choices=ACTORS, help="As in `sb3-pixgoal eval --actor`.")
+    parser.add_argument("--start-at-goal", action="store_true", help="Start each goal's one episode at the goal.")
     args = parser.parse_args()
 
     _, env_kwargs = load_zoo_entry(args.env)
@@ -57,8 +89,11 @@ def main() -> None:
     env = StateRecorder(gym.make(args.env, **env_kwargs))
     radius = env.unwrapped.distance_threshold
     episodes = []
-    for start, goal in make_eval_pairs(env, args.n_eval, args.n_eval, args.seed):
-        rollout_episode(model, env, options={"start_state": start, "goal_state": goal})
+    pairs = make_eval_pairs(env, args.n_eval, args.n_eval, args.seed)
+    if args.start_at_goal:
+        pairs = [(goal, goal) for goal in dict.fromkeys(tuple(goal) for _, goal in pairs)]
+    for start, goal in pairs:
+        observations, _ = rollout_episode(model, env, options={"start_state": start, "goal_state": goal})
         distances_arr, states_arr = np.asarray(env.distances), np.stack(env.states)
         inside = distances_arr < radius
         episodes.append(
@@ -67,12 +102,15 @@ def main() -> None:
                 final=bool(inside[-1]),
                 any=bool(inside.any()),
                 final_distance=float(distances_arr[-1]),
+                final_state=states_arr[-1].tolist(),
                 # state change per agent step over the last steps: ~0 when the agent rests
                 end_speed=float(np.linalg.norm(np.diff(states_arr[-args.last :], axis=0), axis=1).mean()),
                 end_distance_std=float(distances_arr[-args.last :].std()),
                 entries=int((inside[1:] & ~inside[:-1]).sum() + inside[0]),
             )
         )
+        if args.start_at_goal:
+            episodes[-1]["critic_at_goal"] = critic_at(model, observations[0])
     missed = [e for e in episodes if e["any"] and not e["final"]]
     succeeded = [e for e in episodes if e["final"]]
 
@@ -80,9 +118,11 @@ def main() -> None:
         return float(np.mean([row[key] for row in rows])) if rows else None
 
     misses_by_goal: dict[str, int] = {}
+    end_states_of_misses: dict[str, list[list[float]]] = {}
     for episode in episodes:
         if not episode["final"]:
             misses_by_goal[str(episode["goal"])] = misses_by_goal.get(str(episode["goal"]), 0) + 1
+            end_states_of_misses.setdefault(str(episode["goal"]), []).append(episode["final_state"])
     summary = dict(
         env=args.env,
         model=args.model,
@@ -99,7 +139,14 @@ def main() -> None:
         entries_into_radius_of_reached_then_left=mean(missed, "entries"),
         end_distance_std_of_reached_then_left=mean(missed, "end_distance_std"),
         misses_by_goal=misses_by_goal,
+        # where the misses of each goal end: one point for a learnt resting place, a spread for an oscillation
+        mean_end_state_of_misses={
+            goal: np.round(np.mean(ends, axis=0), 4).tolist() for goal, ends in end_states_of_misses.items()
+        },
+        start_at_goal=args.start_at_goal,
     )
+    if args.start_at_goal:
+        summary["critic_at_goal"] = {str(e["goal"]): dict(left=not e["final"], **e["critic_at_goal"]) for e in episodes}
     for key, value in summary.items():
         print(f"{key}: {value}")
     print(json.dumps(summary))
