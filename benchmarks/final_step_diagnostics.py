@@ -49,6 +49,11 @@ def critic_at(model: ContrastiveTD3, observation: dict[str, np.ndarray], grid: i
     The online critic's first Q-net on one observation: for no action, for the acting actor's and for the best of a
     ``grid`` x ``grid`` lattice of actions (2-d action spaces). At rest on the goal, a critic that places the goal
     right scores no action about as high as any.
+
+    :param model: A loaded ContrastiveTD3 model.
+    :param observation: One observation dict, as the env returns it.
+    :param grid: Actions per axis of the lattice.
+    :return: The Q values, the acting actor's action and the lattice's best action.
     """
     policy = model.policy
     obs_tensor, _ = policy.obs_to_tensor(observation)
