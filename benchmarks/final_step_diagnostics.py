@@ -94,9 +94,11 @@ def main() -> None:
     env = StateRecorder(gym.make(args.env, **env_kwargs))
     radius = env.unwrapped.distance_threshold
     episodes = []
-    pairs = make_eval_pairs(env, args.n_eval, args.n_eval, args.seed)
     if args.start_at_goal:
-        pairs = [(goal, goal) for goal in dict.fromkeys(tuple(goal) for _, goal in pairs)]
+        # the goals come first and the starts draw their own seeds: one start gives the same goals
+        pairs = [(goal, goal) for _, goal in make_eval_pairs(env, 1, args.n_eval, args.seed)]
+    else:
+        pairs = make_eval_pairs(env, args.n_eval, args.n_eval, args.seed)
     for start, goal in pairs:
         observations, _ = rollout_episode(model, env, options={"start_state": start, "goal_state": goal})
         distances_arr, states_arr = np.asarray(env.distances), np.stack(env.states)

@@ -59,6 +59,8 @@ def main() -> None:
     model = ContrastiveTD3.load(args.model, device="cpu")
     env_kwargs["previous_frame"] = PREVIOUS_FRAME_KEY in model.observation_space.spaces
     env = gym.make(args.env, **env_kwargs)
+    if env.unwrapped.state_dim != 2:
+        raise SystemExit(f"{args.env} has a {env.unwrapped.state_dim}-d state; this probe needs (x, y): point_mass.")
     low, high = env.unwrapped.model.jnt_range[:2].T
     rng = np.random.default_rng(args.seed)
     states = []
