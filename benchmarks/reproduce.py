@@ -28,6 +28,7 @@ from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
 from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
+from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper
 from sb3_pixgoal.zoo_config import linear_schedule, load_zoo_entry
 
 # Short name of each env in the row names -> registered env id.
@@ -109,6 +110,9 @@ ROWS["target_noise_0.1-point_mass"] = dict(env="PixelGoalPointMass-v0", target_p
 # Half the translation: the contrastive loss makes a frame's latent invariant to shifts of up to 2 * pad pixels
 # between anchor and positive, 4 px at pad 2, about the success radius and the misses' resting error.
 ROWS["augmentation_pad_1-point_mass"] = dict(env="PixelGoalPointMass-v0", augmentation_pad=1)
+# Half the training episodes aim at a goal 2 mm to 3 cm off a wall (18% of the arena): the models leave such goals for
+# the wall, and their own episodes, HER's future goals, visit that band 2-3x less than by area.
+ROWS["wall_goals_0.5-point_mass"] = dict(env="PixelGoalPointMass-v0", wall_goal_ratio=0.5)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
@@ -234,6 +238,7 @@ def main() -> None:
     row = dict(ROWS[args.row])
     env_id = row.pop("env")
     curriculum = row.pop("curriculum", False)
+    wall_goal_ratio = row.pop("wall_goal_ratio", None)
     baseline = row.pop("baseline", None)
     pretrained = row.pop("pretrained", False)
     hyperparams, env_kwargs = load_zoo_entry(env_id)
@@ -244,7 +249,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     if pretrained:
         hyperparams["reward_encoder"] = pretrain_reward_encoder(env_id, env_kwargs, args, out)
-    config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **hyperparams), indent=2, default=str)
+    wrapper = {} if wall_goal_ratio is None else dict(wall_goal_ratio=wall_goal_ratio)
+    config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), indent=2, default=str)
     checkpoints = str(out / "checkpoints")
     resumed = read_manifest(checkpoints) is not None
     if resumed and (out / "config.json").exists() and json.loads((out / "config.json").read_text()) != json.loads(config):
@@ -266,6 +272,8 @@ def main() -> None:
     if curriculum:
         env = GoalPoolWrapper(env, pool_ratio=0.5)
         callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
+    if wall_goal_ratio is not None:
+        env = WallBandGoalWrapper(env, ratio=wall_goal_ratio)
     if resumed:  # a killed run continues from its last complete checkpoint (model + replay buffer)
         from stable_baselines3 import TD3
 

@@ -25,6 +25,7 @@ _LAZY = {
     "PixelGoalPointMassEnv": "sb3_pixgoal.envs.dmc",
     "PixelGoalFetchReachEnv": "sb3_pixgoal.envs.fetch",
     "FastRenderer": "sb3_pixgoal.envs.render",
+    "WallBandGoalWrapper": "sb3_pixgoal.envs.wall_goals",
 }
 
 
