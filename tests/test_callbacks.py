@@ -5,6 +5,7 @@ import json
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from stable_baselines3.common.logger import configure
 
 import sb3_pixgoal  # noqa: F401
@@ -12,6 +13,8 @@ from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.callbacks import (
     ONLINE_ACTOR_KEYS,
     GoalSuccessEvalCallback,
+    critic_at_goals,
+    distinct_goals,
     evaluate_goal_success,
     make_eval_pairs,
 )
@@ -83,6 +86,10 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
     with open(tmp_path / "log" / "progress.csv") as file_handler:
         rows = [row for row in csv.DictReader(file_handler) if row["eval/success_rate"] != ""]
     assert [float(row["eval/success_rate"]) for row in rows] == [line["success_rate"] for line in lines]
+    for name in ("rest", "act"):  # the critic at rest on each of the 2 goals, its mean in the logger
+        assert [len(line["critic_at_goal"][name]) for line in lines] == [2, 2]
+        logged = [float(row[f"eval/q_{name}_at_goal"]) for row in rows]
+        assert np.allclose(logged, [np.mean(line["critic_at_goal"][name]) for line in lines])
     assert (tmp_path / "best_model.zip").exists()
     assert len(list((tmp_path / "videos").glob("*.mp4"))) == 2
     assert all(p.stat().st_size > 1000 for p in (tmp_path / "videos").glob("*.mp4"))
@@ -122,3 +129,29 @@ def test_callback_evaluates_the_online_actor_of_a_target_actor_model(tmp_path, t
     with open(tmp_path / "log" / "progress.csv") as file_handler:
         rows = [row for row in csv.DictReader(file_handler) if row["eval/success_rate"] != ""]
     assert float(rows[-1]["eval/online_actor_success_rate"]) == online["success_rate"]
+
+
+def test_critic_at_goals_scores_the_first_q_net_on_the_goal_frame(tiny_policy_kwargs):
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    model = ContrastiveTD3(
+        "MultiInputPolicy", env, buffer_size=200, learning_starts=8, batch_size=8, policy_kwargs=tiny_policy_kwargs,
+        seed=0, device="cpu",
+    )  # fmt: skip
+    model.learn(16)  # a few updates, so the critic is not its initialisation
+    pairs = make_eval_pairs(env, 3, 2, seed=0)
+    goals = distinct_goals(pairs)
+    assert len(goals) == 2 and all(np.array_equal(goal, pairs[3 * k][1]) for k, goal in enumerate(goals))
+    critic = critic_at_goals(model, env, goals)
+    # The same numbers by hand: encoder features of (goal frame, goal frame), then Q-net 0 on [features, action].
+    policy = model.policy
+    for k, goal in enumerate(goals):
+        obs, _ = env.reset(options={"start_state": goal, "goal_state": goal})
+        assert np.array_equal(obs["observation"], obs["desired_goal"])
+        obs_tensor, _ = policy.obs_to_tensor(obs)
+        with th.no_grad():
+            features = policy.encoder(obs_tensor)
+            action = th.as_tensor(model.predict(obs, deterministic=True)[0][None])
+            for name, a in (("rest", th.zeros(1, 2)), ("act", action)):
+                expected = policy.critic.q_networks[0](th.cat([features, a], dim=1)).item()
+                assert np.isclose(critic[name][k], expected, atol=1e-5)
+    assert critic_at_goals(_GoalStatePolicy(), env, goals) is None  # no critic, nothing to score

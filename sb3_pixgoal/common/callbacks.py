@@ -6,6 +6,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
@@ -97,13 +98,8 @@ def evaluate_goal_success(
         final += [bool(info["is_success"]) for info in infos]
         distances += [float(info["distance"]) for info in infos]
         any_step += reached.tolist()
-    goals: list[np.ndarray] = []
-    goal_index = []
-    for _, goal in pairs:
-        index = next((k for k, seen in enumerate(goals) if np.array_equal(seen, goal)), len(goals))
-        if index == len(goals):
-            goals.append(goal)
-        goal_index.append(index)
+    goals = distinct_goals(pairs)
+    goal_index = [next(k for k, seen in enumerate(goals) if np.array_equal(seen, goal)) for _, goal in pairs]
     by_goal = [float(np.mean(np.array(final)[np.array(goal_index) == k])) for k in range(len(goals))]
     return dict(
         success_rate=float(np.mean(final)),
@@ -114,11 +110,50 @@ def evaluate_goal_success(
     )
 
 
+def distinct_goals(pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """
+    :param pairs: An evaluation set, from :func:`make_eval_pairs`.
+    :return: Its distinct goal states, in the order they first appear (the order of ``success_by_goal``).
+    """
+    goals: list[np.ndarray] = []
+    for _, goal in pairs:
+        if not any(np.array_equal(seen, goal) for seen in goals):
+            goals.append(goal)
+    return goals
+
+
+def critic_at_goals(model: Any, env: gym.Env, goals: list[np.ndarray]) -> dict[str, list[float]] | None:
+    """
+    The online critic's first Q-net at rest on each goal (the current frame is the goal frame, so every reward of a
+    policy that stays is 0): for no action (``rest``) and for the acting actor's action (``act``). A critic that has
+    learnt to hold still on the goal scores ``rest`` near 0 and not below ``act``.
+
+    :param model: A TD3-family model (its policy has a ``critic`` with ``q1_forward``); anything else gives None.
+    :param env: A pixel goal env accepting ``start_state`` and ``goal_state`` reset options.
+    :param goals: Goal states, e.g. from :func:`distinct_goals`.
+    :return: ``rest`` and ``act``, one Q value per goal, or None without such a critic.
+    """
+    policy = getattr(model, "policy", None)
+    critic = getattr(policy, "critic", None)
+    if policy is None or not hasattr(critic, "q1_forward"):
+        return None
+    observations = [env.reset(options={"start_state": goal, "goal_state": goal})[0] for goal in goals]
+    batch = {key: np.stack([obs[key] for obs in observations]) for key in observations[0]}
+    policy.set_training_mode(False)
+    with th.no_grad():
+        obs_tensor, _ = policy.obs_to_tensor(batch)
+        actions = {"rest": th.zeros(len(goals), *model.action_space.shape, device=policy.device)}
+        actions["act"] = policy._predict(obs_tensor, deterministic=True)
+        return {name: critic.q1_forward(obs_tensor, action).squeeze(1).tolist() for name, action in actions.items()}
+
+
 class GoalSuccessEvalCallback(BaseCallback):
     """
     Evaluate the deterministic policy every ``eval_freq`` steps on a FIXED, seeded set of ``n_starts x n_goals``
     (start, goal) pairs and log ``eval/success_rate`` (final step, true state), ``eval/success_any``,
-    ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. A model that predicts with
+    ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. A TD3-family model's critic
+    is also scored at rest on each goal (:func:`critic_at_goals`; ``eval/q_rest_at_goal`` and ``eval/q_act_at_goal``,
+    the means, and ``critic_at_goal`` in ``evaluations.jsonl``). A model that predicts with
     its target actor (``predict_with_target_actor``) is evaluated with its online actor too
     (``eval/online_actor_success_rate``, ``online_actor`` in ``evaluations.jsonl``). When training resumes (the
     model already has timesteps), the evaluations in ``log_path`` up to that step are read back, so the best model
@@ -199,6 +234,11 @@ class GoalSuccessEvalCallback(BaseCallback):
                 policy.predict_with_target_actor = True
             metrics["online_actor"] = {key: online[key] for key in ONLINE_ACTOR_KEYS}
             self.logger.record("eval/online_actor_success_rate", online["success_rate"])
+        critic = critic_at_goals(self.model, self.envs[0], distinct_goals(self.pairs))
+        if critic is not None:
+            metrics["critic_at_goal"] = critic
+            for name, values in critic.items():
+                self.logger.record(f"eval/q_{name}_at_goal", float(np.mean(values)))
         metrics.update(timesteps=self.num_timesteps, n_updates=getattr(self.model, "_n_updates", 0))
         self.evaluations.append(metrics)
         for key in ("success_rate", "success_any", "final_distance", "n_updates"):
