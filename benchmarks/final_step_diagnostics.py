@@ -44,7 +44,9 @@ class StateRecorder(gym.Wrapper):
 
 
 @th.no_grad()
-def critic_at(model: ContrastiveTD3, observation: dict[str, np.ndarray], grid: int = 21) -> dict[str, float | list]:
+def critic_at(
+    model: ContrastiveTD3, observation: dict[str, np.ndarray], grid: int = 21, n_smoothing: int = 256
+) -> dict[str, float | list]:
     """
     The online critic's first Q-net on one observation: for no action, for the acting actor's and for the best of a
     ``grid`` x ``grid`` lattice of actions (2-d action spaces). At rest on the goal, a critic that places the goal
@@ -53,7 +55,10 @@ def critic_at(model: ContrastiveTD3, observation: dict[str, np.ndarray], grid: i
     :param model: A loaded ContrastiveTD3 model.
     :param observation: One observation dict, as the env returns it.
     :param grid: Actions per axis of the lattice.
-    :return: The Q values, the acting actor's action and the lattice's best action.
+    :param n_smoothing: Draws of TD3's target policy noise averaged in ``q_target_smoothed``.
+    :return: The Q values, the acting actor's action and the lattice's best action; the target critic at the target
+        actor's action without (``q_target_no_noise``) and with the smoothing noise (``q_target_smoothed``), and
+        ``td_target_rest``, TD3's target for no action on the goal (0 reward, the same next state).
     """
     policy = model.policy
     obs_tensor, _ = policy.obs_to_tensor(observation)
@@ -72,6 +77,20 @@ def critic_at(model: ContrastiveTD3, observation: dict[str, np.ndarray], grid: i
     if "lattice" in q:
         best = int(q["lattice"].argmax())
         out.update(q_best_lattice_action=float(q["lattice"][best]), best_lattice_action=actions["lattice"][best].tolist())
+    # TD3's target for no action at rest on the goal: the reward is 0 and the next state is this one, so it is gamma
+    # times the twin-min target critic at the target actor's action plus the smoothing noise training draws.
+    target_features = policy.encoder_target(obs_tensor)
+    target_action = policy.actor_target.mu(target_features)
+    generator = th.Generator().manual_seed(0)
+    noise = th.randn(n_smoothing, n_actions, generator=generator) * model.target_policy_noise
+    smoothed = (target_action + noise.clamp(-model.target_noise_clip, model.target_noise_clip)).clamp(-1.0, 1.0)
+
+    def q_target(a: th.Tensor) -> th.Tensor:
+        q_input = th.cat([target_features.expand(len(a), -1), a], dim=1)
+        return th.cat([q_net(q_input) for q_net in policy.critic_target.q_networks], dim=1).min(dim=1).values
+
+    out.update(q_target_no_noise=float(q_target(target_action)[0]), q_target_smoothed=float(q_target(smoothed).mean()))
+    out["td_target_rest"] = model.gamma * out["q_target_smoothed"]
     return out
 
 
