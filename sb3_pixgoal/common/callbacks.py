@@ -125,8 +125,9 @@ def distinct_goals(pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarra
 def critic_at_goals(model: Any, env: gym.Env, goals: list[np.ndarray]) -> dict[str, list[float]] | None:
     """
     The online critic's first Q-net at rest on each goal (the current frame is the goal frame, so every reward of a
-    policy that stays is 0): for no action (``rest``) and for the acting actor's action (``act``). A critic that has
-    learnt to hold still on the goal scores ``rest`` near 0 and not below ``act``.
+    policy that stays is 0): for no action (``rest``) and for the acting actor's action (``act``). ``rest`` values
+    staying now and following the actor after, so it is near 0 only for an actor that stops on the goal itself;
+    compare it with ``act`` and across a run.
 
     :param model: A TD3-family model (its policy has a ``critic`` with ``q1_forward``); anything else gives None.
     :param env: A pixel goal env accepting ``start_state`` and ``goal_state`` reset options.
