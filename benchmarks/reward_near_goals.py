@@ -26,6 +26,7 @@ from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.callbacks import make_eval_pairs
 from sb3_pixgoal.common.goal_selection import encode_frames
 from sb3_pixgoal.common.rewards import get_reward_fn
+from sb3_pixgoal.envs.wall_goals import stop_lines, wall_distance
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
 
@@ -48,7 +49,7 @@ def main() -> None:
     env = gym.make(args.env, **env_kwargs)
     if env.unwrapped.state_dim != 2:
         raise SystemExit(f"{args.env} has a {env.unwrapped.state_dim}-d state; this probe needs (x, y): point_mass.")
-    low, high = env.unwrapped.model.jnt_range[:2].T
+    low, high = stop_lines(env)
     angles = np.linspace(0.0, 2 * np.pi, args.n_directions, endpoint=False)
     ring = args.radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
@@ -64,7 +65,7 @@ def main() -> None:
         goals.append(
             dict(
                 goal=goal.round(3).tolist(),
-                wall_distance=round(float(np.min(np.concatenate([goal - low, high - goal]))), 3),
+                wall_distance=round(float(wall_distance(goal, low, high)), 3),
                 n_points=len(points),
                 ring_reward_mean=round(float(th.mean(rewards)), 3),
                 ring_reward_max=round(float(th.max(rewards)), 3),

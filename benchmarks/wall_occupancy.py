@@ -24,6 +24,7 @@ import numpy as np
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
+from sb3_pixgoal.envs.wall_goals import stop_lines, wall_distance
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
 
@@ -36,7 +37,7 @@ def wall_classes(states: np.ndarray, low: np.ndarray, high: np.ndarray, contact:
     :param band: Distance (m) under which a state is off the wall (and not pressed against it).
     :return: The share of the states in each class.
     """
-    to_wall = np.minimum(states - low, high - states).min(axis=1)
+    to_wall = wall_distance(states, low, high)
     return dict(
         pressed=float((to_wall < contact).mean()),
         off_wall=float(((to_wall >= contact) & (to_wall < band)).mean()),
@@ -61,7 +62,7 @@ def main() -> None:
     env = gym.make(args.env, **env_kwargs)
     if env.unwrapped.state_dim != 2:
         raise SystemExit(f"{args.env} has a {env.unwrapped.state_dim}-d state; this probe needs (x, y): point_mass.")
-    low, high = env.unwrapped.model.jnt_range[:2].T
+    low, high = stop_lines(env)
     rng = np.random.default_rng(args.seed)
     states = []
     for episode in range(args.episodes):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import sb3_pixgoal  # noqa: F401
-from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper
+from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper, stop_lines, wall_distance
 
 ENV_KWARGS = dict(image_size=36, episode_length=5)
 
@@ -58,3 +58,13 @@ def test_explicit_goal_wins_and_bad_arguments_are_refused():
         WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), band=(0.03, 0.01))
     with pytest.raises(TypeError, match="PixelGoalPointMass-v0"):
         WallBandGoalWrapper(gym.make("PixelGoalReacher-v0", **ENV_KWARGS))
+
+
+def test_stop_lines_and_wall_distance():
+    low, high = stop_lines(WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)))
+    assert np.allclose(low, [-0.29, -0.29]) and np.allclose(high, [0.29, 0.29])  # point_mass.xml's joint ranges
+    states = np.array([[0.0, 0.0], [0.28, 0.1], [-0.1, -0.285], [0.29, 0.29]])
+    assert np.allclose(wall_distance(states, low, high), [0.29, 0.01, 0.005, 0.0])
+    assert np.isclose(wall_distance(states[1], low, high), 0.01)  # one state, no batch
+    with pytest.raises(TypeError, match="PixelGoalPointMass-v0"):
+        stop_lines(gym.make("PixelGoalReacher-v0", **ENV_KWARGS))

@@ -197,6 +197,7 @@ class GoalSuccessEvalCallback(BaseCallback):
             copies = [gym.make(eval_env.spec, **(env_kwargs or {})) for _ in range(n_parallel - 1)] if eval_env.spec else []
             self.envs = [eval_env, *copies]
         self.pairs = make_eval_pairs(self.envs[0], n_starts, n_goals, seed)
+        self.goals = distinct_goals(self.pairs)
         self.eval_freq = eval_freq
         self.best_model_save_path = best_model_save_path
         self.log_path = log_path
@@ -235,7 +236,7 @@ class GoalSuccessEvalCallback(BaseCallback):
                 policy.predict_with_target_actor = True
             metrics["online_actor"] = {key: online[key] for key in ONLINE_ACTOR_KEYS}
             self.logger.record("eval/online_actor_success_rate", online["success_rate"])
-        critic = critic_at_goals(self.model, self.envs[0], distinct_goals(self.pairs))
+        critic = critic_at_goals(self.model, self.envs[0], self.goals)
         if critic is not None:
             metrics["critic_at_goal"] = critic
             for name, values in critic.items():

@@ -18,6 +18,32 @@ import numpy as np
 _CANDIDATES = 64
 
 
+def stop_lines(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+    """
+    :param env: A ``PixelGoalPointMass-v0`` env, wrapped or not.
+    :return: The lower and upper stop lines (joint limits, m) of ``x`` and ``y``, where the walls stop the mass.
+    """
+    from sb3_pixgoal.envs.dmc import PixelGoalPointMassEnv
+
+    if not isinstance(env.unwrapped, PixelGoalPointMassEnv):
+        raise TypeError(
+            f"Stop lines need PixelGoalPointMass-v0, whose state is the (x, y) joint position; got "
+            f"{type(env.unwrapped).__name__}. Other envs' states are not bounded by joint limits."
+        )
+    low, high = env.unwrapped.model.jnt_range[:2].T.astype(np.float64)
+    return low, high
+
+
+def wall_distance(states: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """
+    :param states: ``(..., 2)`` positions.
+    :param low: Lower stop line of each coordinate, from :func:`stop_lines`.
+    :param high: Upper stop line of each coordinate.
+    :return: Each state's distance (m) to the nearest stop line, shape ``(...)``.
+    """
+    return np.minimum(states - low, high - states).min(axis=-1)
+
+
 class WallBandGoalWrapper(gym.Wrapper):
     """
     Resets with a goal drawn uniformly from the states ``band[0]`` to ``band[1]`` metres inside the nearest stop line
@@ -31,17 +57,10 @@ class WallBandGoalWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env, ratio: float = 0.5, band: tuple[float, float] = (0.002, 0.03)) -> None:
         super().__init__(env)
-        from sb3_pixgoal.envs.dmc import PixelGoalPointMassEnv
-
-        if not isinstance(env.unwrapped, PixelGoalPointMassEnv):
-            raise TypeError(
-                f"WallBandGoalWrapper needs PixelGoalPointMass-v0, whose state is the (x, y) joint position; got "
-                f"{type(env.unwrapped).__name__}. Other envs' states are not bounded by joint limits."
-            )
+        self.low, self.high = stop_lines(env)
         if not 0.0 <= ratio <= 1.0:
             raise ValueError(f"ratio must lie in [0, 1], got {ratio}.")
         inner, outer = band
-        self.low, self.high = env.unwrapped.model.jnt_range[:2].T.astype(np.float64)
         if not 0.0 <= inner < outer <= float(np.min(self.high - self.low)) / 2:
             raise ValueError(f"band must be (inner, outer) with 0 <= inner < outer <= half the arena, got {band}.")
         self.ratio = ratio
@@ -54,7 +73,7 @@ class WallBandGoalWrapper(gym.Wrapper):
         """
         while True:
             states = self.rng.uniform(self.low, self.high, size=(_CANDIDATES, 2))
-            to_wall = np.minimum(states - self.low, self.high - states).min(axis=1)
+            to_wall = wall_distance(states, self.low, self.high)
             inside = np.flatnonzero((to_wall >= self.band[0]) & (to_wall < self.band[1]))
             if len(inside):
                 return states[inside[0]]
