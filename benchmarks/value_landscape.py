@@ -1,0 +1,118 @@
+"""
+Where around one point_mass goal do a trained model's reward and critic peak? Render the mass at rest on a grid of
+points around the goal (those inside the stop lines) and score each with the model's encoder reward (its reward
+encoder and its buffer's ``reward_fn``, as ``reward_near_goals.py``) and with the online critic's first Q-net at the
+acting actor's action and at no action. A critic that places the goal right values resting near it highest on the
+goal itself; the actions show where the policy pushes from each point.
+
+Usage: ``python benchmarks/value_landscape.py MODEL.zip --goal-x 0.251 --goal-y -0.277 [--half-width 0.05]
+[--step 0.01] [--actor saved]``. Prints the grids (rows from high to low y); last line: one JSON object.
+"""
+
+import argparse
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.cli.evaluate import ACTORS, choose_actor
+from sb3_pixgoal.common.goal_selection import encode_frames
+from sb3_pixgoal.common.rewards import get_reward_fn
+from sb3_pixgoal.envs.wall_goals import stop_lines
+from sb3_pixgoal.zoo_config import load_zoo_entry
+
+
+def grid_axis(center: float, half_width: float, step: float, low: float, high: float) -> np.ndarray:
+    """
+    :return: The points ``center + k * step`` with ``|k * step| <= half_width`` that lie in ``[low, high]``.
+    """
+    n = round(half_width / step)
+    axis = center + step * np.arange(-n, n + 1)
+    return axis[(axis >= low - 1e-9) & (axis <= high + 1e-9)]
+
+
+def print_grid(name: str, xs: np.ndarray, ys: np.ndarray, values: np.ndarray) -> None:
+    """Print ``values`` (``len(ys) x len(xs)``, rows from high to low y) with its axes."""
+    print(f"{name}; x: " + " ".join(f"{x:+.3f}" for x in xs))
+    for y, row in zip(ys, values, strict=True):
+        print(f"  y {y:+.3f} " + " ".join(f"{v:+6.2f}" for v in row))
+
+
+@th.no_grad()
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model")
+    parser.add_argument("--env", default="PixelGoalPointMass-v0", help="A 2-d (x, y) env: point_mass.")
+    parser.add_argument("--goal-x", type=float, required=True)
+    parser.add_argument("--goal-y", type=float, required=True)
+    parser.add_argument("--half-width", type=float, default=0.05, help="Grid half width (m) around the goal.")
+    parser.add_argument("--step", type=float, default=0.01, help="Grid spacing (m).")
+    parser.add_argument("--actor", default="saved", choices=ACTORS, help="Actor whose action the critic scores.")
+    args = parser.parse_args()
+
+    model = ContrastiveTD3.load(args.model, device="cpu")
+    choose_actor(model, args.actor)
+    reward_fn = model.replay_buffer_kwargs.get("reward_fn", "cosine_sparse")
+    if not isinstance(reward_fn, str) or reward_fn in ("oracle", "env"):
+        raise SystemExit(f"{args.model} labels rewards with {reward_fn!r}, not with its encoder: nothing to probe.")
+    reward = get_reward_fn(reward_fn, model.replay_buffer_kwargs.get("reward_eps"))
+    _, env_kwargs = load_zoo_entry(args.env)
+    env = gym.make(args.env, **env_kwargs)
+    if env.unwrapped.state_dim != 2:
+        raise SystemExit(f"{args.env} has a {env.unwrapped.state_dim}-d state; this probe needs (x, y): point_mass.")
+    low, high = stop_lines(env)
+    goal = np.array([args.goal_x, args.goal_y])
+    if np.any(goal < low) or np.any(goal > high):
+        raise SystemExit(f"goal {goal.tolist()} lies outside the stop lines {low.tolist()} to {high.tolist()}.")
+    xs = grid_axis(goal[0], args.half_width, args.step, low[0], high[0])
+    ys = grid_axis(goal[1], args.half_width, args.step, low[1], high[1])[::-1]
+    points = np.array([(x, y) for y in ys for x in xs])
+
+    observations = [env.reset(options={"goal_state": goal, "start_state": p})[0] for p in [goal, *points]]
+    latents = encode_frames(model.policy.encode_target, np.stack([o["observation"] for o in observations]))
+    rewards = reward(latents[1:], latents[:1].expand(len(points), -1)).numpy()
+    policy = model.policy
+    obs_tensor, _ = policy.obs_to_tensor({key: np.stack([o[key] for o in observations[1:]]) for key in observations[0]})
+    features = policy.encoder(obs_tensor)
+    actions = policy._predict(obs_tensor)
+    q_net = policy.critic.q_networks[0]
+    q_policy = q_net(th.cat([features, actions], dim=1)).squeeze(1).numpy()
+    q_zero = q_net(th.cat([features, th.zeros_like(actions)], dim=1)).squeeze(1).numpy()
+
+    shape = (len(ys), len(xs))
+    # float64 before rounding: float32 values round to long decimals in JSON
+    grids = {
+        name: values.astype(np.float64)
+        for name, values in dict(reward=rewards, q_policy_action=q_policy, q_zero_action=q_zero).items()
+    }
+    for name, values in grids.items():
+        print_grid(name, xs, ys, values.reshape(shape))
+    at_goal = int(np.argmin(np.linalg.norm(points - goal, axis=1)))
+    summary: dict = dict(model=args.model, env=args.env, reward_fn=reward_fn, goal=goal.round(3).tolist())
+    for name, values in grids.items():
+        peak = int(np.argmax(values))
+        summary[name] = dict(
+            at_goal=round(float(values[at_goal]), 3),
+            peak=round(float(values[peak]), 3),
+            peak_at=points[peak].round(3).tolist(),
+            peak_distance=round(float(np.linalg.norm(points[peak] - goal)), 3),
+        )
+    actions = actions.numpy().astype(np.float64)
+    summary["policy_action_at_goal"] = actions[at_goal].round(3).tolist()
+    summary["grid"] = dict(
+        x=xs.round(3).tolist(),
+        y=ys.round(3).tolist(),
+        **{name: values.reshape(shape).round(3).tolist() for name, values in grids.items()},
+        policy_action=actions.reshape(*shape, -1).round(2).tolist(),
+    )
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
