@@ -29,7 +29,7 @@ from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
 from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper
-from sb3_pixgoal.zoo_config import linear_schedule, load_zoo_entry
+from sb3_pixgoal.zoo_config import linear_schedule, load_zoo_entry, parse_env_wrapper, read_zoo_entry
 
 # Short name of each env in the row names -> registered env id.
 ENV_IDS = {"reacher": "PixelGoalReacher-v0", "point_mass": "PixelGoalPointMass-v0", "fetch_reach": "PixelGoalFetchReach-v0"}
@@ -245,6 +245,7 @@ def main() -> None:
     baseline = row.pop("baseline", None)
     pretrained = row.pop("pretrained", False)
     hyperparams, env_kwargs = load_zoo_entry(env_id)
+    zoo_wrapper = read_zoo_entry(env_id).get("env_wrapper")
     env_kwargs = {**env_kwargs, **row.pop("env_kwargs", {})}
     for key, value in row.items():
         hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
@@ -252,7 +253,10 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     if pretrained:
         hyperparams["reward_encoder"] = pretrain_reward_encoder(env_id, env_kwargs, args, out)
+    # Only keys that are set, so that the config.json of earlier runs still matches on resume.
     wrapper = {} if wall_goal_ratio is None else dict(wall_goal_ratio=wall_goal_ratio)
+    if zoo_wrapper is not None:
+        wrapper["env_wrapper"] = zoo_wrapper
     config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), indent=2, default=str)
     checkpoints = str(out / "checkpoints")
     resumed = read_manifest(checkpoints) is not None
@@ -271,6 +275,8 @@ def main() -> None:
         print(json.dumps(metrics))
         return
     env = gym.make(env_id, **env_kwargs)
+    if zoo_wrapper is not None:
+        env = parse_env_wrapper(zoo_wrapper)(env)
     callbacks: list = []
     if curriculum:
         env = GoalPoolWrapper(env, pool_ratio=0.5)

@@ -3,11 +3,14 @@
 Kept free of rl-zoo3 imports so ``sb3-pixgoal train`` and the benchmarks read the same tuned values as the zoo.
 """
 
+import importlib
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import yaml
 from stable_baselines3.common.utils import LinearSchedule
 
@@ -48,7 +51,18 @@ def find_zoo_config() -> str:
 #: Entry keys that may hold a schedule string (``lin_<initial value>``).
 SCHEDULE_KEYS = ("learning_rate", "encoder_learning_rate", "contrastive_learning_rate")
 #: Entry keys only rl-zoo3 understands; not ContrastiveTD3 arguments.
-ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_wrapper", "normalize", "monitor_kwargs", "callback", "frame_stack")
+ZOO_ONLY_KEYS = (
+    "n_timesteps",
+    "policy",
+    "env_wrapper",
+    "vec_env_wrapper",
+    "normalize",
+    "monitor_kwargs",
+    "callback",
+    "frame_stack",
+)
+#: Zoo-only keys that change the env rl-zoo3 trains on and that the readers here do not apply: only off is accepted.
+ZOO_ENV_KEYS = ("normalize", "frame_stack", "vec_env_wrapper")
 
 
 def linear_schedule(initial_value: float) -> LinearSchedule:
@@ -81,6 +95,29 @@ def parse_schedule(key: str, value: Any) -> Any:
         raise ValueError(f"{key}: {value!r} is not a number or a linear schedule; write e.g. 1e-3 or lin_1e-3.") from None
 
 
+def read_zoo_entry(env_id: str, path: str | None = None) -> dict[str, Any]:
+    """
+    :param env_id: Registered env id (the entry's key).
+    :param path: Config file; None uses :func:`find_zoo_config`.
+    :return: The raw entry of ``env_id``, every key as the YAML has it
+    :raises KeyError: If the config has no entry for ``env_id``
+    :raises ValueError: If it sets ``normalize``, ``frame_stack`` or ``vec_env_wrapper``, which only rl-zoo3 applies
+    """
+    path = path or find_zoo_config()
+    entries = yaml.safe_load(Path(path).read_text())
+    if env_id not in entries:
+        raise KeyError(f"{path} has no entry for {env_id!r}; it has {sorted(entries)}.")
+    entry = dict(entries[env_id])
+    for key in ZOO_ENV_KEYS:
+        if entry.get(key) not in (None, False):
+            raise ValueError(
+                f"{path}: {env_id} sets {key}: {entry[key]!r}, which only rl-zoo3 applies; `sb3-pixgoal train` and "
+                f"benchmarks/reproduce.py would train without it. Run `python -m sb3_pixgoal.zoo train`, or remove "
+                f"{key} (for velocities from pixels, set previous_frame: True in env_kwargs instead of frame_stack)."
+            )
+    return entry
+
+
 def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     """
     Read the config entry of ``env_id`` as keyword arguments.
@@ -89,13 +126,10 @@ def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any]
     :param path: Config file; None uses :func:`find_zoo_config`.
     :return: ``(algorithm_kwargs, env_kwargs)``: ContrastiveTD3 keyword arguments (the zoo's ``dict(...)``
         strings evaluated, ``lin_<value>`` learning rates as :func:`linear_schedule`, the buffer class left to
-        ContrastiveTD3's default) and the env's constructor kwargs.
+        ContrastiveTD3's default) and the env's constructor kwargs. The entry's ``env_wrapper`` is read by
+        :func:`load_zoo_env_wrapper`.
     """
-    path = path or find_zoo_config()
-    entries = yaml.safe_load(Path(path).read_text())
-    if env_id not in entries:
-        raise KeyError(f"{path} has no entry for {env_id!r}; it has {sorted(entries)}.")
-    entry = {key: value for key, value in entries[env_id].items() if key not in ZOO_ONLY_KEYS}
+    entry = {key: value for key, value in read_zoo_entry(env_id, path).items() if key not in ZOO_ONLY_KEYS}
     for key in ("replay_buffer_kwargs", "policy_kwargs"):
         if isinstance(entry.get(key), str):
             entry[key] = eval(entry[key], {"dict": dict})  # the zoo's convention: "dict(...)" strings
@@ -104,3 +138,49 @@ def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any]
             entry[key] = parse_schedule(key, entry[key])
     entry.pop("replay_buffer_class", None)  # EncoderHerReplayBuffer, ContrastiveTD3's default on goal envs
     return entry, dict(entry.pop("env_kwargs", None) or {})
+
+
+def parse_env_wrapper(value: Any) -> Callable[[gym.Env], gym.Env] | None:
+    """
+    Read an entry's ``env_wrapper`` as rl-zoo3 does: ``module.Class``, ``{module.Class: {kwargs}}``, or a list of
+    them, applied in order (the first innermost).
+
+    :param value: The entry's ``env_wrapper`` (None: no wrapper).
+    :return: A function that wraps an env, or None
+    :raises ValueError: For a value of another shape, or a name that does not import
+    """
+    if value is None:
+        return None
+    wrappers = []
+    for item in value if isinstance(value, list) else [value]:
+        if isinstance(item, dict) and len(item) == 1:
+            name, kwargs = next(iter(item.items()))
+        elif isinstance(item, str):
+            name, kwargs = item, {}
+        else:
+            raise ValueError(
+                f"env_wrapper: {item!r} is neither 'module.Class' nor a one-key mapping {{'module.Class': {{kwargs}}}}; "
+                "check the YAML's indentation."
+            )
+        module_name, _, class_name = name.rpartition(".")
+        try:
+            wrapper_class = getattr(importlib.import_module(module_name), class_name)
+        except (ImportError, AttributeError, ValueError) as error:
+            raise ValueError(f"env_wrapper: cannot import {name!r} ({error}); write the full module.Class path.") from None
+        wrappers.append((wrapper_class, dict(kwargs or {})))
+
+    def wrap(env: gym.Env) -> gym.Env:
+        for wrapper_class, kwargs in wrappers:
+            env = wrapper_class(env, **kwargs)
+        return env
+
+    return wrap
+
+
+def load_zoo_env_wrapper(env_id: str, path: str | None = None) -> Callable[[gym.Env], gym.Env] | None:
+    """
+    :param env_id: Registered env id (the entry's key).
+    :param path: Config file; None uses :func:`find_zoo_config`.
+    :return: The entry's ``env_wrapper`` (:func:`parse_env_wrapper`) for the training env, or None
+    """
+    return parse_env_wrapper(read_zoo_entry(env_id, path).get("env_wrapper"))

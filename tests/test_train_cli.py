@@ -2,6 +2,8 @@
 
 import json
 
+import gymnasium as gym
+
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
 from sb3_pixgoal.zoo_config import load_zoo_entry
@@ -95,3 +97,36 @@ def test_train_without_config_uses_algorithm_defaults(tmp_path, capsys):
     )
     model = ContrastiveTD3.load(out / "model.zip", device="cpu")
     assert model.replay_buffer_kwargs == {}  # the buffer's own default reward
+
+
+def test_train_wraps_the_training_env_with_the_entrys_env_wrapper(tmp_path, capsys, monkeypatch):
+    from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper, stop_lines, wall_distance
+
+    goals = []
+    reset = WallBandGoalWrapper.reset
+
+    def recording_reset(self, **kwargs):
+        obs, info = reset(self, **kwargs)
+        goals.append(info["goal_state"])
+        return obs, info
+
+    monkeypatch.setattr(WallBandGoalWrapper, "reset", recording_reset)
+    config = tmp_path / "config.yml"
+    config.write_text(
+        "PixelGoalPointMass-v0:\n"
+        "  gamma: 0.9\n"
+        "  env_wrapper:\n"
+        "    - sb3_pixgoal.envs.wall_goals.WallBandGoalWrapper:\n"
+        "        ratio: 1.0\n"
+    )
+    out = tmp_path / "run"
+    main(
+        ["train", "--env", "PixelGoalPointMass-v0", "--config", str(config), "--timesteps", "12", "--output", str(out),
+         "--image-size", "36", "--episode-length", "4", "--learning-starts", "6", "--buffer-size", "100",
+         "--batch-size", "4", "--eval-freq", "0", "--eval-episodes", "1", "--policy-kwargs", TINY, "--log-formats", "csv"]
+    )  # fmt: skip
+    assert ContrastiveTD3.load(out / "model.zip", device="cpu").gamma == 0.9
+    # 12 steps of 4-step episodes: the first reset and one after each episode, each with a goal 2 mm to 3 cm off a wall.
+    assert len(goals) == 4
+    low, high = stop_lines(WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", image_size=36)))
+    assert all(0.002 <= wall_distance(goal, low, high) < 0.03 for goal in goals)

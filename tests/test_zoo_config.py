@@ -7,7 +7,14 @@ from stable_baselines3.common.envs import BitFlippingEnv
 
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.zoo import PixGoalExperimentManager
-from sb3_pixgoal.zoo_config import SCHEDULE_KEYS, linear_schedule, load_zoo_entry, parse_schedule
+from sb3_pixgoal.zoo_config import (
+    SCHEDULE_KEYS,
+    linear_schedule,
+    load_zoo_entry,
+    load_zoo_env_wrapper,
+    parse_env_wrapper,
+    parse_schedule,
+)
 
 
 def test_parse_schedule() -> None:
@@ -53,3 +60,44 @@ def test_zoo_manager_parses_the_extra_learning_rates() -> None:
     assert all(processed[key](0.5) == pytest.approx(1e-3) for key in SCHEDULE_KEYS)
     with pytest.raises(ValueError, match="encoder_learning_rate"):
         PixGoalExperimentManager._preprocess_schedules({"encoder_learning_rate": "fast"})
+
+
+def test_env_wrapper_reads_rl_zoo3s_three_forms() -> None:
+    from gymnasium.wrappers import ClipAction, TimeLimit
+
+    env = BitFlippingEnv(n_bits=4, continuous=True)
+    assert parse_env_wrapper(None) is None
+    assert isinstance(parse_env_wrapper("gymnasium.wrappers.ClipAction")(env), ClipAction)
+    limited = parse_env_wrapper({"gymnasium.wrappers.TimeLimit": {"max_episode_steps": 7}})(env)
+    assert isinstance(limited, TimeLimit) and limited._max_episode_steps == 7
+    # A list is applied in order, the first innermost.
+    both = parse_env_wrapper(["gymnasium.wrappers.ClipAction", {"gymnasium.wrappers.TimeLimit": {"max_episode_steps": 3}}])
+    wrapped = both(env)
+    assert isinstance(wrapped, TimeLimit) and isinstance(wrapped.env, ClipAction) and wrapped.env.env is env
+    for bad, match in [
+        (3, "neither 'module.Class'"),
+        ({"a.B": {}, "c.D": {}}, "neither 'module.Class'"),
+        ("gymnasium.wrappers.NoSuchWrapper", "cannot import 'gymnasium.wrappers.NoSuchWrapper'"),
+        ("no_such_module.Wrapper", "cannot import 'no_such_module.Wrapper'"),
+        ("ClipAction", "full module.Class path"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            parse_env_wrapper(bad)
+
+
+def test_the_entry_wrapper_and_the_keys_only_rl_zoo3_applies(tmp_path: Path) -> None:
+    config = tmp_path / "config.yml"
+    config.write_text(
+        "Plain:\n  normalize: False\n  gamma: 0.9\n"
+        "Wrapped:\n  env_wrapper:\n    - gymnasium.wrappers.ClipAction\n  gamma: 0.9\n"
+        "Normalized:\n  normalize: True\n"
+        "Stacked:\n  frame_stack: 2\n"
+        "VecWrapped:\n  vec_env_wrapper: stable_baselines3.common.vec_env.VecMonitor\n"
+    )
+    assert load_zoo_env_wrapper("Plain", str(config)) is None
+    entry, _ = load_zoo_entry("Wrapped", str(config))
+    assert entry == {"gamma": 0.9}  # the wrapper is not an algorithm argument
+    assert load_zoo_env_wrapper("Wrapped", str(config)) is not None
+    for env_id, key in [("Normalized", "normalize"), ("Stacked", "frame_stack"), ("VecWrapped", "vec_env_wrapper")]:
+        with pytest.raises(ValueError, match=rf"{env_id} sets {key}: .* only rl-zoo3 applies"):
+            load_zoo_entry(env_id, str(config))

@@ -94,11 +94,16 @@ def train(args: argparse.Namespace) -> dict:
     from sb3_pixgoal import ContrastiveTD3
     from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, rollout_episode
     from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
+    from sb3_pixgoal.zoo_config import load_zoo_env_wrapper
 
     args = _run_args(args)
     output = Path(args.output)
     hyperparams, env_kwargs = _hyperparams(args)
     env = gym.make(args.env, **env_kwargs)
+    # The zoo entry's env_wrapper (rl-zoo3's key) wraps the training env; the evaluations keep the env's own goals.
+    wrap = None if args.config == "none" else load_zoo_env_wrapper(args.env, args.config)
+    if wrap is not None:
+        env = wrap(env)
     checkpoints = str(output / "checkpoints")
     resumed_from, buffer_size_at_resume = None, None
     if args.resume is not None and read_manifest(checkpoints) is not None:
