@@ -5,13 +5,21 @@ encoder and its buffer's ``reward_fn``, as ``reward_near_goals.py``) and with th
 acting actor's action and at no action. A critic that places the goal right values resting near it highest on the
 goal itself; the actions show where the policy pushes from each point.
 
+At the goal it also checks the critic against its own Bellman backup: for every action of a ``--lattice`` x
+``--lattice`` grid (and no action, and the actor's), one env step from rest on the goal, then TD3's target for that
+action as training computes it, the encoder reward of the next frame plus gamma times the twin-min target critic at
+the target actor's next action with its smoothing noise. A frame does not show the velocity, so Q of the resting
+frame also stands for the mass passing through; where Q and the backup from rest rank the actions differently, the
+critic's choice at rest is not the one its own target from rest supports.
+
 Usage: ``python benchmarks/value_landscape.py MODEL.zip --goal-x 0.251 --goal-y -0.277 [--half-width 0.05]
-[--step 0.01] [--actor saved]``. Prints the grids (rows from high to low y); last line: one JSON object.
+[--step 0.01] [--actor saved] [--lattice 21]``. Prints the grids (rows from high to low y); last line: one JSON object.
 """
 
 import argparse
 import json
 import os
+from collections.abc import Callable
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -45,6 +53,44 @@ def print_grid(name: str, xs: np.ndarray, ys: np.ndarray, values: np.ndarray) ->
 
 
 @th.no_grad()
+def backups_at_goal(
+    model: ContrastiveTD3, env: gym.Env, goal: np.ndarray, actions: th.Tensor, reward: Callable, n_smoothing: int = 256
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The online critic's first Q-net at rest on ``goal`` for each action, and TD3's target for it from there.
+
+    :param model: A loaded ContrastiveTD3 model.
+    :param env: A point_mass env (its ``goal_state`` / ``start_state`` reset options place the mass at rest).
+    :param goal: The goal state.
+    :param actions: ``(N, act_dim)`` actions in ``[-1, 1]``.
+    :param reward: The model's reward function of (latents, goal latents).
+    :param n_smoothing: Draws of TD3's target policy noise averaged per action.
+    :return: ``(q, backup)``, both ``(N,)``
+    """
+    policy = model.policy
+    options = {"goal_state": goal, "start_state": goal}
+    at_goal, _ = env.reset(options=options)
+    next_observations = []
+    for action in actions.numpy():
+        env.reset(options=options)
+        next_observations.append(env.step(action)[0])
+    obs_tensor, _ = policy.obs_to_tensor(at_goal)
+    q = policy.critic.q_networks[0](th.cat([policy.encoder(obs_tensor).expand(len(actions), -1), actions], dim=1))
+    frames = np.stack([at_goal["desired_goal"]] + [o["observation"] for o in next_observations])
+    latents = encode_frames(policy.encode_target, frames)
+    rewards = reward(latents[1:], latents[:1].expand(len(actions), -1))
+    next_tensor, _ = policy.obs_to_tensor({key: np.stack([o[key] for o in next_observations]) for key in at_goal})
+    next_features = policy.encoder_target(next_tensor)
+    next_actions = policy.actor_target.mu(next_features)
+    generator = th.Generator().manual_seed(0)
+    noise = th.randn(n_smoothing, *next_actions.shape, generator=generator) * model.target_policy_noise
+    smoothed = (next_actions + noise.clamp(-model.target_noise_clip, model.target_noise_clip)).clamp(-1.0, 1.0)
+    q_input = th.cat([next_features.expand(n_smoothing, -1, -1), smoothed], dim=2)
+    next_q = th.cat([q_net(q_input) for q_net in policy.critic_target.q_networks], dim=2).min(dim=2).values.mean(dim=0)
+    return q.squeeze(1), rewards + model.gamma * next_q
+
+
+@th.no_grad()
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model")
@@ -54,6 +100,7 @@ def main() -> None:
     parser.add_argument("--half-width", type=float, default=0.05, help="Grid half width (m) around the goal.")
     parser.add_argument("--step", type=float, default=0.01, help="Grid spacing (m).")
     parser.add_argument("--actor", default="saved", choices=ACTORS, help="Actor whose action the critic scores.")
+    parser.add_argument("--lattice", type=int, default=21, help="Actions per axis of the backup check at the goal.")
     args = parser.parse_args()
 
     model = ContrastiveTD3.load(args.model, device="cpu")
@@ -103,14 +150,32 @@ def main() -> None:
             peak_at=points[peak].round(3).tolist(),
             peak_distance=round(float(np.linalg.norm(points[peak] - goal)), 3),
         )
+    actions_at_goal = actions[at_goal : at_goal + 1]
     actions = actions.numpy().astype(np.float64)
     summary["policy_action_at_goal"] = actions[at_goal].round(3).tolist()
+    axis = th.linspace(-1.0, 1.0, args.lattice)
+    checked = th.cat([th.zeros(1, 2), actions_at_goal, th.cartesian_prod(axis, axis)])
+    q_checked, backup = backups_at_goal(model, env, goal, checked, reward)
+    best_q, best_backup = 2 + int(q_checked[2:].argmax()), 2 + int(backup[2:].argmax())
+    summary["backup_at_goal"] = dict(
+        q_zero_action=round(float(q_checked[0]), 3),
+        backup_zero_action=round(float(backup[0]), 3),
+        q_policy_action=round(float(q_checked[1]), 3),
+        backup_policy_action=round(float(backup[1]), 3),
+        q_best_action=checked[best_q].numpy().astype(np.float64).round(2).tolist(),
+        q_best=round(float(q_checked[best_q]), 3),
+        backup_of_q_best_action=round(float(backup[best_q]), 3),
+        backup_best_action=checked[best_backup].numpy().astype(np.float64).round(2).tolist(),
+        backup_best=round(float(backup[best_backup]), 3),
+        q_of_backup_best_action=round(float(q_checked[best_backup]), 3),
+    )
     summary["grid"] = dict(
         x=xs.round(3).tolist(),
         y=ys.round(3).tolist(),
         **{name: values.reshape(shape).round(3).tolist() for name, values in grids.items()},
         policy_action=actions.reshape(*shape, -1).round(2).tolist(),
     )
+    print("backup at the goal:", summary["backup_at_goal"])
     print(json.dumps(summary))
 
 
