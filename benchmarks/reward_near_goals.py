@@ -14,6 +14,7 @@ Last line: one JSON object.
 import argparse
 import json
 import os
+from collections.abc import Callable
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -30,6 +31,24 @@ from sb3_pixgoal.envs.wall_goals import stop_lines, wall_distance
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
 
+def load_point_mass_probe(path: str, env_id: str) -> tuple[ContrastiveTD3, str, Callable, gym.Env]:
+    """
+    :param path: A saved ContrastiveTD3 model whose buffer labels rewards with its encoder.
+    :param env_id: A registered 2-d (x, y) env, built with its zoo entry's kwargs.
+    :return: ``(model, reward_fn name, reward function of (latents, goal latents), env)``
+    """
+    model = ContrastiveTD3.load(path, device="cpu")
+    reward_fn = model.replay_buffer_kwargs.get("reward_fn", "cosine_sparse")
+    if not isinstance(reward_fn, str) or reward_fn in ("oracle", "env"):
+        raise SystemExit(f"{path} labels rewards with {reward_fn!r}, not with its encoder: nothing to probe.")
+    reward = get_reward_fn(reward_fn, model.replay_buffer_kwargs.get("reward_eps"))
+    _, env_kwargs = load_zoo_entry(env_id)
+    env = gym.make(env_id, **env_kwargs)
+    if env.unwrapped.state_dim != 2:
+        raise SystemExit(f"{env_id} has a {env.unwrapped.state_dim}-d state; this probe needs (x, y): point_mass.")
+    return model, reward_fn, reward, env
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model")
@@ -40,15 +59,7 @@ def main() -> None:
     parser.add_argument("--n-directions", type=int, default=16)
     args = parser.parse_args()
 
-    model = ContrastiveTD3.load(args.model, device="cpu")
-    reward_fn = model.replay_buffer_kwargs.get("reward_fn", "cosine_sparse")
-    if not isinstance(reward_fn, str) or reward_fn in ("oracle", "env"):
-        raise SystemExit(f"{args.model} labels rewards with {reward_fn!r}, not with its encoder: nothing to probe.")
-    reward = get_reward_fn(reward_fn, model.replay_buffer_kwargs.get("reward_eps"))
-    _, env_kwargs = load_zoo_entry(args.env)
-    env = gym.make(args.env, **env_kwargs)
-    if env.unwrapped.state_dim != 2:
-        raise SystemExit(f"{args.env} has a {env.unwrapped.state_dim}-d state; this probe needs (x, y): point_mass.")
+    model, reward_fn, reward, env = load_point_mass_probe(args.model, args.env)
     low, high = stop_lines(env)
     angles = np.linspace(0.0, 2 * np.pi, args.n_directions, endpoint=False)
     ring = args.radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)

@@ -27,13 +27,14 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+# reward_near_goals.py, beside this script: the same model, reward and env set-up.
+from reward_near_goals import load_point_mass_probe
+
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli.evaluate import ACTORS, choose_actor
 from sb3_pixgoal.common.goal_selection import encode_frames
-from sb3_pixgoal.common.rewards import get_reward_fn
 from sb3_pixgoal.envs.wall_goals import stop_lines
-from sb3_pixgoal.zoo_config import load_zoo_entry
 
 
 def grid_axis(center: float, half_width: float, step: float, low: float, high: float) -> np.ndarray:
@@ -103,16 +104,8 @@ def main() -> None:
     parser.add_argument("--lattice", type=int, default=21, help="Actions per axis of the backup check at the goal.")
     args = parser.parse_args()
 
-    model = ContrastiveTD3.load(args.model, device="cpu")
+    model, reward_fn, reward, env = load_point_mass_probe(args.model, args.env)
     choose_actor(model, args.actor)
-    reward_fn = model.replay_buffer_kwargs.get("reward_fn", "cosine_sparse")
-    if not isinstance(reward_fn, str) or reward_fn in ("oracle", "env"):
-        raise SystemExit(f"{args.model} labels rewards with {reward_fn!r}, not with its encoder: nothing to probe.")
-    reward = get_reward_fn(reward_fn, model.replay_buffer_kwargs.get("reward_eps"))
-    _, env_kwargs = load_zoo_entry(args.env)
-    env = gym.make(args.env, **env_kwargs)
-    if env.unwrapped.state_dim != 2:
-        raise SystemExit(f"{args.env} has a {env.unwrapped.state_dim}-d state; this probe needs (x, y): point_mass.")
     low, high = stop_lines(env)
     goal = np.array([args.goal_x, args.goal_y])
     if np.any(goal < low) or np.any(goal > high):
