@@ -113,8 +113,9 @@ ROWS["augmentation_pad_1-point_mass"] = dict(env="PixelGoalPointMass-v0", augmen
 # Half the training episodes aim at a goal 2 mm to 3 cm off a wall (18% of the arena): the models leave such goals for
 # the wall, and their own episodes, HER's future goals, visit that band 2-3x less than by area.
 ROWS["wall_goals_0.5-point_mass"] = dict(env="PixelGoalPointMass-v0", wall_goal_ratio=0.5)
-# Half the discount horizon (gamma 0.9, 10 steps of 0.2 s): near the goals a seed pins, the critic's value of resting
-# peaks 2-3 cm off the goal while the encoder reward peaks on it, and the dense reward already guides from afar.
+# Half the discount horizon (gamma 0.9, 10 steps of 0.2 s): near a goal a seed pins, the critic's value of resting
+# peaked 3-4 cm off it while the encoder reward peaks on it, and the dense reward already guides from afar.
+# Round 25: 1.00 and 0.87 on seeds 5-6, its rule failed (docs/results.md, "A shorter horizon").
 ROWS["gamma_0.9-point_mass"] = dict(env="PixelGoalPointMass-v0", gamma=0.9)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
