@@ -44,6 +44,27 @@ class StateRecorder(gym.Wrapper):
 
 
 @th.no_grad()
+def smoothed_target_q(model: ContrastiveTD3, next_features: th.Tensor, n_smoothing: int = 256) -> th.Tensor:
+    """
+    The target-critic term of TD3's target for each next state: the twin-min target critic at the target actor's
+    action plus TD3's clipped smoothing noise, averaged over ``n_smoothing`` seeded draws.
+
+    :param model: A loaded ContrastiveTD3 model.
+    :param next_features: ``(N, d)`` target-encoder features of the next observations.
+    :param n_smoothing: Draws of the smoothing noise per next state.
+    :return: ``(N,)`` values; TD3's target is the reward plus gamma times them.
+    """
+    policy = model.policy
+    next_actions = policy.actor_target.mu(next_features)
+    generator = th.Generator().manual_seed(0)
+    noise = th.randn(n_smoothing, *next_actions.shape, generator=generator) * model.target_policy_noise
+    smoothed = (next_actions + noise.clamp(-model.target_noise_clip, model.target_noise_clip)).clamp(-1.0, 1.0)
+    q_input = th.cat([next_features.expand(n_smoothing, -1, -1), smoothed], dim=2).flatten(0, 1)
+    next_q = th.cat([q_net(q_input) for q_net in policy.critic_target.q_networks], dim=1).min(dim=1).values
+    return next_q.view(n_smoothing, -1).mean(dim=0)
+
+
+@th.no_grad()
 def critic_at(
     model: ContrastiveTD3, observation: dict[str, np.ndarray], grid: int = 21, n_smoothing: int = 256
 ) -> dict[str, float | list]:
@@ -80,16 +101,12 @@ def critic_at(
     # TD3's target for no action at rest on the goal: the reward is 0 and the next state is this one, so it is gamma
     # times the twin-min target critic at the target actor's action plus the smoothing noise training draws.
     target_features = policy.encoder_target(obs_tensor)
-    target_action = policy.actor_target.mu(target_features)
-    generator = th.Generator().manual_seed(0)
-    noise = th.randn(n_smoothing, n_actions, generator=generator) * model.target_policy_noise
-    smoothed = (target_action + noise.clamp(-model.target_noise_clip, model.target_noise_clip)).clamp(-1.0, 1.0)
-
-    def q_target(a: th.Tensor) -> th.Tensor:
-        q_input = th.cat([target_features.expand(len(a), -1), a], dim=1)
-        return th.cat([q_net(q_input) for q_net in policy.critic_target.q_networks], dim=1).min(dim=1).values
-
-    out.update(q_target_no_noise=float(q_target(target_action)[0]), q_target_smoothed=float(q_target(smoothed).mean()))
+    q_input = th.cat([target_features, policy.actor_target.mu(target_features)], dim=1)
+    q_target_no_noise = th.cat([q_net(q_input) for q_net in policy.critic_target.q_networks], dim=1).min()
+    out.update(
+        q_target_no_noise=float(q_target_no_noise),
+        q_target_smoothed=float(smoothed_target_q(model, target_features, n_smoothing)[0]),
+    )
     out["td_target_rest"] = model.gamma * out["q_target_smoothed"]
     return out
 

@@ -27,7 +27,8 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-# reward_near_goals.py, beside this script: the same model, reward and env set-up.
+# Scripts beside this one: TD3's smoothed target, and the same model, reward and env set-up as reward_near_goals.py.
+from final_step_diagnostics import smoothed_target_q
 from reward_near_goals import load_point_mass_probe
 
 import sb3_pixgoal  # noqa: F401
@@ -81,13 +82,7 @@ def backups_at_goal(
     latents = encode_frames(policy.encode_target, frames)
     rewards = reward(latents[1:], latents[:1].expand(len(actions), -1))
     next_tensor, _ = policy.obs_to_tensor({key: np.stack([o[key] for o in next_observations]) for key in at_goal})
-    next_features = policy.encoder_target(next_tensor)
-    next_actions = policy.actor_target.mu(next_features)
-    generator = th.Generator().manual_seed(0)
-    noise = th.randn(n_smoothing, *next_actions.shape, generator=generator) * model.target_policy_noise
-    smoothed = (next_actions + noise.clamp(-model.target_noise_clip, model.target_noise_clip)).clamp(-1.0, 1.0)
-    q_input = th.cat([next_features.expand(n_smoothing, -1, -1), smoothed], dim=2)
-    next_q = th.cat([q_net(q_input) for q_net in policy.critic_target.q_networks], dim=2).min(dim=2).values.mean(dim=0)
+    next_q = smoothed_target_q(model, policy.encoder_target(next_tensor), n_smoothing)
     return q.squeeze(1), rewards + model.gamma * next_q
 
 
