@@ -98,6 +98,10 @@ def main() -> None:
     parser.add_argument("--actor", default="saved", choices=ACTORS, help="Actor whose action the critic scores.")
     parser.add_argument("--lattice", type=int, default=21, help="Actions per axis of the backup check at the goal.")
     args = parser.parse_args()
+    if args.step <= 0 or args.half_width < 0:
+        parser.error(f"--step must be > 0 and --half-width >= 0, got {args.step} and {args.half_width}.")
+    if args.lattice < 1:
+        parser.error(f"--lattice must be at least 1 action per axis, got {args.lattice}.")
 
     model, reward_fn, reward, env = load_point_mass_probe(args.model, args.env)
     choose_actor(model, args.actor)
