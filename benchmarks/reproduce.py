@@ -117,6 +117,12 @@ ROWS["wall_goals_0.5-point_mass"] = dict(env="PixelGoalPointMass-v0", wall_goal_
 # peaked 3-4 cm off it while the encoder reward peaks on it, and the dense reward already guides from afar.
 # Round 25: 1.00 and 0.87 on seeds 5-6, its rule failed (docs/results.md, "A shorter horizon").
 ROWS["gamma_0.9-point_mass"] = dict(env="PixelGoalPointMass-v0", gamma=0.9)
+# Critic-only routing on point_mass's round-13 config (pinned, like previous_frame-target_actor): critic only reached
+# 0.95 at 8 of 21 late evaluations on seeds 0-2 in round 8, against 0 of 18, but its seeds lost the corner goal again
+# by 20k; acting with the target actor, shipped since, is what recovered late-lost goals.
+ROWS["routing-critic-target_actor-point_mass"] = dict(
+    env="PixelGoalPointMass-v0", encoder_gradients="critic", shared_translation=True, predict_with_target_actor=True
+)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
