@@ -120,6 +120,8 @@ ROWS["gamma_0.9-point_mass"] = dict(env="PixelGoalPointMass-v0", gamma=0.9)
 # Critic-only routing on point_mass's round-13 config (pinned, like previous_frame-target_actor): critic only reached
 # 0.95 at 8 of 21 late evaluations on seeds 0-2 in round 8, against 0 of 18, but its seeds lost the corner goal again
 # by 20k; acting with the target actor, shipped since, is what recovered late-lost goals.
+# Round 26: 1.00 and 0.90 on seeds 5-6 at 20k, its rule failed (docs/results.md, "Critic only, acting with the target
+# actor"); seed 6 freed its pinned goal at 24k-26k and lost it again by 28k.
 ROWS["routing-critic-target_actor-point_mass"] = dict(
     env="PixelGoalPointMass-v0", encoder_gradients="critic", shared_translation=True, predict_with_target_actor=True
 )
