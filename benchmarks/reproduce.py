@@ -125,6 +125,10 @@ ROWS["gamma_0.9-point_mass"] = dict(env="PixelGoalPointMass-v0", gamma=0.9)
 ROWS["routing-critic-target_actor-point_mass"] = dict(
     env="PixelGoalPointMass-v0", encoder_gradients="critic", shared_translation=True, predict_with_target_actor=True
 )
+# Three critics, the target taking the minimum of all three (Maxmin Q-learning's pessimism, one step past TD3's twin
+# minimum): at every pinned wall goal the critic scores the actor's push into the wall above rest while its own
+# backup scores it below (round 26's backup check), an overestimate at the action the actor picks.
+ROWS["n_critics_3-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_kwargs=dict(n_critics=3))
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
