@@ -242,6 +242,35 @@ def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
     assert model.logger.name_to_value["train/critic_loss"] == pytest.approx(expected, rel=1e-5)
 
 
+def test_target_takes_the_minimum_over_all_critics(tiny_policy_kwargs):
+    """n_critics=3: every head regresses on r + gamma * min of the three target heads (no smoothing noise here)."""
+    model = make_cnn_model({**tiny_policy_kwargs, "n_critics": 3}, augmentation_pad=0, target_policy_noise=0.0)
+    model.learn(20)
+    assert len(model.critic.q_networks) == len(model.critic_target.q_networks) == 3
+    with th.no_grad():  # make the third target head the lowest, so a twin minimum would give another target
+        model.critic_target.q_networks[2][-1].bias.sub_(1.0)
+    seen = []
+    sample = model.replay_buffer.sample
+
+    def spy(*args, **kwargs):
+        seen.append(sample(*args, **kwargs))
+        return seen[-1]
+
+    model.replay_buffer.sample = spy
+    before = copy.deepcopy(model.policy)
+    model.train(gradient_steps=1, batch_size=8)
+    data = seen[0]
+    with th.no_grad():
+        next_features = before.encoder_target(data.next_observations)
+        next_input = th.cat([next_features, before.actor_target.mu(next_features)], dim=1)
+        next_q = th.cat([q_net(next_input) for q_net in before.critic_target.q_networks], dim=1)
+        assert not th.allclose(next_q.min(dim=1).values, next_q[:, :2].min(dim=1).values)  # the third head counts
+        target = data.rewards + (1 - data.dones) * model.gamma * next_q.min(dim=1, keepdim=True).values
+        q_input = th.cat([before.encoder(data.observations), data.actions], dim=1)
+        expected = sum(float(((q_net(q_input) - target) ** 2).mean()) for q_net in before.critic.q_networks)
+    assert model.logger.name_to_value["train/critic_loss"] == pytest.approx(expected, rel=1e-5)
+
+
 def test_normalize_images_must_stay_on(tiny_policy_kwargs):
     with pytest.raises(ValueError, match="normalize_images"):
         make_model(bitflip_env(), {**tiny_policy_kwargs, "normalize_images": False})
