@@ -46,8 +46,9 @@ class StateRecorder(gym.Wrapper):
 @th.no_grad()
 def smoothed_target_q(model: ContrastiveTD3, next_features: th.Tensor, n_smoothing: int = 256) -> th.Tensor:
     """
-    The target-critic term of TD3's target for each next state: the twin-min target critic at the target actor's
-    action plus TD3's clipped smoothing noise, averaged over ``n_smoothing`` seeded draws.
+    The target-critic term of TD3's target for each next state: the minimum over the target critics (two for TD3,
+    ``n_critics`` in general) at the target actor's action plus TD3's clipped smoothing noise, averaged over
+    ``n_smoothing`` seeded draws.
 
     :param model: A loaded ContrastiveTD3 model.
     :param next_features: ``(N, d)`` target-encoder features of the next observations.

@@ -7,10 +7,10 @@ goal itself; the actions show where the policy pushes from each point.
 
 At the goal it also checks the critic against its own Bellman backup: for every action of a ``--lattice`` x
 ``--lattice`` grid (and no action, and the actor's), one env step from rest on the goal, then TD3's target for that
-action as training computes it, the encoder reward of the next frame plus gamma times the twin-min target critic at
-the target actor's next action with its smoothing noise. A frame does not show the velocity, so Q of the resting
-frame also stands for the mass passing through; where Q and the backup from rest rank the actions differently, the
-critic's choice at rest is not the one its own target from rest supports.
+action as training computes it, the encoder reward of the next frame plus gamma times the minimum over the target
+critics (two for TD3) at the target actor's next action with its smoothing noise. A frame does not show the velocity,
+so Q of the resting frame also stands for the mass passing through; where Q and the backup from rest rank the actions
+differently, the critic's choice at rest is not the one its own target from rest supports.
 
 Usage: ``python benchmarks/value_landscape.py MODEL.zip --goal-x 0.251 --goal-y -0.277 [--half-width 0.05]
 [--step 0.01] [--actor saved] [--lattice 21]``. Prints the grids (rows from high to low y); last line: one JSON object.
