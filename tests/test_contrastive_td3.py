@@ -1,6 +1,8 @@
 """ContrastiveTD3: runs, gradient routing, EMA, errors, determinism."""
 
 import copy
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -218,27 +220,43 @@ def test_bfloat16_precision_learns_with_float32_heads(tiny_policy_kwargs):
     assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
 
 
-def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
-    """With rewards 0 and the buffer's discounts forced to 0 the TD target is 0: the loss is then mean(Q^2)."""
-    model = make_cnn_model(tiny_policy_kwargs, n_steps=3, augmentation_pad=0)
-    model.learn(20)
+def train_once_on_seen_batch(model: ContrastiveTD3, edit: Callable[[Any], Any] = lambda data: data) -> tuple[Any, Any]:
+    """
+    One gradient step whose batch the test sees (after ``edit``, which may also check it).
+
+    :return: The batch trained on, and a copy of the policy from before the step.
+    """
     seen = []
     sample = model.replay_buffer.sample
 
     def spy(*args, **kwargs):
-        data = sample(*args, **kwargs)
-        assert data.discounts is not None and th.any(data.discounts < model.gamma)  # gamma ** k, k up to 3
-        data = data._replace(rewards=th.zeros_like(data.rewards), discounts=th.zeros_like(data.discounts))
-        seen.append(data)
-        return data
+        seen.append(edit(sample(*args, **kwargs)))
+        return seen[-1]
 
     model.replay_buffer.sample = spy
     before = copy.deepcopy(model.policy)
     model.train(gradient_steps=1, batch_size=8)
-    data = seen[0]
+    return seen[0], before
+
+
+def expected_critic_loss(policy: Any, data: Any, target: th.Tensor) -> float:
+    """The summed MSE of every critic head of ``policy`` against ``target`` on unaugmented frames."""
     with th.no_grad():
-        q_input = th.cat([before.encoder(data.observations), data.actions], dim=1)
-        expected = sum(float((q_net(q_input) ** 2).mean()) for q_net in before.critic.q_networks)
+        q_input = th.cat([policy.encoder(data.observations), data.actions], dim=1)
+        return sum(float(((q_net(q_input) - target) ** 2).mean()) for q_net in policy.critic.q_networks)
+
+
+def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
+    """With rewards 0 and the buffer's discounts forced to 0 the TD target is 0: the loss is then mean(Q^2)."""
+    model = make_cnn_model(tiny_policy_kwargs, n_steps=3, augmentation_pad=0)
+    model.learn(20)
+
+    def zero_target(data):
+        assert data.discounts is not None and th.any(data.discounts < model.gamma)  # gamma ** k, k up to 3
+        return data._replace(rewards=th.zeros_like(data.rewards), discounts=th.zeros_like(data.discounts))
+
+    data, before = train_once_on_seen_batch(model, zero_target)
+    expected = expected_critic_loss(before, data, th.zeros_like(data.rewards))
     assert model.logger.name_to_value["train/critic_loss"] == pytest.approx(expected, rel=1e-5)
 
 
@@ -249,25 +267,14 @@ def test_target_takes_the_minimum_over_all_critics(tiny_policy_kwargs):
     assert len(model.critic.q_networks) == len(model.critic_target.q_networks) == 3
     with th.no_grad():  # make the third target head the lowest, so a twin minimum would give another target
         model.critic_target.q_networks[2][-1].bias.sub_(1.0)
-    seen = []
-    sample = model.replay_buffer.sample
-
-    def spy(*args, **kwargs):
-        seen.append(sample(*args, **kwargs))
-        return seen[-1]
-
-    model.replay_buffer.sample = spy
-    before = copy.deepcopy(model.policy)
-    model.train(gradient_steps=1, batch_size=8)
-    data = seen[0]
+    data, before = train_once_on_seen_batch(model)
     with th.no_grad():
         next_features = before.encoder_target(data.next_observations)
         next_input = th.cat([next_features, before.actor_target.mu(next_features)], dim=1)
         next_q = th.cat([q_net(next_input) for q_net in before.critic_target.q_networks], dim=1)
         assert not th.allclose(next_q.min(dim=1).values, next_q[:, :2].min(dim=1).values)  # the third head counts
         target = data.rewards + (1 - data.dones) * model.gamma * next_q.min(dim=1, keepdim=True).values
-        q_input = th.cat([before.encoder(data.observations), data.actions], dim=1)
-        expected = sum(float(((q_net(q_input) - target) ** 2).mean()) for q_net in before.critic.q_networks)
+    expected = expected_critic_loss(before, data, target)
     assert model.logger.name_to_value["train/critic_loss"] == pytest.approx(expected, rel=1e-5)
 
 
