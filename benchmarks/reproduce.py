@@ -130,8 +130,8 @@ ROWS["routing-critic-target_actor-point_mass"] = dict(
 # backup scores it below (round 26's backup check), an overestimate at the action the actor picks.
 ROWS["n_critics_3-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_kwargs=dict(n_critics=3))
 # Half HER's relabelling (n_sampled_goal 2: 2 of 3 goals relabelled, against 4 of 5): a third of each batch, not a
-# fifth, is the env's own goal, where the pinned wall goals live; HER's future goals are the agent's own states, which
-# visit the wall band 2-3x less than by area (round 24), so the real goals are the only place those goals are learned.
+# fifth, keeps the env's own goal. HER's future goals are states the agent reached; only the env's goals show the
+# critic the goals an episode missed, like the pinned wall goals.
 ROWS["n_sampled_goal_2-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(n_sampled_goal=2))
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
