@@ -19,8 +19,10 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
+import numpy as np
 import torch as th
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.noise import NormalActionNoise
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
@@ -133,6 +135,10 @@ ROWS["n_critics_3-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_kwargs
 # fifth, keeps the env's own goal. HER's future goals are states the agent reached; only the env's goals show the
 # critic the goals an episode missed, like the pinned wall goals.
 ROWS["n_sampled_goal_2-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(n_sampled_goal=2))
+# Twice the exploration noise (std 0.2, TD3's default 0.1): at a wall goal the actor's push saturates at the action
+# bound, so 0.1 noise barely spreads the actions the critic sees there; its push-over-rest ranking is never tested
+# against the rest action that would hold the goal.
+ROWS["noise_std_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_std=0.2)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
@@ -199,9 +205,7 @@ def pretrain_reward_encoder(env_id: str, env_kwargs: dict[str, Any], args: argpa
 
 def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) -> Any:
     """Stock SB3 TD3 + HerReplayBuffer, MultiInputPolicy defaults, the env's pixel-space reward; shared TD3 settings."""
-    import numpy as np
     from stable_baselines3 import TD3, HerReplayBuffer
-    from stable_baselines3.common.noise import NormalActionNoise
 
     shared = {
         key: hyperparams[key] for key in ("buffer_size", "learning_starts", "batch_size", "learning_rate", "gamma", "tau")
@@ -261,6 +265,7 @@ def main() -> None:
     wall_goal_ratio = row.pop("wall_goal_ratio", None)
     baseline = row.pop("baseline", None)
     pretrained = row.pop("pretrained", False)
+    noise_std = row.pop("noise_std", None)
     hyperparams, env_kwargs = load_zoo_entry(env_id)
     zoo_wrapper = read_zoo_entry(env_id).get("env_wrapper")
     env_kwargs = {**env_kwargs, **row.pop("env_kwargs", {})}
@@ -274,6 +279,8 @@ def main() -> None:
     wrapper = {} if wall_goal_ratio is None else dict(wall_goal_ratio=wall_goal_ratio)
     if zoo_wrapper is not None:
         wrapper["env_wrapper"] = zoo_wrapper
+    if noise_std is not None:
+        wrapper["noise_std"] = noise_std
     config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), indent=2, default=str)
     checkpoints = str(out / "checkpoints")
     resumed = read_manifest(checkpoints) is not None
@@ -309,6 +316,9 @@ def main() -> None:
         model = make_sb3_her_baseline(env, hyperparams, args.seed)
         model.set_logger(configure(str(out), ["csv", "log"]))
     else:
+        if noise_std is not None:  # the zoo's noise_type: normal with noise_std; ContrastiveTD3's default is 0.1
+            n_actions = env.action_space.shape[0]
+            hyperparams["action_noise"] = NormalActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
         model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
         model.set_logger(configure(str(out), ["csv", "log"]))
     env_steps_per_update = steps_per_update(model)  # the callbacks count env steps
