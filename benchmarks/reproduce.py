@@ -31,7 +31,13 @@ from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
 from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper
-from sb3_pixgoal.zoo_config import linear_schedule, load_zoo_entry, parse_env_wrapper, read_zoo_entry
+from sb3_pixgoal.zoo_config import (
+    apply_zoo_action_noise,
+    linear_schedule,
+    load_zoo_entry,
+    parse_env_wrapper,
+    read_zoo_entry,
+)
 
 # Short name of each env in the row names -> registered env id.
 ENV_IDS = {"reacher": "PixelGoalReacher-v0", "point_mass": "PixelGoalPointMass-v0", "fetch_reach": "PixelGoalFetchReach-v0"}
@@ -138,7 +144,7 @@ ROWS["n_sampled_goal_2-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_b
 # Twice the exploration noise (std 0.2, TD3's default 0.1): at a wall goal the actor's push saturates at the action
 # bound, so 0.1 noise barely spreads the actions the critic sees there; its push-over-rest ranking is never tested
 # against the rest action that would hold the goal.
-ROWS["noise_std_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_std=0.2)
+ROWS["noise_std_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_type="normal", noise_std=0.2)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
@@ -211,14 +217,17 @@ def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) 
         key: hyperparams[key] for key in ("buffer_size", "learning_starts", "batch_size", "learning_rate", "gamma", "tau")
     }
     her = {key: value for key, value in hyperparams["replay_buffer_kwargs"].items() if key != "reward_fn"}
+    # The entry's exploration noise if it sets one, else ContrastiveTD3's default, so both explore alike.
     n_actions = env.action_space.shape[0]
+    default_noise = NormalActionNoise(np.zeros(n_actions), 0.1 * np.ones(n_actions))
+    action_noise = apply_zoo_action_noise(hyperparams, env.action_space).get("action_noise", default_noise)
     return TD3(
         "MultiInputPolicy",
         env,
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs=her,
         seed=seed,
-        action_noise=NormalActionNoise(np.zeros(n_actions), 0.1 * np.ones(n_actions)),
+        action_noise=action_noise,
         **shared,
     )
 
@@ -265,7 +274,6 @@ def main() -> None:
     wall_goal_ratio = row.pop("wall_goal_ratio", None)
     baseline = row.pop("baseline", None)
     pretrained = row.pop("pretrained", False)
-    noise_std = row.pop("noise_std", None)
     hyperparams, env_kwargs = load_zoo_entry(env_id)
     zoo_wrapper = read_zoo_entry(env_id).get("env_wrapper")
     env_kwargs = {**env_kwargs, **row.pop("env_kwargs", {})}
@@ -279,8 +287,6 @@ def main() -> None:
     wrapper = {} if wall_goal_ratio is None else dict(wall_goal_ratio=wall_goal_ratio)
     if zoo_wrapper is not None:
         wrapper["env_wrapper"] = zoo_wrapper
-    if noise_std is not None:
-        wrapper["noise_std"] = noise_std
     config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), indent=2, default=str)
     checkpoints = str(out / "checkpoints")
     resumed = read_manifest(checkpoints) is not None
@@ -316,9 +322,7 @@ def main() -> None:
         model = make_sb3_her_baseline(env, hyperparams, args.seed)
         model.set_logger(configure(str(out), ["csv", "log"]))
     else:
-        if noise_std is not None:  # the zoo's noise_type: normal with noise_std; ContrastiveTD3's default is 0.1
-            n_actions = env.action_space.shape[0]
-            hyperparams["action_noise"] = NormalActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
+        hyperparams = apply_zoo_action_noise(hyperparams, env.action_space)
         model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
         model.set_logger(configure(str(out), ["csv", "log"]))
     env_steps_per_update = steps_per_update(model)  # the callbacks count env steps

@@ -11,7 +11,9 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import yaml
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.utils import LinearSchedule
 
 #: File name of the shipped zoo config.
@@ -127,7 +129,8 @@ def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any]
     :return: ``(algorithm_kwargs, env_kwargs)``: ContrastiveTD3 keyword arguments (the zoo's ``dict(...)``
         strings evaluated, ``lin_<value>`` learning rates as :func:`linear_schedule`, the buffer class left to
         ContrastiveTD3's default) and the env's constructor kwargs. The entry's ``env_wrapper`` is read by
-        :func:`load_zoo_env_wrapper`.
+        :func:`load_zoo_env_wrapper`; its ``noise_type`` / ``noise_std``, which need the env's action space, are
+        left for :func:`apply_zoo_action_noise`.
     """
     entry = {key: value for key, value in read_zoo_entry(env_id, path).items() if key not in ZOO_ONLY_KEYS}
     for key in ("replay_buffer_kwargs", "policy_kwargs"):
@@ -184,3 +187,46 @@ def load_zoo_env_wrapper(env_id: str, path: str | None = None) -> Callable[[gym.
     :return: The entry's ``env_wrapper`` (:func:`parse_env_wrapper`) for the training env, or None
     """
     return parse_env_wrapper(read_zoo_entry(env_id, path).get("env_wrapper"))
+
+
+def zoo_action_noise(noise_type: str, noise_std: float, n_actions: int) -> ActionNoise:
+    """
+    The action noise of rl-zoo3's ``noise_type`` / ``noise_std`` keys, built as its ``ExperimentManager`` does.
+
+    :param noise_type: ``normal`` (Gaussian) or ``ornstein-uhlenbeck``.
+    :param noise_std: Standard deviation of the noise on every action dimension.
+    :param n_actions: Action dimension.
+    :return: The noise object for the algorithm's ``action_noise``
+    :raises ValueError: For another noise type
+    """
+    mean, sigma = np.zeros(n_actions), noise_std * np.ones(n_actions)
+    if "normal" in noise_type:
+        return NormalActionNoise(mean=mean, sigma=sigma)
+    if "ornstein-uhlenbeck" in noise_type:
+        return OrnsteinUhlenbeckActionNoise(mean=mean, sigma=sigma)
+    raise ValueError(f"noise_type: {noise_type!r} is not a noise rl-zoo3 knows; write 'normal' or 'ornstein-uhlenbeck'.")
+
+
+def apply_zoo_action_noise(hyperparams: dict[str, Any], action_space: gym.Space) -> dict[str, Any]:
+    """
+    Replace an entry's ``noise_type`` / ``noise_std`` by the ``action_noise`` object they mean, as rl-zoo3 does once
+    it knows the env's action space (without them ContrastiveTD3 explores with a Gaussian noise of std 0.1).
+
+    :param hyperparams: Algorithm keyword arguments from :func:`load_zoo_entry`.
+    :param action_space: The training env's action space.
+    :return: A copy of ``hyperparams`` with ``action_noise`` in place of the two keys
+    :raises ValueError: If only one of the two keys is set, or the action space is not a ``Box``
+    """
+    hyperparams = dict(hyperparams)
+    noise_type, noise_std = hyperparams.pop("noise_type", None), hyperparams.pop("noise_std", None)
+    if noise_type is None and noise_std is None:
+        return hyperparams
+    if noise_type is None or noise_std is None:
+        raise ValueError(
+            f"The entry sets {'noise_std' if noise_type is None else 'noise_type'} alone; rl-zoo3 builds the action "
+            "noise from both: add noise_type: 'normal' and noise_std: 0.1 (for example), or remove it."
+        )
+    if not isinstance(action_space, gym.spaces.Box):
+        raise ValueError(f"noise_type needs a Box action space, not {action_space}; remove noise_type and noise_std.")
+    hyperparams["action_noise"] = zoo_action_noise(noise_type.strip(), float(noise_std), action_space.shape[0])
+    return hyperparams

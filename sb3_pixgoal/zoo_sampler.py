@@ -10,11 +10,10 @@ import os
 import socket
 from typing import Any
 
-import numpy as np
 import optuna
-from stable_baselines3.common.noise import NormalActionNoise
 
 from sb3_pixgoal.common.rewards import REWARD_FNS
+from sb3_pixgoal.zoo_config import zoo_action_noise
 
 #: Keys of the sampled parameters that belong to the replay buffer, not to the algorithm.
 BUFFER_KEYS = ("reward_fn", "n_sampled_goal", "goal_selection_strategy")
@@ -86,7 +85,6 @@ def sample_contrastive_td3_params(
         params["reward_fn"] = trial.suggest_categorical("reward_fn", sorted(REWARD_FNS))
     hyperparams = convert_contrastive_td3_params(params, additional_args.get("her_kwargs"))
     # The optimisation objective does not run rl-zoo3's noise preprocessing: build the noise object here
-    del hyperparams["noise_type"]
-    noise_std = hyperparams.pop("noise_std")
-    hyperparams["action_noise"] = NormalActionNoise(mean=np.zeros(n_actions), sigma=noise_std * np.ones(n_actions))
+    noise_type, noise_std = hyperparams.pop("noise_type"), hyperparams.pop("noise_std")
+    hyperparams["action_noise"] = zoo_action_noise(noise_type, noise_std, n_actions)
     return hyperparams

@@ -2,13 +2,17 @@
 
 from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
 import pytest
 from stable_baselines3.common.envs import BitFlippingEnv
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.zoo import PixGoalExperimentManager
 from sb3_pixgoal.zoo_config import (
     SCHEDULE_KEYS,
+    apply_zoo_action_noise,
     linear_schedule,
     load_zoo_entry,
     load_zoo_env_wrapper,
@@ -101,3 +105,37 @@ def test_the_entry_wrapper_and_the_keys_only_rl_zoo3_applies(tmp_path: Path) -> 
     for env_id, key in [("Normalized", "normalize"), ("Stacked", "frame_stack"), ("VecWrapped", "vec_env_wrapper")]:
         with pytest.raises(ValueError, match=rf"{env_id} sets {key}: .* only rl-zoo3 applies"):
             load_zoo_entry(env_id, str(config))
+
+
+def test_noise_type_and_std_become_the_action_noise(tmp_path: Path, tiny_policy_kwargs: dict) -> None:
+    config = tmp_path / "config.yml"
+    config.write_text(
+        "Normal:\n  noise_type: 'normal'\n  noise_std: 0.3\n"
+        "OU:\n  noise_type: 'ornstein-uhlenbeck'\n  noise_std: 0.2\n"
+        "StdOnly:\n  noise_std: 0.3\n"
+        "Unknown:\n  noise_type: 'uniform'\n  noise_std: 0.3\n"
+    )
+    env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
+    entry, _ = load_zoo_entry("Normal", str(config))
+    assert entry == {"noise_type": "normal", "noise_std": 0.3}  # left for the action space to size
+    hyperparams = apply_zoo_action_noise(entry, env.action_space)
+    assert "noise_type" in entry and set(hyperparams) == {"action_noise"}  # a copy: the entry is unchanged
+    model = ContrastiveTD3(
+        "MultiInputPolicy", env, buffer_size=100, learning_starts=20, batch_size=8, seed=0, device="cpu",
+        policy_kwargs=tiny_policy_kwargs, **hyperparams,
+    )  # fmt: skip
+    assert isinstance(model.action_noise, NormalActionNoise)
+    samples = np.stack([model.action_noise() for _ in range(4000)])
+    assert samples.shape == (4000, 4) and samples.std(axis=0) == pytest.approx(0.3 * np.ones(4), rel=0.1)
+
+    entry, _ = load_zoo_entry("OU", str(config))
+    noise = apply_zoo_action_noise(entry, env.action_space)["action_noise"]
+    assert isinstance(noise, OrnsteinUhlenbeckActionNoise) and noise._sigma.tolist() == [0.2] * 4
+    # Without either key the entry passes through: ContrastiveTD3 then builds its own default noise.
+    assert apply_zoo_action_noise({"gamma": 0.9}, env.action_space) == {"gamma": 0.9}
+    with pytest.raises(ValueError, match=r"sets noise_std alone.*add noise_type"):
+        apply_zoo_action_noise(load_zoo_entry("StdOnly", str(config))[0], env.action_space)
+    with pytest.raises(ValueError, match="'uniform' is not a noise rl-zoo3 knows"):
+        apply_zoo_action_noise(load_zoo_entry("Unknown", str(config))[0], env.action_space)
+    with pytest.raises(ValueError, match="needs a Box action space"):
+        apply_zoo_action_noise(load_zoo_entry("Normal", str(config))[0], gym.spaces.Discrete(3))

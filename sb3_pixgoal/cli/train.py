@@ -94,7 +94,7 @@ def train(args: argparse.Namespace) -> dict:
     from sb3_pixgoal import ContrastiveTD3
     from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, rollout_episode
     from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
-    from sb3_pixgoal.zoo_config import load_zoo_env_wrapper
+    from sb3_pixgoal.zoo_config import apply_zoo_action_noise, load_zoo_env_wrapper
 
     args = _run_args(args)
     output = Path(args.output)
@@ -110,6 +110,7 @@ def train(args: argparse.Namespace) -> dict:
         model = load_latest_checkpoint(checkpoints, env)
         resumed_from, buffer_size_at_resume = model.num_timesteps, model.replay_buffer.size()
     else:
+        hyperparams = apply_zoo_action_noise(hyperparams, env.action_space)
         model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, verbose=1, **hyperparams)
     # A resumed run continues progress.csv (rows after the last checkpoint appear twice, as those steps are redone).
     formats = _log_formats(args.log_formats)
