@@ -222,9 +222,10 @@ def apply_zoo_action_noise(hyperparams: dict[str, Any], action_space: gym.Space)
     if noise_type is None and noise_std is None:
         return hyperparams
     if noise_type is None or noise_std is None:
+        given, missing = ("noise_std", "noise_type") if noise_type is None else ("noise_type", "noise_std")
         raise ValueError(
-            f"The entry sets {'noise_std' if noise_type is None else 'noise_type'} alone; rl-zoo3 builds the action "
-            "noise from both: add noise_type: 'normal' and noise_std: 0.1 (for example), or remove it."
+            f"The entry sets {given} alone; rl-zoo3 builds the action noise from both: add {missing} "
+            f"(e.g. noise_type: 'normal' with noise_std: 0.1), or remove {given}."
         )
     if not isinstance(action_space, gym.spaces.Box):
         raise ValueError(f"noise_type needs a Box action space, not {action_space}; remove noise_type and noise_std.")

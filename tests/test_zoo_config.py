@@ -113,6 +113,7 @@ def test_noise_type_and_std_become_the_action_noise(tmp_path: Path, tiny_policy_
         "Normal:\n  noise_type: 'normal'\n  noise_std: 0.3\n"
         "OU:\n  noise_type: 'ornstein-uhlenbeck'\n  noise_std: 0.2\n"
         "StdOnly:\n  noise_std: 0.3\n"
+        "TypeOnly:\n  noise_type: 'normal'\n"
         "Unknown:\n  noise_type: 'uniform'\n  noise_std: 0.3\n"
     )
     env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
@@ -135,6 +136,8 @@ def test_noise_type_and_std_become_the_action_noise(tmp_path: Path, tiny_policy_
     assert apply_zoo_action_noise({"gamma": 0.9}, env.action_space) == {"gamma": 0.9}
     with pytest.raises(ValueError, match=r"sets noise_std alone.*add noise_type"):
         apply_zoo_action_noise(load_zoo_entry("StdOnly", str(config))[0], env.action_space)
+    with pytest.raises(ValueError, match=r"sets noise_type alone.*add noise_std"):
+        apply_zoo_action_noise(load_zoo_entry("TypeOnly", str(config))[0], env.action_space)
     with pytest.raises(ValueError, match="'uniform' is not a noise rl-zoo3 knows"):
         apply_zoo_action_noise(load_zoo_entry("Unknown", str(config))[0], env.action_space)
     with pytest.raises(ValueError, match="needs a Box action space"):
