@@ -145,6 +145,9 @@ ROWS["n_sampled_goal_2-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_b
 # bound, so 0.1 noise barely spreads the actions the critic sees there; its push-over-rest ranking is never tested
 # against the rest action that would hold the goal.
 ROWS["noise_std_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_type="normal", noise_std=0.2)
+# Round 30: the actor (and the target networks) step every 4th critic update instead of every 2nd, so the actor
+# follows a critic that has had longer to correct its push-over-rest overestimate at the wall goals.
+ROWS["policy_delay_4-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_delay=4)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
