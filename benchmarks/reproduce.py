@@ -30,6 +30,7 @@ from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
 from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
+from sb3_pixgoal.contrastive_td3.contrastive_td3 import DEFAULT_NOISE_STD
 from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper
 from sb3_pixgoal.zoo_config import (
     apply_zoo_action_noise,
@@ -222,7 +223,7 @@ def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) 
     her = {key: value for key, value in hyperparams["replay_buffer_kwargs"].items() if key != "reward_fn"}
     # The entry's exploration noise if it sets one, else ContrastiveTD3's default, so both explore alike.
     n_actions = env.action_space.shape[0]
-    default_noise = NormalActionNoise(np.zeros(n_actions), 0.1 * np.ones(n_actions))
+    default_noise = NormalActionNoise(np.zeros(n_actions), DEFAULT_NOISE_STD * np.ones(n_actions))
     action_noise = apply_zoo_action_noise(hyperparams, env.action_space).get("action_noise", default_noise)
     return TD3(
         "MultiInputPolicy",

@@ -31,6 +31,8 @@ SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
 
 # The paper's Figure 6 combinations; the critic always trains the encoder.
 ENCODER_GRADIENTS = ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor")
+# Gaussian exploration noise when none is given, as in SB3's TD3 examples and rl-zoo3's TD3 configs.
+DEFAULT_NOISE_STD = 0.1
 
 
 class ContrastiveTD3(TD3):
@@ -156,7 +158,7 @@ class ContrastiveTD3(TD3):
                 replay_buffer_class = EncoderHerReplayBuffer
             if action_noise is None:
                 n_actions = env.action_space.shape[-1]
-                action_noise = NormalActionNoise(np.zeros(n_actions), 0.1 * np.ones(n_actions))
+                action_noise = NormalActionNoise(np.zeros(n_actions), DEFAULT_NOISE_STD * np.ones(n_actions))
         policy_kwargs = dict(policy_kwargs or {})
         extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
         extractor_kwargs.setdefault("augmentation_pad", augmentation_pad)
