@@ -149,6 +149,9 @@ ROWS["noise_std_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_type=
 # Round 30: the actor (and the target networks) step every 4th critic update instead of every 2nd, so the actor
 # follows a critic that has had longer to correct its push-over-rest overestimate at the wall goals.
 ROWS["policy_delay_4-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_delay=4)
+# Round 32: half the exploration noise (std 0.05). Twice the noise (round 29) lost the same wall goal; with half, the
+# episodes stay closer to the deterministic policy the evaluation runs, and a mass resting on a goal jitters less.
+ROWS["noise_std_0.05-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_type="normal", noise_std=0.05)
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
