@@ -152,6 +152,10 @@ ROWS["policy_delay_4-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_del
 # Round 32: half the exploration noise (std 0.05). Twice the noise (round 29) lost the same wall goal; with half, the
 # episodes stay closer to the deterministic policy the evaluation runs, and a mass resting on a goal jitters less.
 ROWS["noise_std_0.05-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_type="normal", noise_std=0.05)
+# Round 34: twice HER's relabelling (n_sampled_goal 8: 8 of 9 goals relabelled, against 4 of 5). Round 33's probe
+# found the missed wall goal's critic underrating rest, not overrating the push; future goals are states the agent
+# reached, so more of them label more resting states near a wall with the success reward.
+ROWS["n_sampled_goal_8-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(n_sampled_goal=8))
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
