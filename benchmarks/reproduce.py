@@ -154,8 +154,10 @@ ROWS["policy_delay_4-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_del
 ROWS["noise_std_0.05-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_type="normal", noise_std=0.05)
 # Round 34: twice HER's relabelling (n_sampled_goal 8: 8 of 9 goals relabelled, against 4 of 5). Round 33's probe
 # found the missed wall goal's critic underrating rest, not overrating the push; future goals are states the agent
-# reached, so more of them label more resting states near a wall with the success reward.
-ROWS["n_sampled_goal_8-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(n_sampled_goal=8))
+# reached, so more of them label more resting states near a wall with the success reward. Point_mass ships it since
+# round 35 ("main-point_mass", first run as n_sampled_goal_8-point_mass); this row keeps the config before that (HER's
+# 4 of 5), first run as main-point_mass.
+ROWS["n_sampled_goal_4-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(n_sampled_goal=4))
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)

@@ -48,6 +48,10 @@ PixelGoalPointMass-v0:
   # between evaluations. 0.946 +- 0.043 at 20k updates on five fresh seeds (4-8; 0.96 on 4-6), against 0.92 +- 0.04 for
   # the online actor on seeds 0-3 (docs/results.md, "Acting with the target actor (point_mass)").
   predict_with_target_actor: True
+  # HER relabels 8 of 9 sampled goals with future ones (4 of 5 above): more resting states near a wall get the success
+  # reward they earn. 0.956 +- 0.046 at 20k updates on seeds 4-8, against 0.946 +- 0.043 for 4 of 5 (docs/results.md,
+  # "Twice HER's relabelling (point_mass)").
+  replay_buffer_kwargs: "dict(reward_fn='cosine_sqrt_dense', n_sampled_goal=8, goal_selection_strategy='future')"
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
