@@ -27,7 +27,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
-from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
+from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, list_checkpoints, load_latest_checkpoint, resume_logger
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
 from sb3_pixgoal.contrastive_td3.contrastive_td3 import DEFAULT_NOISE_STD
@@ -302,7 +302,7 @@ def main() -> None:
         wrapper["env_wrapper"] = zoo_wrapper
     config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), indent=2, default=str)
     checkpoints = str(out / "checkpoints")
-    resumed = read_manifest(checkpoints) is not None
+    resumed = bool(list_checkpoints(checkpoints))
     if resumed and (out / "config.json").exists() and json.loads((out / "config.json").read_text()) != json.loads(config):
         # The checkpoint carries the old hyperparameters; rewriting config.json would misrecord the run.
         raise SystemExit(

@@ -102,13 +102,13 @@ def read_zoo_entry(env_id: str, path: str | None = None) -> dict[str, Any]:
     :param env_id: Registered env id (the entry's key).
     :param path: Config file; None uses :func:`find_zoo_config`.
     :return: The raw entry of ``env_id``, every key as the YAML has it
-    :raises KeyError: If the config has no entry for ``env_id``
+    :raises ValueError: If the config has no entry for ``env_id``
     :raises ValueError: If it sets ``normalize``, ``frame_stack`` or ``vec_env_wrapper``, which only rl-zoo3 applies
     """
     path = path or find_zoo_config()
     entries = yaml.safe_load(Path(path).read_text())
     if env_id not in entries:
-        raise KeyError(f"{path} has no entry for {env_id!r}; it has {sorted(entries)}.")
+        raise ValueError(f"{path} has no entry for {env_id!r}; it has {sorted(entries)}: add one, or pass --config none.")
     entry = dict(entries[env_id])
     for key in ZOO_ENV_KEYS:
         if entry.get(key) not in (None, False):
@@ -132,7 +132,15 @@ def load_zoo_entry(env_id: str, path: str | None = None) -> tuple[dict[str, Any]
         :func:`load_zoo_env_wrapper`; its ``noise_type`` / ``noise_std``, which need the env's action space, are
         left for :func:`apply_zoo_action_noise`.
     """
-    entry = {key: value for key, value in read_zoo_entry(env_id, path).items() if key not in ZOO_ONLY_KEYS}
+    return parse_zoo_entry(read_zoo_entry(env_id, path))
+
+
+def parse_zoo_entry(raw: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """
+    :param raw: An entry as :func:`read_zoo_entry` returns it.
+    :return: ``(algorithm_kwargs, env_kwargs)``, see :func:`load_zoo_entry`.
+    """
+    entry = {key: value for key, value in raw.items() if key not in ZOO_ONLY_KEYS}
     for key in ("replay_buffer_kwargs", "policy_kwargs"):
         if isinstance(entry.get(key), str):
             entry[key] = eval(entry[key], {"dict": dict})  # the zoo's convention: "dict(...)" strings

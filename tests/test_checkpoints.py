@@ -1,6 +1,8 @@
 import csv
 import json
 import os
+import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -10,13 +12,17 @@ import gymnasium as gym
 import pytest
 
 from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.cli import main
 from sb3_pixgoal.common import checkpoints
 from sb3_pixgoal.common.checkpoints import (
     MANIFEST,
     TMP_PREFIX,
     AtomicCheckpointCallback,
+    CheckpointError,
+    CheckpointWarning,
     load_latest_checkpoint,
     read_manifest,
+    record_name,
     resume_logger,
 )
 
@@ -36,42 +42,218 @@ def progress_timesteps(path) -> list[int]:
         return [int(row["time/total_timesteps"]) for row in csv.DictReader(file_handler) if row["time/total_timesteps"]]
 
 
-def test_kill_and_resume(tmp_path):
-    run = tmp_path / "run"
-    total = 400
-    train = [sys.executable, "-m", "sb3_pixgoal", "train"]
-    flags = ["--env", "PixelGoalPointMass-v0", "--output", str(run), "--timesteps", str(total), "--seed", "0"]
-    flags += ["--image-size", "36", "--episode-length", "5", "--buffer-size", "300", "--learning-starts", "10"]
-    flags += ["--batch-size", "16", "--checkpoint-freq", "20", "--eval-episodes", "1", "--policy-kwargs", TINY_CLI]
-    env = dict(os.environ, OMP_NUM_THREADS="1", MUJOCO_GL="egl")
-    with open(tmp_path / "first.log", "w") as log:
-        process = subprocess.Popen([*train, *flags], stdout=log, stderr=subprocess.STDOUT, env=env)
-        deadline = time.monotonic() + 300  # a guard against a hang, not a speed target: slow CPUs start slowly
-        while not (run / "checkpoints" / MANIFEST).exists():
-            assert process.poll() is None, (tmp_path / "first.log").read_text()[-3000:]
-            assert time.monotonic() < deadline, "no checkpoint within 300 s"
-            time.sleep(0.02)
-        process.send_signal(signal.SIGKILL)
-        assert process.wait(timeout=30) == -signal.SIGKILL
-    killed_at = read_manifest(str(run / "checkpoints"))["num_timesteps"]
-    assert 20 <= killed_at < total and killed_at % 20 == 0
-    assert json.loads((run / "args.json").read_text())["timesteps"] == total
-    before = progress_timesteps(run / "progress.csv")
+TRAIN = [sys.executable, "-m", "sb3_pixgoal", "train"]
+CHILD_ENV = dict(os.environ, OMP_NUM_THREADS="1", MUJOCO_GL="egl")
 
-    result = subprocess.run([*train, "--resume", str(run)], capture_output=True, text=True, env=env, timeout=600)
-    assert result.returncode == 0, result.stderr[-3000:]
-    summary = json.loads(result.stdout.strip().splitlines()[-1])
-    assert summary["resumed_from"] == killed_at  # lost less than one checkpoint interval
-    assert summary["replay_buffer_size_at_resume"] > 0
-    assert summary["num_timesteps"] == total
-    assert ContrastiveTD3.load(run / "model.zip", env=gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)).num_timesteps == total
+
+def train_flags(run, timesteps: int, seed: int = 0) -> list[str]:
+    flags = ["--env", "PixelGoalPointMass-v0", "--output", str(run), "--timesteps", str(timesteps), "--seed", str(seed)]
+    flags += ["--image-size", "36", "--episode-length", "5", "--buffer-size", "400", "--learning-starts", "10"]
+    flags += ["--batch-size", "16", "--checkpoint-freq", "20", "--eval-episodes", "0", "--policy-kwargs", TINY_CLI]
+    return [*flags, "--log-formats", "csv", "--no-progress"]
+
+
+def run_cli(capsys, *argv: str) -> tuple[int, dict | None, str]:
+    """Run ``sb3-pixgoal`` in-process: exit status, the JSON summary (None on error) and stderr."""
+    try:
+        main(list(argv))
+    except SystemExit as error:
+        return int(error.code), None, capsys.readouterr().err
+    captured = capsys.readouterr()
+    return 0, json.loads(captured.out.strip().splitlines()[-1]), captured.err
+
+
+def kill_when(process: subprocess.Popen, log_path, ready) -> None:
+    """SIGKILL ``process`` as soon as ``ready()`` holds (it must not exit first)."""
+    deadline = time.monotonic() + 300  # a guard against a hang, not a speed target: slow CPUs start slowly
+    while not ready():
+        assert process.poll() is None, "the run ended before it was killed:\n" + open(log_path).read()[-3000:]
+        assert time.monotonic() < deadline, "not ready within 300 s"
+        time.sleep(0.002)
+    process.send_signal(signal.SIGKILL)
+    assert process.wait(timeout=30) == -signal.SIGKILL
+
+
+def start(command: list[str], log_path) -> subprocess.Popen:
+    with open(log_path, "w") as log:
+        return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=CHILD_ENV)
+
+
+def manifest_steps(run) -> int:
+    manifest = read_manifest(str(run / "checkpoints")) if (run / "checkpoints").is_dir() else None
+    return -1 if manifest is None else manifest["num_timesteps"]
+
+
+def test_an_output_folder_belongs_to_one_run(tmp_path, capsys):
+    run = tmp_path / "run"
+    code, first, _ = run_cli(capsys, "train", *train_flags(run, 60, seed=0))
+    assert code == 0 and first["num_timesteps"] == 60
+
+    # Another run into the same folder is refused, in one line that names both ways out.
+    code, _, err = run_cli(capsys, "train", *train_flags(run, 200, seed=1))
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "already holds a run" in err and f"--resume {run}" in err and "--overwrite" in err
+    assert json.loads((run / "args.json").read_text())["run_id"] == first["run_id"]  # nothing was written
+
+    # With --overwrite it replaces the old run; killed mid-way, --resume continues it, not the old one.
+    log_path = tmp_path / "second.log"
+    process = start([*TRAIN, *train_flags(run, 200, seed=1), "--overwrite"], log_path)
+    kill_when(process, log_path, lambda: manifest_steps(run) >= 80)
+    killed_at = manifest_steps(run)
+    second_id = json.loads((run / "args.json").read_text())["run_id"]
+    assert second_id != first["run_id"] and 80 <= killed_at < 200
+    before = progress_timesteps(run / "progress.csv")
+    assert before[0] <= 20 and before[-1] >= killed_at  # the old run's log went with it
+
+    code, summary, err = run_cli(capsys, "train", "--resume", str(run))
+    assert code == 0, err
+    assert summary["run_id"] == second_id and summary["resumed_from"] == killed_at
+    assert summary["replay_buffer_size_at_resume"] == killed_at and summary["num_timesteps"] == 200
+    model = ContrastiveTD3.load(run / "model.zip", env=gym.make("PixelGoalPointMass-v0", **ENV_KWARGS))
+    assert model.num_timesteps == 200 and model.seed == 1
     after = progress_timesteps(run / "progress.csv")
-    assert after[: len(before)] == before and len(after) > len(before) and after[-1] > killed_at  # appended
+    assert after[: len(before)] == before and after[-1] == 200  # appended
     manifest = read_manifest(str(run / "checkpoints"))
-    assert manifest["num_timesteps"] == total and len(manifest["checkpoints"]) == 2
+    assert manifest["num_timesteps"] == 200 and len(manifest["checkpoints"]) == 2
     assert sorted(os.listdir(run / "checkpoints")) == sorted(
-        [MANIFEST] + [e[key] for e in manifest["checkpoints"] for key in ("model", "replay_buffer")]
+        [MANIFEST]
+        + [name for e in manifest["checkpoints"] for name in (e["model"], e["replay_buffer"], record_name(e["model"]))]
     )
+
+    # Checkpoints of another run are never loaded, even when they sit in the run's own folder.
+    other = tmp_path / "other"
+    assert run_cli(capsys, "train", *train_flags(other, 20, seed=2))[0] == 0
+    shutil.rmtree(other / "checkpoints")
+    shutil.copytree(run / "checkpoints", other / "checkpoints")
+    code, _, err = run_cli(capsys, "train", "--resume", str(other))
+    assert code == 2 and "holds checkpoints of another run" in err and len(err.strip().splitlines()) == 1
+
+
+def test_resume_extends_a_run_and_refuses_other_flags(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert run_cli(capsys, "train", *train_flags(run, 40))[0] == 0
+    code, summary, err = run_cli(capsys, "train", "--resume", str(run), "--timesteps", "60", "--no-progress")
+    assert code == 0 and summary["resumed_from"] == 40 and summary["num_timesteps"] == summary["timesteps"] == 60
+    assert f"Extending the run in {run} from 40 to 60 env steps" in err
+    assert json.loads((run / "args.json").read_text())["timesteps"] == 60
+    assert read_manifest(str(run / "checkpoints"))["num_timesteps"] == 60
+    code, _, err = run_cli(capsys, "train", "--resume", str(run), "--timesteps", "50")
+    assert code == 2 and "at 60 steps already" in err
+    code, _, err = run_cli(capsys, "train", "--resume", str(run), "--seed", "3", "--batch-size", "4")
+    assert code == 2 and "--seed --batch-size cannot apply" in err
+    settings = json.loads((run / "args.json").read_text())
+    (run / "args.json").write_text(json.dumps({**settings, "seed": 5}))
+    code, _, err = run_cli(capsys, "train", "--resume", str(run))
+    assert code == 2 and "does not match the run" in err
+
+
+def test_kill_before_the_first_checkpoint_restarts_the_run(tmp_path, capsys):
+    run = tmp_path / "run"
+    log_path = tmp_path / "first.log"
+    kill_when(start([*TRAIN, *train_flags(run, 40)], log_path), log_path, lambda: (run / "args.json").exists())
+    assert manifest_steps(run) < 40
+    code, summary, _ = run_cli(capsys, "train", "--resume", str(run))
+    assert code == 0 and summary["num_timesteps"] == 40 and summary["resumed_from"] in (None, 20)
+
+
+def test_chaos_kills_at_random_moments(tmp_path, capsys):
+    """SIGKILL a real run at random moments (one while a checkpoint is written), resume it each time."""
+    total, rng = 200, random.Random(0)
+    run = tmp_path / "run"
+    steps_at_kill, mid_write, resumed = [], 0, 0
+    for kill in range(6):
+        complete_before = manifest_steps(run)
+        log_path = tmp_path / f"attempt{kill}.log"
+        process = start([*TRAIN, *train_flags(run, total)] if kill == 0 else [*TRAIN, "--resume", str(run)], log_path)
+        if kill == 3:  # while a checkpoint's files are being written
+            kill_when(process, log_path, lambda: any(n.startswith(TMP_PREFIX) for n in os.listdir(run / "checkpoints")))
+            mid_write += any(n.startswith(TMP_PREFIX) for n in os.listdir(run / "checkpoints"))
+        else:  # at a random moment: after a random number of checkpoints, somewhere between two of them
+            target, delay = min(complete_before + rng.randrange(20, 41, 20), total - 20), rng.uniform(0.0, 0.3)
+            kill_when(process, log_path, lambda t=target, d=delay: manifest_steps(run) >= t and time.sleep(d) is None)
+        log_text = log_path.read_text()
+        if "Resuming" in log_text:  # (not killed while starting) a resume starts from the newest complete checkpoint
+            assert f"from its checkpoint at {complete_before} steps" in log_text, log_text[-2000:]
+            resumed += 1
+        steps_at_kill.append(manifest_steps(run))
+    assert mid_write == 1, "the kill during a checkpoint write landed after the write"
+    assert resumed >= 3, "most kills should land after the resume started"
+    assert steps_at_kill == sorted(steps_at_kill) and steps_at_kill[-1] < total
+
+    code, summary, err = run_cli(capsys, "train", "--resume", str(run))
+    assert code == 0, err
+    assert summary["resumed_from"] == steps_at_kill[-1] and summary["num_timesteps"] == total
+    code, unkilled, err = run_cli(capsys, "train", *train_flags(tmp_path / "unkilled", total))
+    assert code == 0, err
+    assert summary["n_updates"] == unkilled["n_updates"] == total - 10
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    buffers = [
+        load_latest_checkpoint(str(folder / "checkpoints"), env).replay_buffer for folder in (run, tmp_path / "unkilled")
+    ]
+    assert buffers[0].size() == buffers[1].size() == total  # as many transitions
+    assert not any(name.startswith(TMP_PREFIX) for name in os.listdir(run / "checkpoints"))
+
+
+def make_checkpoints(tmp_path, tiny_policy_kwargs) -> str:
+    model = tiny_model(tiny_policy_kwargs)
+    save_path = str(tmp_path / "checkpoints")
+    model.learn(30, callback=AtomicCheckpointCallback(10, save_path, keep_last=3, run_id="run-a"))
+    return save_path
+
+
+@pytest.mark.parametrize("damage", ["truncated zip", "truncated buffer", "missing buffer"])
+def test_resume_falls_back_past_a_damaged_checkpoint(tmp_path, tiny_policy_kwargs, damage):
+    save_path = make_checkpoints(tmp_path, tiny_policy_kwargs)
+    newest = read_manifest(save_path)
+    path = os.path.join(save_path, newest["model" if damage == "truncated zip" else "replay_buffer"])
+    if damage == "missing buffer":
+        os.remove(path)
+    else:
+        with open(path, "r+b") as file_handler:
+            file_handler.truncate(os.path.getsize(path) // 2)
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    with pytest.warns(CheckpointWarning, match=r"Damaged checkpoint.* at 30 steps.*resumed from .* at 20 steps"):
+        model = load_latest_checkpoint(save_path, env, run_id="run-a")
+    assert model.num_timesteps == 20 and model.replay_buffer.size() == 20
+    if damage == "missing buffer":
+        with pytest.warns(CheckpointWarning, match=r"replay_buffer_30_steps.pkl is missing"):
+            load_latest_checkpoint(save_path, env)
+    # Training on from there replaces the damaged checkpoint, and nothing of it stays named.
+    callback = AtomicCheckpointCallback(10, save_path, keep_last=3, run_id="run-a")
+    model.learn(10, callback=callback, reset_num_timesteps=False)
+    manifest = read_manifest(save_path)
+    assert [e["num_timesteps"] for e in manifest["checkpoints"]] == [10, 20, 30]
+    assert load_latest_checkpoint(save_path, env).replay_buffer.size() == 30
+
+
+def test_corrupt_manifest_is_rebuilt_from_the_records(tmp_path, tiny_policy_kwargs):
+    save_path = make_checkpoints(tmp_path, tiny_policy_kwargs)
+    with open(os.path.join(save_path, MANIFEST), "w") as file_handler:
+        file_handler.write('{"num_timesteps": 3')
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    with pytest.warns(CheckpointWarning, match=r"checkpoint.json is corrupt .*rebuilt the list of checkpoints from the 3"):
+        model = load_latest_checkpoint(save_path, env)
+    assert model.num_timesteps == 30
+    with pytest.raises(CheckpointError, match="corrupt"):
+        read_manifest(save_path)
+    for name in os.listdir(save_path):
+        if name.endswith(".zip"):
+            with open(os.path.join(save_path, name), "wb") as file_handler:
+                file_handler.write(b"PK\x03\x04 half")
+    with pytest.warns(CheckpointWarning), pytest.raises(CheckpointError, match=r"No checkpoint in .* loads: 30 steps"):
+        load_latest_checkpoint(save_path, env)
+    with pytest.warns(CheckpointWarning), pytest.raises(CheckpointError, match="another run"):
+        load_latest_checkpoint(save_path, env, run_id="run-b")
+
+
+def test_a_damaged_checkpoint_through_the_cli(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert run_cli(capsys, "train", *train_flags(run, 40))[0] == 0
+    newest = run / "checkpoints" / read_manifest(str(run / "checkpoints"))["model"]
+    newest.write_bytes(newest.read_bytes()[:100])
+    code, summary, err = run_cli(capsys, "train", "--resume", str(run), "--timesteps", "60")
+    assert code == 0 and summary["resumed_from"] == 20 and summary["num_timesteps"] == 60
+    assert "Damaged checkpoint" in err and "resumed from the newest complete one, at 20 steps" in err
 
 
 def test_crash_mid_write_is_never_read(tmp_path, monkeypatch, tiny_policy_kwargs):

@@ -16,7 +16,8 @@ from stable_baselines3 import TD3
 
 from sb3_pixgoal import ContrastiveTD3, PixelEncoder, load_pixel_encoder, save_pixel_encoder
 from sb3_pixgoal.cli import build_parser, main
-from sb3_pixgoal.cli.evaluate import load_model, pairs_digest
+from sb3_pixgoal.cli.common import load_model
+from sb3_pixgoal.cli.evaluate import pairs_digest
 from sb3_pixgoal.cli.plot import aggregate
 from sb3_pixgoal.common.callbacks import make_eval_pairs
 from sb3_pixgoal.common.datasets import load_dataset, save_dataset
@@ -28,10 +29,10 @@ COMMANDS = ("train", "eval", "collect", "pretrain-encoder", "heatmap", "plot", "
 
 
 def cli(*argv: str) -> dict:
-    """Run ``sb3-pixgoal`` in-process and return the JSON summary it prints."""
+    """Run ``sb3-pixgoal`` in-process and return the JSON summary it prints (with ``--debug``: errors raise)."""
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        main(list(argv))
+        main(["--debug", *argv])
     return json.loads(stdout.getvalue().strip().splitlines()[-1])
 
 

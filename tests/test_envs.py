@@ -47,8 +47,12 @@ def test_spaces_info_and_checkers(env_id: str) -> None:
     assert np.array_equal(obs["desired_goal"], goal) and not terminated
     assert set(info) >= {"state", "goal_state", "distance", "is_success"}
 
-    gym_check_env(env.unwrapped, skip_render_check=False)
-    sb3_check_env(env.unwrapped, warn=True)  # gymnasium 1.x wrappers do not forward compute_reward
+    assert env.unwrapped is env  # gym.make adds no wrapper, so compute_reward is on the env itself
+    gym_check_env(env, skip_render_check=False)
+    sb3_check_env(env, warn=True)  # as users call it: on what gym.make returns
+    sb3_check_env(gym.make(env_id, image_size=36), warn=True)
+    with pytest.raises(gym.error.ResetNeeded):  # gymnasium's OrderEnforcing check, kept by the env itself
+        gym.make(env_id, image_size=36).step(env.action_space.sample())
     env.close()
 
 

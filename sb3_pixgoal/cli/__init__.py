@@ -4,20 +4,47 @@ import argparse
 import importlib
 import json
 import os
+import sys
+from typing import NoReturn
 
 #: Subcommand modules, in ``--help`` order.
 SUBCOMMANDS = ("train", "evaluate", "collect", "pretrain", "heatmap", "plot", "select_goals")
+#: Exit status of an error the user can fix (argparse's).
+USAGE_ERROR = 2
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (argparse prints the usage first), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        """
+        :param message: What is wrong with the arguments.
+        """
+        self.exit(USAGE_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """
     :return: The argument parser of ``sb3-pixgoal`` with every subcommand.
     """
-    parser = argparse.ArgumentParser(prog="sb3-pixgoal", description="Goal-reaching from pixels with ContrastiveTD3.")
+    parser = OneLineParser(prog="sb3-pixgoal", description="Goal-reaching from pixels with ContrastiveTD3.")
+    parser.add_argument("--debug", action="store_true", help="Show the traceback of an error instead of one line.")
     commands = parser.add_subparsers(dest="command", required=True)
     for name in SUBCOMMANDS:
         importlib.import_module(f"sb3_pixgoal.cli.{name}").add_parser(commands)
     return parser
+
+
+def user_errors() -> tuple[type[Exception], ...]:
+    """
+    :return: The exceptions that mean bad input (a missing file, an unknown env, a model that does not fit, a bad
+        value), reported as one line; anything else is a bug and keeps its traceback.
+    """
+    from gymnasium.error import Error as GymnasiumError
+
+    from sb3_pixgoal.common.checkpoints import CheckpointError
+
+    return (ValueError, TypeError, OSError, GymnasiumError, CheckpointError)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -27,8 +54,17 @@ def main(argv: list[str] | None = None) -> None:
     :param argv: Arguments (defaults to ``sys.argv[1:]``).
     """
     os.environ.setdefault("MUJOCO_GL", "egl")
-    args = build_parser().parse_args(argv)
-    print(json.dumps(args.func(args)))
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        summary = args.func(args)
+    except user_errors() as error:
+        if args.debug:
+            raise
+        message = " ".join(str(error).split()) or type(error).__name__
+        print(f"sb3-pixgoal {args.command}: error: {message}", file=sys.stderr)
+        sys.exit(USAGE_ERROR)
+    print(json.dumps(summary))
 
 
 if __name__ == "__main__":

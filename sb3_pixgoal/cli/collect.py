@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_pixgoal.cli.common import add_progress_argument
+
 
 def collect(args: argparse.Namespace) -> dict:
     """
@@ -13,17 +15,15 @@ def collect(args: argparse.Namespace) -> dict:
     :param args: Parsed command-line arguments.
     :return: A summary: file, shapes, env.
     """
-    import gymnasium as gym
-
-    import sb3_pixgoal  # noqa: F401  (registers the envs)
-    from sb3_pixgoal.cli.evaluate import load_model
+    from sb3_pixgoal.cli.common import check_model_fits_env, load_model, make_env
     from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
 
     repeat = {} if args.action_repeat is None else dict(action_repeat=args.action_repeat)
-    env = gym.make(args.env, image_size=args.image_size, episode_length=args.episode_length, **repeat)
+    env = make_env(args.env, image_size=args.image_size, episode_length=args.episode_length, **repeat)
     policy = None
     if args.model:
         model = load_model(args.model, args.algo, args.device)
+        check_model_fits_env(model, env, args.env)
         rng = np.random.default_rng(args.seed)
 
         def policy(obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -71,5 +71,5 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--seed", type=int, default=0, help="Episode e is reset with seed + e.")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--output", default="data/dataset.npz", help="Output .npz.")
-    parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
+    add_progress_argument(parser)
     parser.set_defaults(func=collect)

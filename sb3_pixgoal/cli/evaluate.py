@@ -2,46 +2,19 @@
 
 import argparse
 import hashlib
-import importlib
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-#: ``--algo`` name -> ``"module:Class"`` whose ``load(path, device=...)`` reads the saved model (imported lazily).
-ALGOS: dict[str, str] = {
-    "contrastive_td3": "sb3_pixgoal:ContrastiveTD3",
-    "td3": "stable_baselines3:TD3",
-    "sac": "stable_baselines3:SAC",
-    "ddpg": "stable_baselines3:DDPG",
-    "inverse": "sb3_pixgoal.baselines.inverse_model:InverseModel",
-}
+from sb3_pixgoal.cli.common import ALGOS, add_progress_argument, check_env_id, check_model_fits_env, image_size_of, load_model
 
 #: ``--actor`` choices: the model's own ``predict_with_target_actor``, or an override (see :func:`choose_actor`).
 ACTORS = ("saved", "online", "target")
 
 #: ``custom_objects`` that load an off-policy model for prediction only.
 PREDICT_ONLY: dict[str, Any] = dict(replay_buffer_class=None, replay_buffer_kwargs={}, buffer_size=1)
-
-
-def load_model(path: str, algo: str = "contrastive_td3", device: str = "cpu") -> Any:
-    """
-    :param path: A saved model (``.zip``).
-    :param algo: A key of :data:`ALGOS`.
-    :param device: Torch device.
-    :return: The loaded model (anything with SB3's ``predict``); an off-policy model comes without its replay buffer.
-    """
-    if algo not in ALGOS:
-        raise ValueError(f"Unknown --algo {algo!r}; choose one of {sorted(ALGOS)}.")
-    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-
-    module_name, class_name = ALGOS[algo].split(":")
-    algo_class = getattr(importlib.import_module(module_name), class_name)
-    if isinstance(algo_class, type) and issubclass(algo_class, OffPolicyAlgorithm):
-        # Only predict() is needed: a one-slot default buffer, since SB3 cannot rebuild a HER buffer without an env.
-        return algo_class.load(path, device=device, custom_objects=PREDICT_ONLY)
-    return algo_class.load(path, device=device)
 
 
 def choose_actor(model: Any, actor: str) -> None:
@@ -63,15 +36,6 @@ def choose_actor(model: Any, actor: str) -> None:
     policy.predict_with_target_actor = actor == "target"
 
 
-def image_size_of(model: Any, default: int) -> int:
-    """The side of the model's observation images, or ``default`` when it has no image observation space."""
-    space = getattr(model, "observation_space", None)
-    spaces = getattr(space, "spaces", None)
-    if spaces is not None and "observation" in spaces:
-        return int(spaces["observation"].shape[-1])
-    return default
-
-
 def pairs_digest(pairs: list[tuple[np.ndarray, np.ndarray]]) -> str:
     """A short hash of the evaluation set, to check that two evaluations used the same (start, goal) pairs."""
     data = np.stack([np.concatenate([start, goal]) for start, goal in pairs]).astype(np.float64)
@@ -88,17 +52,21 @@ def evaluate(args: argparse.Namespace) -> dict:
     """
     import gymnasium as gym
 
-    import sb3_pixgoal  # noqa: F401  (registers the envs)
     from sb3_pixgoal.common.callbacks import evaluate_goal_success, make_eval_pairs
 
+    if min(args.n_starts, args.n_goals, args.n_parallel) < 1:
+        counts = f"{args.n_starts}, {args.n_goals} and {args.n_parallel}"
+        raise ValueError(f"--n-starts, --n-goals and --n-parallel must be >= 1, got {counts}.")
+    check_env_id(args.env)
     model = load_model(args.model, args.algo, args.device)
     choose_actor(model, args.actor)
     image_size = args.image_size or image_size_of(model, 64)
     env_kwargs = dict(image_size=image_size, episode_length=args.episode_length)
     if args.action_repeat is not None:
         env_kwargs["action_repeat"] = args.action_repeat
-    n_parallel = max(1, min(args.n_parallel, args.n_starts * args.n_goals))
+    n_parallel = min(args.n_parallel, args.n_starts * args.n_goals)
     envs = [gym.make(args.env, **env_kwargs) for _ in range(n_parallel)]
+    check_model_fits_env(model, envs[0], args.env)
     pairs = make_eval_pairs(envs[0], args.n_starts, args.n_goals, args.seed)
     summary: dict[str, Any] = evaluate_goal_success(
         model, envs, pairs, deterministic=not args.stochastic, progress_bar=not args.no_progress
@@ -154,5 +122,5 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--stochastic", action="store_true", help="Sample actions instead of deterministic ones.")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--output", default="eval.json", help="JSON summary file ('' for none).")
-    parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
+    add_progress_argument(parser)
     parser.set_defaults(func=evaluate)

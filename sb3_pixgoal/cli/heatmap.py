@@ -1,40 +1,14 @@
 """``sb3-pixgoal heatmap``: the paper's Figure 1, latent distance to a goal image over the true (x, y) of point_mass."""
 
 import argparse
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
 
+from sb3_pixgoal.cli.common import add_encoder_arguments, add_progress_argument, encoder_from_args
 from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
-
-
-def add_encoder_arguments(parser: argparse.ArgumentParser) -> None:
-    """
-    Add ``--model`` / ``--encoder`` (one required) and ``--device``.
-
-    :param parser: A subcommand's parser.
-    """
-    source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--model", help="ContrastiveTD3 .zip: its reward encoder (policy.encode_target) is used.")
-    source.add_argument("--encoder", help="PixelEncoder .pt saved by save_pixel_encoder (e.g. `pretrain-encoder`).")
-    parser.add_argument("--device", default="cpu")
-
-
-def encoder_from_args(args: argparse.Namespace) -> Callable[[th.Tensor], th.Tensor]:
-    """
-    :param args: Parsed arguments with ``model``, ``encoder`` and ``device``.
-    :return: ``encode(frames) -> latents`` for uint8 ``(N, C, H, W)`` frames.
-    """
-    if args.model:
-        from sb3_pixgoal.cli.evaluate import load_model
-
-        return load_model(args.model, "contrastive_td3", args.device).policy.encode_target
-    from sb3_pixgoal.common.encoders import load_pixel_encoder
-
-    return load_pixel_encoder(args.encoder, device=args.device)
 
 
 def latent_distances(latents: th.Tensor, goal_latent: th.Tensor) -> dict[str, np.ndarray]:
@@ -129,21 +103,19 @@ def heatmap(args: argparse.Namespace) -> dict:
         ``--actions``, the mean cosine between action and goal direction (``action_to_goal_cosine``, over the
         positions outside the success radius) and the mean action norm within 0.05 m of the goal.
     """
-    import gymnasium as gym
     from tqdm.auto import tqdm
 
-    import sb3_pixgoal  # noqa: F401  (registers the envs)
+    from sb3_pixgoal.cli.common import check_model_fits_env, load_model, make_env
     from sb3_pixgoal.common.goal_selection import encode_frames
 
     if args.actions and not args.model:
         raise ValueError("--actions plots a policy: give --model (a ContrastiveTD3 .zip), not --encoder.")
+    env = make_env(args.env, image_size=args.image_size)
     model = None
-    if args.actions:  # load the model once, for its reward encoder and its actions
-        from sb3_pixgoal.cli.evaluate import load_model
-
+    if args.model:  # loaded once, for its reward encoder and its actions
         model = load_model(args.model, "contrastive_td3", args.device)
+        check_model_fits_env(model, env, args.env)
     encode = model.policy.encode_target if model is not None else encoder_from_args(args)
-    env = gym.make(args.env, image_size=args.image_size)
     if args.goal_x is not None or args.goal_y is not None:
         if args.goal_x is None or args.goal_y is None:
             raise ValueError("Give both --goal-x and --goal-y, or neither (the seeded env's first goal).")
@@ -217,5 +189,5 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--actions", action="store_true", help="Also plot the --model's action at each position.")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", default="heatmap.png", help="Output PNG.")
-    parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
+    add_progress_argument(parser)
     parser.set_defaults(func=heatmap)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_pixgoal.cli.common import DATASET, add_progress_argument, existing_file
+
 
 def pretrain(args: argparse.Namespace) -> dict:
     """
@@ -21,7 +23,7 @@ def pretrain(args: argparse.Namespace) -> dict:
     from sb3_pixgoal.common.pretraining import pretrain_encoder
 
     th.manual_seed(args.seed)
-    data = load_dataset(args.dataset)
+    data = load_dataset(existing_file(args.dataset, DATASET))
     frames = data["frames"].reshape(-1, *data["frames"].shape[2:])
     if args.include_goals:
         frames = np.concatenate([frames, data["goal_frames"]])
@@ -88,5 +90,5 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--output", default="encoders/encoder.pt", help="Output encoder (.pt); losses go to .json.")
-    parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
+    add_progress_argument(parser)
     parser.set_defaults(func=pretrain)

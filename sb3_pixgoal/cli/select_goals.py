@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pixgoal.cli.heatmap import add_encoder_arguments, encoder_from_args
+from sb3_pixgoal.cli.common import DATASET, add_encoder_arguments, add_progress_argument, encoder_from_args, existing_file
 
 
 def load_candidates(args: argparse.Namespace) -> dict[str, Any]:
@@ -19,7 +19,7 @@ def load_candidates(args: argparse.Namespace) -> dict[str, Any]:
     if args.dataset:
         from sb3_pixgoal.common.datasets import load_dataset
 
-        data = load_dataset(args.dataset)
+        data = load_dataset(existing_file(args.dataset, DATASET))
         n_episodes, n_frames = data["frames"].shape[:2]
         return dict(
             frames=data["frames"].reshape(-1, *data["frames"].shape[2:]),
@@ -28,7 +28,7 @@ def load_candidates(args: argparse.Namespace) -> dict[str, Any]:
         )
     from stable_baselines3.common.save_util import load_from_pkl
 
-    buffer = load_from_pkl(args.buffer)
+    buffer = load_from_pkl(existing_file(args.buffer, "a replay buffer .pkl saved by model.save_replay_buffer()"))
     if not hasattr(buffer, "frames"):
         raise ValueError(f"{args.buffer} is not a saved EncoderHerReplayBuffer (it has no 'frames').")
     frames = buffer.frames[: buffer.size()]
@@ -113,5 +113,5 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--n-candidates", type=int, default=None, help="Random subset of frames to select from.")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", default="goals", help="Output folder.")
-    parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
+    add_progress_argument(parser)
     parser.set_defaults(func=select_goals)

@@ -1,12 +1,32 @@
-"""``sb3-pixgoal train``: train ContrastiveTD3 and write the model, logs and a rollout image strip."""
+"""``sb3-pixgoal train``: train ContrastiveTD3 into a folder that belongs to one run, resumable from its checkpoints."""
 
 import argparse
 import ast
+import datetime
+import hashlib
 import json
+import os
+import shutil
+import sys
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from sb3_pixgoal.cli.common import add_progress_argument
+
+#: Env steps of a run without ``--timesteps``.
+DEFAULT_TIMESTEPS = 1500
+#: What a training run writes into its output folder; a folder that holds any of them holds a run.
+RUN_FILES = (
+    "args.json", "checkpoints", "model.zip", "best_model.zip", "progress.csv", "evaluations.jsonl", "summary.json",
+    "rollouts.png", "log.txt", "progress.json",
+)  # fmt: skip
+TENSORBOARD_PREFIX = "events.out.tfevents."
+#: Parsed arguments that are not settings of the run.
+NOT_SAVED = ("func", "defaults", "resume", "overwrite", "no_progress", "debug", "command")
 
 
 def _image_strip(frames: list[np.ndarray], goal: np.ndarray, scale: int = 3) -> np.ndarray:
@@ -28,40 +48,115 @@ def _policy_kwargs(text: str) -> dict[str, Any]:
     return value
 
 
-def _run_args(args: argparse.Namespace) -> argparse.Namespace:
-    """The arguments of this run: for ``--resume DIR`` the ones saved in ``DIR/args.json``, else as given (saved)."""
-    from sb3_pixgoal.common.checkpoints import write_json_atomic
-
-    if args.resume is None:
-        _policy_kwargs(args.policy_kwargs)  # fail before anything is written
-        output = Path(args.output)
-        output.mkdir(parents=True, exist_ok=True)
-        saved = {key: value for key, value in vars(args).items() if key not in ("func", "resume", "progress_bar")}
-        write_json_atomic(str(output / "args.json"), saved)
-        return args
-    run = Path(args.resume)
-    if not (run / "args.json").exists():
-        raise FileNotFoundError(f"{run} has no args.json: --resume takes the --output folder of an earlier train run.")
-    saved = json.loads((run / "args.json").read_text())
-    return argparse.Namespace(**{**saved, "output": str(run), "resume": str(run), "progress_bar": args.progress_bar})
+def run_identity(settings: dict[str, Any]) -> str:
+    """
+    :param settings: A run's saved settings (``args.json``).
+    :return: A hash of everything that defines the run: its flags, the zoo entry it read, its seed and start time.
+        The length (``timesteps``, which ``--resume`` may extend) and the folder (which may be moved) are left out.
+    """
+    defining = {key: value for key, value in settings.items() if key not in ("timesteps", "output", "run_id")}
+    return hashlib.sha256(json.dumps(defining, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _hyperparams(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The zoo config entry of ``--env`` (unless ``--config none``), then the flags given explicitly on top."""
-    from sb3_pixgoal.zoo_config import load_zoo_entry
+def run_files(folder: Path) -> list[str]:
+    """
+    :param folder: An output folder.
+    :return: The files in it that a training run writes (none: the folder holds no run).
+    """
+    if not folder.is_dir():
+        return []
+    return sorted(name for name in os.listdir(folder) if name in RUN_FILES or name.startswith(TENSORBOARD_PREFIX))
 
-    hyperparams, env_kwargs = ({}, {}) if args.config == "none" else load_zoo_entry(args.env, args.config)
+
+def remove_run_files(folder: Path) -> None:
+    """
+    :param folder: An output folder whose run ``--overwrite`` replaces.
+    """
+    for name in run_files(folder):
+        if (folder / name).is_dir():
+            shutil.rmtree(folder / name)
+        else:
+            (folder / name).unlink()
+
+
+def new_run_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """
+    :param args: Parsed arguments of a new run.
+    :return: Its settings, to be saved as ``args.json``: the flags, the zoo entry as read now (a resume uses this
+        copy, whatever the YAML says by then), the start time and the resulting ``run_id``.
+    :raises FileExistsError: If ``--output`` holds another run and ``--overwrite`` is not given.
+    """
+    from sb3_pixgoal.cli.common import check_env_id
+    from sb3_pixgoal.zoo_config import read_zoo_entry
+
+    found = run_files(Path(args.output))
+    if found and not args.overwrite:
+        raise FileExistsError(
+            f"{args.output} already holds a run ({', '.join(found)}): continue it with "
+            f"`sb3-pixgoal train --resume {args.output}`, or pass --overwrite to replace it."
+        )
+    check_env_id(args.env)
+    _policy_kwargs(args.policy_kwargs)
+    settings = {key: value for key, value in vars(args).items() if key not in NOT_SAVED}
+    settings["timesteps"] = DEFAULT_TIMESTEPS if args.timesteps is None else args.timesteps
+    settings["zoo_entry"] = {} if args.config == "none" else read_zoo_entry(args.env, args.config)
+    settings["started_at"] = datetime.datetime.now(datetime.timezone.utc).isoformat()
+    settings["run_id"] = run_identity(settings)
+    return settings
+
+
+def resumed_run_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """
+    :param args: Parsed arguments with ``--resume DIR``.
+    :return: The settings saved in ``DIR/args.json``, checked against the ``run_id`` they were saved with.
+    :raises FileNotFoundError: If DIR holds no run.
+    :raises ValueError: If ``args.json`` is damaged or edited, or a flag other than ``--timesteps`` and
+        ``--no-progress`` is given (the saved settings define the run).
+    """
+    folder = Path(args.resume)
+    path = folder / "args.json"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{folder} holds no run (no args.json): --resume takes the --output folder of an earlier `sb3-pixgoal train`."
+        )
+    try:
+        settings = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path} is damaged ({error}): the run cannot be resumed; start a new one.") from error
+    if not isinstance(settings, dict) or settings.get("run_id") != run_identity(settings):
+        raise ValueError(
+            f"{path} does not match the run it was written for (edited, or written by another version of sb3-pixgoal): "
+            "restore it, or start a new run with --output."
+        )
+    given = [f"--{dest.replace('_', '-')}" for dest, default in args.defaults.items() if getattr(args, dest) != default]
+    given = [flag for flag in given if flag not in ("--resume", "--timesteps", "--no-progress")]
+    if given:
+        raise ValueError(
+            f"--resume continues {folder} with the settings it was started with, so {' '.join(given)} cannot apply: "
+            "drop them (only --timesteps extends a run), or start a new run with --output."
+        )
+    return {**settings, "output": str(folder)}
+
+
+def _hyperparams(settings: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The run's zoo entry, then the flags given explicitly on top."""
+    from sb3_pixgoal.zoo_config import parse_zoo_entry
+
+    hyperparams, env_kwargs = parse_zoo_entry(settings["zoo_entry"])
     for key in ("learning_starts", "buffer_size", "batch_size"):
-        if getattr(args, key) is not None:
-            hyperparams[key] = getattr(args, key)
-    if args.reward_fn is not None:
-        hyperparams["replay_buffer_kwargs"] = {**hyperparams.get("replay_buffer_kwargs", {}), "reward_fn": args.reward_fn}
-    policy_kwargs = _policy_kwargs(args.policy_kwargs)
+        if settings[key] is not None:
+            hyperparams[key] = settings[key]
+    if settings["reward_fn"] is not None:
+        hyperparams["replay_buffer_kwargs"] = {
+            **hyperparams.get("replay_buffer_kwargs", {}),
+            "reward_fn": settings["reward_fn"],
+        }
+    policy_kwargs = _policy_kwargs(settings["policy_kwargs"])
     if policy_kwargs:
         hyperparams["policy_kwargs"] = {**hyperparams.get("policy_kwargs", {}), **policy_kwargs}
     for key in ("image_size", "episode_length"):
-        if getattr(args, key) is not None:
-            env_kwargs[key] = getattr(args, key)
+        if settings[key] is not None:
+            env_kwargs[key] = settings[key]
     return hyperparams, env_kwargs
 
 
@@ -81,85 +176,145 @@ def train(args: argparse.Namespace) -> dict:
     """
     Train ContrastiveTD3 on a pixel goal env, then roll out the deterministic policy on a few seeded goals.
 
-    With ``--checkpoint-freq N`` the model and replay buffer are checkpointed crash-safely every N steps in
-    ``OUTPUT/checkpoints``; ``--resume OUTPUT`` continues from the newest complete one with the saved arguments.
+    The output folder belongs to one run: a new run refuses a folder that holds another (unless ``--overwrite``),
+    and ``--resume`` continues the run with the settings saved in its ``args.json``, from its newest complete
+    checkpoint (``--checkpoint-freq``) of the same ``run_id``; ``--timesteps`` then sets a new length.
 
     :param args: Parsed command-line arguments.
     :return: A summary (also written to ``summary.json``).
     """
     import cv2
-    import gymnasium as gym
     from stable_baselines3.common.logger import configure
 
     from sb3_pixgoal import ContrastiveTD3
+    from sb3_pixgoal.cli.common import make_env
     from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, rollout_episode
-    from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, load_latest_checkpoint, read_manifest, resume_logger
-    from sb3_pixgoal.zoo_config import apply_zoo_action_noise, load_zoo_env_wrapper
+    from sb3_pixgoal.common.checkpoints import (
+        AtomicCheckpointCallback,
+        CheckpointWarning,
+        list_checkpoints,
+        load_latest_checkpoint,
+        resume_logger,
+        write_json_atomic,
+    )
+    from sb3_pixgoal.zoo_config import apply_zoo_action_noise, parse_env_wrapper
 
-    args = _run_args(args)
-    output = Path(args.output)
-    hyperparams, env_kwargs = _hyperparams(args)
-    env = gym.make(args.env, **env_kwargs)
+    settings = resumed_run_settings(args) if args.resume else new_run_settings(args)
+    output, run_id = Path(settings["output"]), settings["run_id"]
+    hyperparams, env_kwargs = _hyperparams(settings)
+    env = make_env(settings["env"], **env_kwargs)
     # The zoo entry's env_wrapper (rl-zoo3's key) wraps the training env; the evaluations keep the env's own goals.
-    wrap = None if args.config == "none" else load_zoo_env_wrapper(args.env, args.config)
+    wrap = parse_env_wrapper(settings["zoo_entry"].get("env_wrapper"))
     if wrap is not None:
         env = wrap(env)
     checkpoints = str(output / "checkpoints")
-    resumed_from, buffer_size_at_resume = None, None
-    if args.resume is not None and read_manifest(checkpoints) is not None:
-        model = load_latest_checkpoint(checkpoints, env)
+    resumed_from, buffer_size_at_resume, notices = None, None, []
+    if args.resume and list_checkpoints(checkpoints):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", CheckpointWarning)
+            model = load_latest_checkpoint(checkpoints, env, run_id=run_id)
+        for warning in caught:  # a damaged checkpoint, as one line; other warnings as usual
+            if issubclass(warning.category, CheckpointWarning):
+                notices.append(str(warning.message))
+            else:
+                warnings.showwarning(warning.message, warning.category, warning.filename, warning.lineno)
         resumed_from, buffer_size_at_resume = model.num_timesteps, model.replay_buffer.size()
+        notices.append(f"Resuming {output} from its checkpoint at {resumed_from} steps")
     else:
+        if args.resume:
+            notices.append(f"{output} has no complete checkpoint: training its run again from step 0")
         hyperparams = apply_zoo_action_noise(hyperparams, env.action_space)
-        model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, verbose=1, **hyperparams)
+        model = ContrastiveTD3("MultiInputPolicy", env, seed=settings["seed"], verbose=1, **hyperparams)
+    timesteps = settings["timesteps"]
+    if args.resume and args.timesteps is not None and args.timesteps != timesteps:
+        if args.timesteps <= model.num_timesteps:
+            raise ValueError(
+                f"--timesteps {args.timesteps}: the run in {output} is at {model.num_timesteps} steps already; "
+                "give more steps to extend it."
+            )
+        change = "Extending" if args.timesteps > timesteps else "Shortening"
+        notices.append(f"{change} the run in {output} from {timesteps} to {args.timesteps} env steps")
+        timesteps = args.timesteps
+    # Everything is checked: only now is the folder written, and the resume told about (on stderr: stdout ends with
+    # the JSON summary).
+    for notice in notices:
+        print(notice, file=sys.stderr, flush=True)
+    if not args.resume:
+        remove_run_files(output)  # an earlier run's files, with --overwrite (refused without it)
+        output.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(str(output / "args.json"), {**settings, "timesteps": timesteps})
+
     # A resumed run continues progress.csv (rows after the last checkpoint appear twice, as those steps are redone).
-    formats = _log_formats(args.log_formats)
+    formats = _log_formats(settings["log_formats"])
     model.set_logger(resume_logger(str(output), formats) if args.resume else configure(str(output), formats))
     callbacks: list = []
-    if args.checkpoint_freq:
-        callbacks.append(AtomicCheckpointCallback(args.checkpoint_freq, checkpoints, keep_last=args.checkpoint_keep))
-    if args.eval_freq:
+    if settings["checkpoint_freq"]:
+        callbacks.append(
+            AtomicCheckpointCallback(
+                settings["checkpoint_freq"], checkpoints, keep_last=settings["checkpoint_keep"], run_id=run_id
+            )
+        )
+    if settings["eval_freq"]:
         callbacks.append(
             GoalSuccessEvalCallback(
-                args.env,
-                n_starts=args.n_eval,
-                n_goals=args.n_eval,
-                eval_freq=args.eval_freq,
+                settings["env"],
+                n_starts=settings["n_eval"],
+                n_goals=settings["n_eval"],
+                eval_freq=settings["eval_freq"],
                 env_kwargs=env_kwargs,
                 best_model_save_path=str(output),
                 log_path=str(output),
             )
         )
-    callback = callbacks or None
-    remaining = args.timesteps - model.num_timesteps
+    remaining = timesteps - model.num_timesteps
     if remaining > 0:
-        model.learn(remaining, callback=callback, reset_num_timesteps=resumed_from is None, progress_bar=args.progress_bar)
+        model.learn(
+            remaining, callback=callbacks or None, reset_num_timesteps=resumed_from is None, progress_bar=not args.no_progress
+        )
     model.save(output / "model.zip")
 
-    eval_env = gym.make(args.env, **env_kwargs)
+    eval_env = make_env(settings["env"], **env_kwargs)
     successes, distances, strips = [], [], []
-    for episode in range(args.eval_episodes):
+    for episode in range(settings["eval_episodes"]):
         observations, info = rollout_episode(model, eval_env, seed=10_000 + episode)
         successes.append(bool(info["is_success"]))
         distances.append(float(info["distance"]))
         frames = [obs["observation"] for obs in observations]
         strips.append(_image_strip(frames[:: max(1, len(frames) // 8)], observations[-1]["desired_goal"]))
-    width = max(strip.shape[1] for strip in strips)
-    grid = np.concatenate([np.pad(s, ((0, 6), (0, width - s.shape[1]), (0, 0)), constant_values=255) for s in strips])
-    cv2.imwrite(str(output / "rollouts.png"), grid)
+    if strips:
+        width = max(strip.shape[1] for strip in strips)
+        grid = np.concatenate([np.pad(s, ((0, 6), (0, width - s.shape[1]), (0, 0)), constant_values=255) for s in strips])
+        cv2.imwrite(str(output / "rollouts.png"), grid)
     summary = dict(
-        env=args.env,
-        timesteps=args.timesteps,
+        env=settings["env"],
+        run_id=run_id,
+        timesteps=timesteps,
         num_timesteps=model.num_timesteps,
         n_updates=model._n_updates,
         resumed_from=resumed_from,
         replay_buffer_size_at_resume=buffer_size_at_resume,
-        success_rate=float(np.mean(successes)),
-        mean_final_distance=float(np.mean(distances)),
+        success_rate=float(np.mean(successes)) if successes else None,
+        mean_final_distance=float(np.mean(distances)) if distances else None,
         output=str(output),
     )
     (output / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return parse
+
+
+_positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
 
 
 def add_parser(commands: "argparse._SubParsersAction") -> None:
@@ -168,10 +323,22 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
 
     :param commands: The subparsers of ``sb3-pixgoal``.
     """
-    p_train = commands.add_parser("train", help="Train ContrastiveTD3 on a pixel goal env and write model, logs, images.")
+    p_train = commands.add_parser(
+        "train",
+        help="Train ContrastiveTD3 on a pixel goal env and write model, logs, images.",
+        description="Train ContrastiveTD3 into an output folder that belongs to this run; --resume continues it.",
+    )
     p_train.add_argument("--env", default="PixelGoalReacher-v0", help="Registered env id.")
-    p_train.add_argument("--timesteps", type=int, default=1500, help="Env steps to train for.")
+    p_train.add_argument(
+        "--timesteps",
+        type=_positive_int,
+        default=None,
+        help=f"Env steps to train for (default {DEFAULT_TIMESTEPS}); with --resume, the run's new length.",
+    )
     p_train.add_argument("--output", default="runs/train", help="Folder for model.zip, progress.csv, rollouts.png.")
+    p_train.add_argument(
+        "--overwrite", action="store_true", help="Replace the run already in --output (its files are deleted)."
+    )
     p_train.add_argument("--seed", type=int, default=0)
     p_train.add_argument(
         "--config",
@@ -180,16 +347,20 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "zoo_configs/contrastive_td3.yml; 'none': ContrastiveTD3's defaults). The flags below override it.",
     )
     p_train.add_argument("--image-size", type=int, default=None, help="Frame size (config / env default: 64).")
-    p_train.add_argument("--episode-length", type=int, default=None, help="Agent steps per episode (default 50).")
-    p_train.add_argument("--learning-starts", type=int, default=None, help="Env steps before the first update.")
-    p_train.add_argument("--buffer-size", type=int, default=None, help="Replay capacity in transitions.")
+    p_train.add_argument("--episode-length", type=_positive_int, default=None, help="Agent steps per episode (default 50).")
+    p_train.add_argument("--learning-starts", type=_non_negative_int, default=None, help="Env steps before the first update.")
+    p_train.add_argument("--buffer-size", type=_positive_int, default=None, help="Replay capacity in transitions.")
     p_train.add_argument(
         "--reward-fn", default=None, help="Latent reward: cosine_sparse, cosine_dense, cosine_sqrt_dense, l2_sparse, ..."
     )
-    p_train.add_argument("--batch-size", type=int, default=None, help="Minibatch size of each gradient step.")
-    p_train.add_argument("--eval-freq", type=int, default=0, help="Success-rate evaluation every N steps (0: off).")
-    p_train.add_argument("--n-eval", type=int, default=10, help="Starts and goals of that evaluation (N x N pairs).")
-    p_train.add_argument("--eval-episodes", type=int, default=4, help="Seeded episodes of the final rollout image.")
+    p_train.add_argument("--batch-size", type=_positive_int, default=None, help="Minibatch size of each gradient step.")
+    p_train.add_argument(
+        "--eval-freq", type=_non_negative_int, default=0, help="Success-rate evaluation every N steps (0: off)."
+    )
+    p_train.add_argument("--n-eval", type=_positive_int, default=10, help="Starts and goals of that evaluation (N x N pairs).")
+    p_train.add_argument(
+        "--eval-episodes", type=_non_negative_int, default=4, help="Seeded episodes of the final rollout image."
+    )
     p_train.add_argument("--log-formats", default="stdout,csv,tensorboard", help="SB3 logger formats, comma-separated.")
     p_train.add_argument(
         "--policy-kwargs",
@@ -197,10 +368,19 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         help='Policy kwargs as a Python dict literal, e.g. \'{"net_arch": [32, 32], "features_extractor_kwargs": '
         '{"features_dim": 16, "n_filters": [8, 8], "strides": [2, 2]}}\'.',
     )
-    p_train.add_argument("--checkpoint-freq", type=int, default=0, help="Checkpoint model + replay buffer every N steps.")
-    p_train.add_argument("--checkpoint-keep", type=int, default=2, help="Complete checkpoints kept on disk.")
     p_train.add_argument(
-        "--resume", metavar="DIR", default=None, help="Continue the run in DIR from its last checkpoint (other flags ignored)."
+        "--checkpoint-freq",
+        type=_non_negative_int,
+        default=0,
+        help="Checkpoint model + replay buffer every N steps (0: off).",
     )
-    p_train.add_argument("--progress-bar", action="store_true", help="Show a progress bar (needs tqdm and rich).")
-    p_train.set_defaults(func=train)
+    p_train.add_argument("--checkpoint-keep", type=_positive_int, default=2, help="Complete checkpoints kept on disk.")
+    p_train.add_argument(
+        "--resume",
+        metavar="DIR",
+        default=None,
+        help="Continue the run in DIR from its newest complete checkpoint, with its saved settings (only --timesteps "
+        "and --no-progress may be given).",
+    )
+    add_progress_argument(p_train)
+    p_train.set_defaults(defaults=vars(p_train.parse_args([])), func=train)

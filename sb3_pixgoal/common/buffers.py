@@ -248,6 +248,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self.reward_eps = reward_eps
         self._latent_reward = None if reward_fn in NON_ENCODER_REWARDS else get_reward_fn(reward_fn, reward_eps)
         self.decision_threshold = reward_decision_threshold(reward_fn, reward_eps)
+        if distance_threshold is not None and not (np.isfinite(distance_threshold) and distance_threshold > 0):
+            raise ValueError(f"distance_threshold={distance_threshold}: a success radius must be > 0 (None: the env's).")
         self.distance_threshold = distance_threshold if distance_threshold is not None else _lookup_distance_threshold(env)
         if reward_fn == "oracle" and self.distance_threshold is None:
             raise ValueError("reward_fn='oracle' needs distance_threshold (none given and the env has no such attribute)")

@@ -5,6 +5,7 @@ import json
 import os
 import sys
 import tempfile
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -60,27 +61,85 @@ def write_json_atomic(path: str, data: dict[str, Any]) -> None:
     atomic_write(path, write)
 
 
+class CheckpointError(RuntimeError):
+    """A checkpoint folder that cannot be resumed: it belongs to another run, or none of its checkpoints loads."""
+
+
+class CheckpointWarning(UserWarning):
+    """A damaged checkpoint or manifest was skipped while resuming."""
+
+
+def _read_json(path: str) -> dict[str, Any]:
+    try:
+        with open(path) as file_handler:
+            data = json.load(file_handler)
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise CheckpointError(f"{path} is corrupt ({error})") from error
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{path} is corrupt (a JSON object was expected)")
+    return data
+
+
 def read_manifest(save_path: str) -> dict[str, Any] | None:
     """
     :param save_path: Checkpoint folder.
     :return: The manifest of the newest complete checkpoint (``num_timesteps``, ``model``, ``replay_buffer``,
-        ``checkpoints``), or None if none was completed.
+        ``run_id``, ``checkpoints``), or None if none was completed.
+    :raises CheckpointError: If the manifest is not valid JSON.
     """
     path = os.path.join(save_path, MANIFEST)
-    if not os.path.exists(path):
-        return None
-    with open(path) as file_handler:
-        return json.load(file_handler)
+    return _read_json(path) if os.path.exists(path) else None
+
+
+def record_name(model_name: str) -> str:
+    """
+    :param model_name: File name of a checkpoint's model (``rl_model_N_steps.zip``).
+    :return: File name of its record (``rl_model_N_steps.json``), written once the checkpoint's files are complete.
+    """
+    return os.path.splitext(model_name)[0] + ".json"
+
+
+def list_checkpoints(save_path: str) -> list[dict[str, Any]]:
+    """
+    The complete checkpoints of a folder, newest first.
+
+    The manifest lists them; if it is corrupt, they are rebuilt from the record each checkpoint writes beside its
+    files once they are complete, with a warning.
+
+    :param save_path: Checkpoint folder.
+    :return: Checkpoint entries (``num_timesteps``, ``model``, ``replay_buffer``, ``run_id``), newest first.
+    """
+    try:
+        manifest = read_manifest(save_path)
+    except CheckpointError as error:
+        entries = []
+        for path in glob.glob(os.path.join(glob.escape(save_path), "*.json")):
+            if os.path.basename(path) != MANIFEST:
+                try:
+                    record = _read_json(path)
+                except CheckpointError:
+                    continue
+                if {"num_timesteps", "model", "replay_buffer"} <= set(record):
+                    entries.append(record)
+        warnings.warn(
+            f"{error}: rebuilt the list of checkpoints from the {len(entries)} checkpoint records in {save_path}",
+            CheckpointWarning,
+        )
+    else:
+        entries = [] if manifest is None else manifest.get("checkpoints", [manifest])
+    return sorted(entries, key=lambda entry: entry["num_timesteps"], reverse=True)
 
 
 class AtomicCheckpointCallback(BaseCallback):
     """
     Save the model and (optionally) its replay buffer every ``save_freq`` env steps, crash-safely.
 
-    Each file is written to a temporary file, fsynced and renamed; then the JSON manifest :data:`MANIFEST`
-    is replaced the same way. A process killed at any moment leaves the previous checkpoint intact and named by the
-    manifest, so :func:`load_latest_checkpoint` never reads a half-written file. Checkpoints older than the
-    ``keep_last`` newest are deleted once the manifest no longer names them.
+    Each file is written to a temporary file, fsynced and renamed; then a record of the checkpoint
+    (``rl_model_N_steps.json``), and last the JSON manifest :data:`MANIFEST`, are written the same way. A process
+    killed at any moment leaves the previous checkpoint intact and named by the manifest, so
+    :func:`load_latest_checkpoint` never reads a half-written file. Checkpoints older than the ``keep_last`` newest
+    are deleted once the manifest no longer names them, and so are checkpoints past the step training restarted
+    from (those of an attempt that was resumed from an older checkpoint) and any other file of ``name_prefix``.
 
     :param save_freq: Checkpoint every this many env steps (``num_timesteps``, so the cadence survives a resume), once
         the rollout that reaches it is stored and trained on (at the start of the next one, or at the end of training).
@@ -88,6 +147,8 @@ class AtomicCheckpointCallback(BaseCallback):
     :param save_replay_buffer: Also save the replay buffer (needed to resume off-policy training faithfully).
     :param keep_last: Complete checkpoints kept on disk (at least 1).
     :param name_prefix: Prefix of the checkpoint file names.
+    :param run_id: Identity of the run, stored with every checkpoint. The callback refuses a folder that holds
+        checkpoints of another run, and :func:`load_latest_checkpoint` refuses to resume them.
     :param verbose: 1 prints each checkpoint.
     """
 
@@ -98,6 +159,7 @@ class AtomicCheckpointCallback(BaseCallback):
         save_replay_buffer: bool = True,
         keep_last: int = 2,
         name_prefix: str = "rl_model",
+        run_id: str | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -108,15 +170,18 @@ class AtomicCheckpointCallback(BaseCallback):
         self.save_replay_buffer = save_replay_buffer
         self.keep_last = keep_last
         self.name_prefix = name_prefix
+        self.run_id = run_id
         self._last_saved = -1
 
     def _init_callback(self) -> None:
         os.makedirs(self.save_path, exist_ok=True)
         # Leftovers of a crash mid-write: never complete, never named by the manifest.
-        for path in glob.glob(os.path.join(self.save_path, TMP_PREFIX + "*")):
+        for path in glob.glob(os.path.join(glob.escape(self.save_path), TMP_PREFIX + "*")):
             os.remove(path)
-        manifest = read_manifest(self.save_path)
-        self._last_saved = manifest["num_timesteps"] if manifest else -1
+        entries = list_checkpoints(self.save_path)
+        check_run_id(self.save_path, entries, self.run_id)
+        # The model was loaded from a checkpoint at its step (or starts at 0): the next save is due after it.
+        self._last_saved = self.model.num_timesteps if entries else -1
 
     def _on_step(self) -> bool:
         return True
@@ -135,21 +200,30 @@ class AtomicCheckpointCallback(BaseCallback):
         :return: The new manifest.
         """
         steps = self.num_timesteps
-        entry: dict[str, Any] = dict(num_timesteps=steps, model=f"{self.name_prefix}_{steps}_steps.zip", replay_buffer=None)
+        entry: dict[str, Any] = dict(
+            num_timesteps=steps,
+            n_updates=getattr(self.model, "_n_updates", 0),
+            model=f"{self.name_prefix}_{steps}_steps.zip",
+            replay_buffer=None,
+            run_id=self.run_id,
+        )
         atomic_write(os.path.join(self.save_path, entry["model"]), self.model.save)
         if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
             entry["replay_buffer"] = f"{self.name_prefix}_replay_buffer_{steps}_steps.pkl"
             atomic_write(os.path.join(self.save_path, entry["replay_buffer"]), self.model.save_replay_buffer)  # type: ignore[attr-defined]
-        previous = read_manifest(self.save_path)
-        history = [e for e in (previous or {}).get("checkpoints", []) if e["num_timesteps"] != steps] + [entry]
-        kept, dropped = history[-self.keep_last :], history[: -self.keep_last]
-        manifest = dict(entry, n_updates=getattr(self.model, "_n_updates", 0), checkpoints=kept)
+        write_json_atomic(os.path.join(self.save_path, record_name(entry["model"])), entry)
+        # Checkpoints at or past this step are of an attempt that was resumed from an older one: they go too.
+        # Checkpoints past this step are of an attempt that was resumed from an older one: they go too.
+        history = [e for e in reversed(list_checkpoints(self.save_path)) if e["num_timesteps"] < steps] + [entry]
+        kept = history[-self.keep_last :]
+        manifest = dict(entry, checkpoints=kept)
         write_json_atomic(os.path.join(self.save_path, MANIFEST), manifest)
-        # Only now that the manifest no longer names them may old files go.
-        for old in dropped:
-            for name in (old["model"], old["replay_buffer"]):
-                if name is not None and os.path.exists(os.path.join(self.save_path, name)):
-                    os.remove(os.path.join(self.save_path, name))
+        # Only now that the manifest no longer names them may other checkpoints' files go, each record first (so a
+        # checkpoint never looks complete without its files), including those a kill left before they went.
+        named = {name for e in kept for name in (record_name(e["model"]), e["model"], e["replay_buffer"]) if name}
+        for name in sorted(os.listdir(self.save_path), key=lambda name: not name.endswith(".json")):
+            if name.startswith(f"{self.name_prefix}_") and name not in named:
+                os.remove(os.path.join(self.save_path, name))
         self._last_saved = steps
         if self.verbose >= 1:
             print(f"Checkpoint at {steps} steps in {self.save_path}")
@@ -161,38 +235,80 @@ class AtomicCheckpointCallback(BaseCallback):
             self.save()
 
 
+def check_run_id(save_path: str, entries: list[dict[str, Any]], run_id: str | None) -> None:
+    """
+    :param save_path: Checkpoint folder.
+    :param entries: Its checkpoints (:func:`list_checkpoints`).
+    :param run_id: The identity of the run that uses the folder (None: not checked).
+    :raises CheckpointError: If a checkpoint belongs to another run.
+    """
+    others = sorted({str(e.get("run_id")) for e in entries if e.get("run_id") != run_id})
+    if run_id is not None and others:
+        raise CheckpointError(
+            f"{save_path} holds checkpoints of another run (run_id {', '.join(others)}, not {run_id}): "
+            "give each run its own output folder"
+        )
+
+
 def load_latest_checkpoint(
     save_path: str,
     env: GymEnv | None,
     algo_class: type[BaseAlgorithm] | None = None,
     device: str = "auto",
     load_replay_buffer: bool = True,
+    run_id: str | None = None,
     **kwargs: Any,
 ) -> BaseAlgorithm:
     """
     Load the newest complete checkpoint written by :class:`AtomicCheckpointCallback`, with its replay buffer.
 
-    Continue training with ``model.learn(total - model.num_timesteps, reset_num_timesteps=False)``.
+    A checkpoint whose files fail to load (damaged on disk) is skipped, with a warning that names it, for the next
+    older one. Continue training with ``model.learn(total - model.num_timesteps, reset_num_timesteps=False)``.
 
     :param save_path: Checkpoint folder.
     :param env: Env to attach (needed to keep training and for HER buffers).
     :param algo_class: Algorithm class; defaults to :class:`~sb3_pixgoal.ContrastiveTD3`.
     :param device: Torch device.
     :param load_replay_buffer: Also restore the replay buffer (its last, cut-off episode is truncated).
+    :param run_id: The run's identity: checkpoints of any other run are refused (None: not checked).
     :param kwargs: Passed to ``algo_class.load``.
     :return: The model, ``num_timesteps`` as at the checkpoint.
+    :raises FileNotFoundError: If the folder holds no complete checkpoint.
+    :raises CheckpointError: If it holds another run's checkpoints, or none of its checkpoints loads.
     """
-    manifest = read_manifest(save_path)
-    if manifest is None:
+    entries = list_checkpoints(save_path)
+    if not entries:
         raise FileNotFoundError(f"No complete checkpoint in {save_path} (no {MANIFEST}).")
+    check_run_id(save_path, entries, run_id)
     if algo_class is None:
         from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
 
         algo_class = ContrastiveTD3
-    model = algo_class.load(os.path.join(save_path, manifest["model"]), env=env, device=device, **kwargs)
-    if load_replay_buffer and manifest["replay_buffer"] is not None:
-        model.load_replay_buffer(os.path.join(save_path, manifest["replay_buffer"]))  # type: ignore[attr-defined]
-    return model
+    damaged: list[str] = []
+    for entry in entries:
+        try:
+            model = algo_class.load(_existing(save_path, entry["model"]), env=env, device=device, **kwargs)
+            if load_replay_buffer and entry["replay_buffer"] is not None:
+                model.load_replay_buffer(_existing(save_path, entry["replay_buffer"]))  # type: ignore[attr-defined]
+        except Exception as error:  # any failure to read a checkpoint's files: try the older one
+            damaged.append(f"{entry['num_timesteps']} steps ({type(error).__name__}: {error})")
+            continue
+        if damaged:
+            warnings.warn(
+                f"Damaged checkpoint(s) in {save_path} at {'; '.join(damaged)}: "
+                f"resumed from the newest complete one, at {entry['num_timesteps']} steps ({entry['model']})",
+                CheckpointWarning,
+            )
+        return model
+    raise CheckpointError(f"No checkpoint in {save_path} loads: {'; '.join(damaged)}")
+
+
+def _existing(save_path: str, name: str) -> str:
+    # SB3 appends a suffix to a path that does not exist and reports that one (``...pkl.pkl``): name the real file.
+    path = os.path.join(save_path, name)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path} is missing")
+    return path
 
 
 class AppendingCSVOutputFormat(CSVOutputFormat):

@@ -70,6 +70,29 @@ def check_goal_image_space(observation_space: spaces.Space) -> tuple[int, int, i
     return shapes["observation"]
 
 
+def check_frames_fit_convs(image_shape: Sequence[int], strides: Sequence[int], augmentation_pad: int) -> None:
+    """
+    Check that frames leave at least one output pixel after the encoder's 3x3 convolutions.
+
+    :param image_shape: Shape ``(C, H, W)`` of the un-augmented frames.
+    :param strides: Stride of each convolution.
+    :param augmentation_pad: Margin of the random-translation canvas, in pixels.
+    :raises ValueError: Naming the smallest frame size that fits.
+    """
+    if any(int(stride) != stride or stride < 1 for stride in strides):
+        raise ValueError(f"strides {tuple(strides)} must be whole numbers >= 1.")
+    needed = 1  # canvas side that leaves one output pixel, computed back from the last convolution
+    for stride in reversed(strides):
+        needed = (needed - 1) * stride + 3
+    smallest = max(needed - 2 * augmentation_pad, 1)
+    if min(image_shape[1:]) + 2 * augmentation_pad < needed:
+        raise ValueError(
+            f"{image_shape[1]}x{image_shape[2]} frames are too small for 3x3 convolutions with strides {tuple(strides)} "
+            f"(augmentation_pad={augmentation_pad}): they need at least {smallest}x{smallest}; render larger frames "
+            "(image_size) or use fewer or smaller strides."
+        )
+
+
 class PixelEncoder(nn.Module):
     """
     Convolutional encoder of single frames with a LayerNorm on the output features (paper III.A, after CURL).
@@ -99,6 +122,12 @@ class PixelEncoder(nn.Module):
             raise ValueError(f"n_filters {n_filters} and strides {strides} must have the same length.")
         if precision not in PRECISIONS:
             raise ValueError(f"precision={precision!r}; choose one of {tuple(PRECISIONS)}.")
+        if int(augmentation_pad) != augmentation_pad or augmentation_pad < 0:
+            raise ValueError(
+                f"augmentation_pad={augmentation_pad!r}: the random-translation margin is a whole number of pixels >= 0 "
+                "(0 turns the augmentation off)."
+            )
+        check_frames_fit_convs(image_shape, strides, augmentation_pad)
         self.kwargs: dict[str, Any] = dict(
             image_shape=tuple(image_shape),
             features_dim=features_dim,

@@ -136,6 +136,10 @@ def get_reward_fn(name_or_callable: str | RewardFn, eps: float | None = None) ->
     if name_or_callable not in REWARD_FNS:
         raise ValueError(f"Unknown reward function {name_or_callable!r}; valid names: {sorted(REWARD_FNS)}")
     fn = REWARD_FNS[name_or_callable]
+    if eps is not None and name_or_callable.startswith("cosine") and not -1.0 <= eps < 1.0:
+        raise ValueError(f"reward_eps={eps} for {name_or_callable!r}: a cosine similarity threshold lies in [-1, 1).")
+    if eps is not None and not name_or_callable.startswith("cosine") and not eps > 0:
+        raise ValueError(f"reward_eps={eps} for {name_or_callable!r}: an L2 distance threshold must be > 0.")
     if name_or_callable in _SPARSE_FNS and eps is not None:
         return functools.partial(fn, eps=eps)
     return fn

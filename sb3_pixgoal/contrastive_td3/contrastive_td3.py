@@ -16,6 +16,7 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
 from sb3_pixgoal.common.curl import duplicate_frames
@@ -33,6 +34,15 @@ SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
 ENCODER_GRADIENTS = ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor")
 # Gaussian exploration noise when none is given, as in SB3's TD3 examples and rl-zoo3's TD3 configs.
 DEFAULT_NOISE_STD = 0.1
+
+
+def env_id_of(env: GymEnv) -> str | None:
+    """
+    :param env: An env or a VecEnv.
+    :return: The registered id it was made from (of its first env for a VecEnv), or None.
+    """
+    spec = env.get_attr("spec", indices=[0])[0] if isinstance(env, VecEnv) else getattr(env, "spec", None)
+    return None if spec is None else spec.id
 
 
 class ContrastiveTD3(TD3):
@@ -78,7 +88,9 @@ class ContrastiveTD3(TD3):
         saturated action around, so without it a policy that presses into a wall never tries leaving it.
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
-    ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used.
+    ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used. The id of the
+    training env (``env.spec.id``, None for an env made without ``gym.make``) is kept as ``env_id`` and saved with
+    the model, so that an evaluation can check the env it is given.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[assignment]
@@ -151,8 +163,10 @@ class ContrastiveTD3(TD3):
             raise ValueError(f"random_action_prob={random_action_prob} is not a probability: give a value in [0, 1].")
         if encoder_gradients not in ENCODER_GRADIENTS:
             raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
+        self.env_id: str | None = None
         if env is not None:
             env = maybe_make_env(env, verbose)
+            self.env_id = env_id_of(env)
             self._check_observation_space(env.observation_space, policy)  # before SB3 would silently transpose
             if replay_buffer_class is None and isinstance(env.observation_space, spaces.Dict):
                 replay_buffer_class = EncoderHerReplayBuffer
@@ -279,7 +293,17 @@ class ContrastiveTD3(TD3):
             self.replay_buffer.set_encoder(lambda images: self.policy.encode_target(images))
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        previous = self.replay_buffer
         super().load_replay_buffer(path, truncate_last_traj)
+        loaded = self.replay_buffer
+        assert loaded is not None
+        if loaded.observation_space != self.observation_space or loaded.action_space != self.action_space:
+            self.replay_buffer = previous
+            raise ValueError(
+                f"The replay buffer {path} was filled with observations {loaded.observation_space} and actions "
+                f"{loaded.action_space}, but this model takes {self.observation_space} and {self.action_space}: "
+                "load the buffer saved with this model (same env and image size)."
+            )
         self._attach_reward_encoder()
 
     def _update_learning_rates(self) -> None:

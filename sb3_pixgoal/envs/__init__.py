@@ -16,8 +16,11 @@ ENV_IDS = {
 
 for _env_id, _entry_point in ENV_IDS.items():
     if _env_id not in gym.registry:
-        # The env truncates itself after ``episode_length`` steps, so no TimeLimit wrapper is added.
-        gym.register(id=_env_id, entry_point=_entry_point, max_episode_steps=None)
+        # gym.make returns the env itself: gymnasium 1.x wrappers do not forward compute_reward, which SB3's check_env
+        # and HER call. The env truncates itself, checks its own inputs and refuses step() before reset().
+        gym.register(
+            id=_env_id, entry_point=_entry_point, max_episode_steps=None, order_enforce=False, disable_env_checker=True
+        )
 
 _LAZY = {
     "PixelGoalEnv": "sb3_pixgoal.envs.base",

@@ -8,6 +8,7 @@ from typing import Any, ClassVar
 import farama_notifications
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 # gymnasium-robotics prints a notice about its Adroit envs (never used here) to stderr on every import.
 farama_notifications.notifications.pop("gymnasium_robotics", None)
@@ -72,6 +73,16 @@ class PixelGoalEnv(GoalEnv):
             )
         if action_repeat < 1 or episode_length < 1:
             raise ValueError(f"action_repeat and episode_length must be >= 1, got {action_repeat} and {episode_length}")
+        if distance_threshold is not None and not (np.isfinite(distance_threshold) and distance_threshold > 0):
+            raise ValueError(
+                f"distance_threshold={distance_threshold}: the success radius on the true state must be > 0 "
+                f"(None: the env's default, {self.default_distance_threshold})."
+            )
+        if pixel_threshold is not None and not 0.0 < pixel_threshold <= 1.0:
+            raise ValueError(
+                f"pixel_threshold={pixel_threshold}: a fraction of changed pixels lies in (0, 1] "
+                f"(None: the env's default, {self.default_pixel_threshold})."
+            )
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.image_size = int(image_size)
@@ -93,6 +104,7 @@ class PixelGoalEnv(GoalEnv):
         self._goal_frame = np.zeros(image.shape, np.uint8)
         self._goal_state = np.zeros(self.state_dim)
         self._elapsed_steps = 0
+        self._reset_done = False
 
     # Simulator hooks, one per subclass.
     @abstractmethod
@@ -145,6 +157,7 @@ class PixelGoalEnv(GoalEnv):
         self._frame = self._render_frame()
         self._previous = self._frame
         self._elapsed_steps = 0
+        self._reset_done = True
         return self._get_obs(), self._get_info()
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
@@ -154,6 +167,9 @@ class PixelGoalEnv(GoalEnv):
         :param action: An array of shape ``(act_dim,)``; values outside [-1, 1] are clipped, NaN is an error.
         :return: observation, reward (from :meth:`compute_reward`), terminated (always False), truncated, info.
         """
+        if not self._reset_done:
+            # gymnasium's OrderEnforcing check, which gym.make does not add to these envs (see sb3_pixgoal.envs).
+            raise ResetNeeded("Cannot call env.step() before calling env.reset()")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape} (one action, no batch), got {action.shape}")

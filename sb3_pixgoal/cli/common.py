@@ -1,0 +1,157 @@
+"""Helpers that several ``sb3-pixgoal`` subcommands share: making the env, loading a model and checking the two fit."""
+
+import argparse
+import importlib
+import os
+import zipfile
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+
+#: ``--algo`` name -> ``"module:Class"`` whose ``load(path, device=...)`` reads the saved model (imported lazily).
+ALGOS: dict[str, str] = {
+    "contrastive_td3": "sb3_pixgoal:ContrastiveTD3",
+    "td3": "stable_baselines3:TD3",
+    "sac": "stable_baselines3:SAC",
+    "ddpg": "stable_baselines3:DDPG",
+    "inverse": "sb3_pixgoal.baselines.inverse_model:InverseModel",
+}
+
+#: What a ``dataset`` argument takes.
+DATASET = "a dataset .npz that `sb3-pixgoal collect` wrote"
+#: ``custom_objects`` that load an off-policy model for prediction only.
+PREDICT_ONLY: dict[str, Any] = dict(replay_buffer_class=None, replay_buffer_kwargs={}, buffer_size=1)
+
+
+def add_progress_argument(parser: argparse.ArgumentParser) -> None:
+    """
+    Add ``--no-progress``, the same on every subcommand that shows a progress bar.
+
+    :param parser: A subcommand's parser.
+    """
+    parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
+
+
+def existing_file(path: str, what: str) -> str:
+    """
+    :param path: A file the user named.
+    :param what: What it should be, naming where it comes from (e.g. "the .npz that `sb3-pixgoal collect` wrote").
+    :return: ``path``.
+    :raises FileNotFoundError: If it is not a file.
+    """
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"No file {path}: give {what}.")
+    return path
+
+
+def check_env_id(env_id: str) -> None:
+    """
+    :param env_id: A ``--env`` value.
+    :raises ValueError: If no env of that id is registered, naming the package's ids.
+    """
+    import sb3_pixgoal  # noqa: F401  (registers the envs)
+    from sb3_pixgoal.envs import ENV_IDS
+
+    if env_id not in gym.registry:
+        raise ValueError(f"Unknown --env {env_id!r}: give a registered env id, e.g. {', '.join(ENV_IDS)}.")
+
+
+def make_env(env_id: str, **kwargs: Any) -> gym.Env:
+    """
+    :param env_id: A registered env id (checked first, see :func:`check_env_id`).
+    :param kwargs: Keyword arguments of ``gym.make``.
+    :return: The env.
+    """
+    check_env_id(env_id)
+    return gym.make(env_id, **kwargs)
+
+
+def load_model(path: str, algo: str = "contrastive_td3", device: str = "cpu") -> Any:
+    """
+    :param path: A saved model (``.zip``).
+    :param algo: A key of :data:`ALGOS`.
+    :param device: Torch device.
+    :return: The loaded model (anything with SB3's ``predict``); an off-policy model comes without its replay buffer.
+    :raises FileNotFoundError: If ``path`` is not a file.
+    :raises ValueError: If it is not a saved model, or ``algo`` is unknown.
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"Unknown --algo {algo!r}; choose one of {sorted(ALGOS)}.")
+    existing_file(path, "the model .zip that training wrote (e.g. OUTPUT/model.zip)")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path} is not a saved model: give a .zip written by model.save() (e.g. OUTPUT/model.zip).")
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    module_name, class_name = ALGOS[algo].split(":")
+    algo_class = getattr(importlib.import_module(module_name), class_name)
+    if isinstance(algo_class, type) and issubclass(algo_class, OffPolicyAlgorithm):
+        # Only predict() is needed: a one-slot default buffer, since SB3 cannot rebuild a HER buffer without an env.
+        return algo_class.load(path, device=device, custom_objects=PREDICT_ONLY)
+    return algo_class.load(path, device=device)
+
+
+def add_encoder_arguments(parser: argparse.ArgumentParser) -> None:
+    """
+    Add ``--model`` / ``--encoder`` (one required) and ``--device``.
+
+    :param parser: A subcommand's parser.
+    """
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--model", help="ContrastiveTD3 .zip: its reward encoder (policy.encode_target) is used.")
+    source.add_argument("--encoder", help="PixelEncoder .pt saved by save_pixel_encoder (e.g. `pretrain-encoder`).")
+    parser.add_argument("--device", default="cpu")
+
+
+def encoder_from_args(args: argparse.Namespace) -> Callable[[th.Tensor], th.Tensor]:
+    """
+    :param args: Parsed arguments with ``model``, ``encoder`` and ``device``.
+    :return: ``encode(frames) -> latents`` for uint8 ``(N, C, H, W)`` frames.
+    """
+    if args.model:
+        return load_model(args.model, "contrastive_td3", args.device).policy.encode_target
+    from sb3_pixgoal.common.encoders import load_pixel_encoder
+
+    return load_pixel_encoder(existing_file(args.encoder, "an encoder .pt from `sb3-pixgoal pretrain-encoder`"), args.device)
+
+
+def image_size_of(model: Any, default: int) -> int:
+    """
+    :param model: A loaded model.
+    :param default: The size to return when the model has no image observation space.
+    :return: The side of the model's observation images.
+    """
+    spaces = getattr(getattr(model, "observation_space", None), "spaces", None)
+    if spaces is not None and "observation" in spaces:
+        return int(spaces["observation"].shape[-1])
+    return default
+
+
+def check_model_fits_env(model: Any, env: gym.Env, env_id: str) -> None:
+    """
+    Check that a model can act in an env: the env it was trained on (where the model recorded it, as
+    ``ContrastiveTD3.env_id``), and the same observation and action spaces.
+
+    :param model: A loaded model.
+    :param env: The env it will act in.
+    :param env_id: The env's id, as the user gave it.
+    :raises ValueError: Naming what differs and the fix.
+    """
+    trained_on = getattr(model, "env_id", None)
+    if trained_on is not None and trained_on != env_id:
+        raise ValueError(f"The model was trained on {trained_on}, not {env_id}: pass --env {trained_on}.")
+    model_space, env_space = getattr(model, "observation_space", None), env.observation_space
+    if model_space is not None and model_space != env_space:
+        model_shapes = {key: space.shape for key, space in getattr(model_space, "spaces", {"": model_space}).items()}
+        env_shapes = {key: space.shape for key, space in getattr(env_space, "spaces", {"": env_space}).items()}
+        raise ValueError(
+            f"The model takes observations {model_shapes} but {env_id} gives {env_shapes}: evaluate it on the env and "
+            "image size it was trained with (omit --image-size to use the model's)."
+        )
+    model_actions = getattr(model, "action_space", None)
+    if model_actions is not None and model_actions.shape != env.action_space.shape:
+        raise ValueError(
+            f"The model outputs actions of shape {model_actions.shape} but {env_id} takes {env.action_space.shape}: "
+            "pass the --env it was trained on."
+        )
