@@ -23,8 +23,9 @@ import torch as th
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli.evaluate import ACTORS, choose_actor
-from sb3_pixgoal.common.callbacks import make_eval_pairs, rollout_episode
+from sb3_pixgoal.common.callbacks import rollout_episode
 from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
+from sb3_pixgoal.common.eval_sets import make_eval_pairs
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
 
@@ -133,9 +134,9 @@ def main() -> None:
     episodes = []
     if args.start_at_goal:
         # the goals come first and the starts draw their own seeds: one start gives the same goals
-        pairs = [(goal, goal) for _, goal in make_eval_pairs(env, 1, args.n_eval, args.seed)]
+        pairs = [(goal, goal) for _, goal in make_eval_pairs(env, args.seed, "paper", n_starts=1, n_goals=args.n_eval)]
     else:
-        pairs = make_eval_pairs(env, args.n_eval, args.n_eval, args.seed)
+        pairs = make_eval_pairs(env, args.seed, "paper", n_starts=args.n_eval, n_goals=args.n_eval)
     for start, goal in pairs:
         observations, _ = rollout_episode(model, env, options={"start_state": start, "goal_state": goal})
         distances_arr, states_arr = np.asarray(env.distances), np.stack(env.states)

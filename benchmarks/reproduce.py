@@ -178,8 +178,9 @@ for _short in ("reacher", "fetch_reach"):
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
     """Paper III.F: fit the inverse model on random-policy data (``--updates`` steps), then the same evaluation."""
     from sb3_pixgoal.baselines import InverseModel
-    from sb3_pixgoal.common.callbacks import evaluate_goal_success, make_eval_pairs
+    from sb3_pixgoal.common.callbacks import evaluate_goal_success
     from sb3_pixgoal.common.datasets import collect_dataset
+    from sb3_pixgoal.common.eval_sets import make_eval_pairs
 
     env = gym.make(env_id, **env_kwargs)
     dataset = collect_dataset(env, n_episodes=args.inverse_episodes, seed=args.seed, progress_bar=False)
@@ -187,8 +188,8 @@ def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse
     model.set_logger(configure(str(out), ["csv"]))
     model.fit(dataset, n_updates=args.updates)
     model.save(out / "inverse_model.pt")
-    envs = [gym.make(env_id, **env_kwargs) for _ in range(args.n_eval)]
-    metrics = evaluate_goal_success(model, envs, make_eval_pairs(envs[0], args.n_eval, args.n_eval, seed=1234))
+    envs = [gym.make(env_id, **env_kwargs) for _ in range(10)]
+    metrics = evaluate_goal_success(model, envs, make_eval_pairs(envs[0], **eval_set_kwargs(args)))
     metrics.update(timesteps=0, n_updates=args.updates)
     with open(out / "evaluations.jsonl", "a") as file_handler:
         file_handler.write(json.dumps(metrics) + "\n")
@@ -245,6 +246,14 @@ def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) 
     )
 
 
+def eval_set_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The evaluation set of ``--eval-protocol``: the development pairs, or the paper protocol on seed 1234."""
+    if args.eval_protocol == "paper":
+        n = args.n_eval or 10
+        return dict(eval_set=1234, protocol="paper", n_starts=n, n_goals=n)
+    return dict(eval_set="dev", protocol="pairs", n_pairs=args.n_eval or 100)
+
+
 def steps_per_update(model: Any) -> float:
     """
     Env steps per gradient update, so that ``--updates``, ``--eval-freq`` and ``--checkpoint-freq`` count updates
@@ -268,7 +277,16 @@ def main() -> None:
         "--updates", type=int, default=20_000, help="Gradient updates (one per env step unless the row sets train_freq)."
     )
     parser.add_argument("--eval-freq", type=int, default=2000, help="Gradient updates between evaluations.")
-    parser.add_argument("--n-eval", type=int, default=10, help="Starts and goals of the evaluation (n x n pairs).")
+    parser.add_argument(
+        "--n-eval", type=int, default=None, help="Pairs of the evaluation (default 100; n x n, default 10, for paper)."
+    )
+    parser.add_argument(
+        "--eval-protocol",
+        default="pairs",
+        choices=["pairs", "paper"],
+        help="pairs: each pair with its own goal, on the development set; paper: the 10 x 10 protocol on the seed-1234 "
+        "set that the earlier development figures used.",
+    )
     parser.add_argument("--output", default="runs")
     parser.add_argument("--checkpoint-freq", type=int, default=2000, help="Gradient updates between resumable checkpoints.")
     parser.add_argument("--inverse-episodes", type=int, default=200, help="Random-policy episodes for the inverse model.")
@@ -344,10 +362,8 @@ def main() -> None:
     )
     callback = GoalSuccessEvalCallback(
         env_id,
-        n_starts=args.n_eval,
-        n_goals=args.n_eval,
         eval_freq=math.ceil(args.eval_freq * env_steps_per_update),
-        seed=1234,
+        **eval_set_kwargs(args),
         env_kwargs=env_kwargs,
         log_path=str(out),
         best_model_save_path=str(out),
@@ -358,6 +374,7 @@ def main() -> None:
     model.learn(max(total - model.num_timesteps, 0), callback=callbacks, reset_num_timesteps=not resumed)
     metrics = callback.evaluate()
     model.save(out / "final_model")
+    model.policy.save(out / "final_policy.zip")  # the networks alone: what results/ keeps to re-score a run
     # wall_clock_s: training time summed over every resumed segment; segment_wall_clock_s: this process only.
     metrics.update(
         row=args.row,

@@ -24,7 +24,7 @@ import torch as th
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.callbacks import make_eval_pairs
+from sb3_pixgoal.common.eval_sets import make_eval_pairs
 from sb3_pixgoal.common.goal_selection import encode_frames
 from sb3_pixgoal.common.rewards import get_reward_fn
 from sb3_pixgoal.envs.wall_goals import stop_lines, wall_distance
@@ -65,7 +65,7 @@ def main() -> None:
     ring = args.radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
     goals = []
-    for _, goal in make_eval_pairs(env, 1, args.n_eval, args.seed):
+    for _, goal in make_eval_pairs(env, args.seed, "paper", n_starts=1, n_goals=args.n_eval):
         points = [p for p in goal + ring if np.all(p >= low) and np.all(p <= high)]
         frames = []
         for state in [goal, *points]:

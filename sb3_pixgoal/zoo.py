@@ -172,28 +172,39 @@ class GoalSuccessZooCallback(BaseCallback):
     shorter than ``eval_freq`` build nothing). ``evaluations.jsonl`` and ``best_success_model.zip`` go to the run's
     log folder (the folder of its monitor file), if it has one.
 
-    :param n_starts: Random start states (paper: 10)
-    :param n_goals: Random goal states (paper: 10)
     :param eval_freq: Evaluate every this many calls of the callback (env steps per env)
-    :param seed: Seed of the evaluation set
-    :param n_parallel: Episodes run in lockstep; defaults to ``n_goals``
+    :param eval_set: ``"dev"`` (default), ``"test"`` or the first seed of a custom set (see
+        :func:`~sb3_pixgoal.common.eval_sets.make_eval_pairs`)
+    :param protocol: ``"pairs"`` (``n_pairs`` pairs, each with its own goal) or ``"paper"`` (``n_goals x n_starts``)
+    :param n_pairs: Pairs of the ``"pairs"`` protocol
+    :param n_starts: Starts of the ``"paper"`` protocol
+    :param n_goals: Goals of the ``"paper"`` protocol
+    :param n_parallel: Episodes run in lockstep
     :param deterministic: Deterministic actions
     :param verbose: 1 prints each evaluation
     """
 
     def __init__(
         self,
+        eval_freq: int = 5000,
+        eval_set: str | int = "dev",
+        protocol: str = "pairs",
+        n_pairs: int = 100,
         n_starts: int = 10,
         n_goals: int = 10,
-        eval_freq: int = 5000,
-        seed: int = 0,
-        n_parallel: int | None = None,
+        n_parallel: int = 10,
         deterministic: bool = True,
         verbose: int = 1,
     ) -> None:
         super().__init__(verbose)
         self.eval_kwargs: dict[str, Any] = dict(
-            n_starts=n_starts, n_goals=n_goals, seed=seed, n_parallel=n_parallel, deterministic=deterministic
+            eval_set=eval_set,
+            protocol=protocol,
+            n_pairs=n_pairs,
+            n_starts=n_starts,
+            n_goals=n_goals,
+            n_parallel=n_parallel,
+            deterministic=deterministic,
         )
         self.eval_freq = eval_freq
         self.evaluator: GoalSuccessEvalCallback | None = None

@@ -5,6 +5,7 @@ import json
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch as th
 from stable_baselines3.common.logger import configure
 
@@ -14,23 +15,52 @@ from sb3_pixgoal.common.callbacks import (
     ONLINE_ACTOR_KEYS,
     GoalSuccessEvalCallback,
     critic_at_goals,
-    distinct_goals,
     evaluate_goal_success,
-    make_eval_pairs,
 )
+from sb3_pixgoal.common.eval_sets import EVAL_SETS, SET_SEEDS, distinct_goals, eval_set_seeds, make_eval_pairs
 
 ENV_KWARGS = dict(image_size=36, episode_length=4)
 
 
+def paper(env, n_starts, n_goals, seed):
+    return make_eval_pairs(env, seed, "paper", n_starts=n_starts, n_goals=n_goals)
+
+
 def test_eval_set_is_fixed_and_seeded():
     env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
-    first = make_eval_pairs(env, 3, 2, seed=7)
+    first = paper(env, 3, 2, seed=7)
     env.reset(seed=99)  # whatever the env did in between
-    second = make_eval_pairs(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), 3, 2, seed=7)
-    assert len(first) == 6
+    second = paper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), 3, 2, seed=7)
+    assert len(first) == 6 and len(distinct_goals(first)) == 2
     for (s1, g1), (s2, g2) in zip(first, second, strict=True):
         assert np.array_equal(s1, s2) and np.array_equal(g1, g2)
-    assert not np.array_equal(make_eval_pairs(env, 3, 2, seed=8)[0][1], first[0][1])
+    assert not np.array_equal(paper(env, 3, 2, seed=8)[0][1], first[0][1])
+    # The default: every pair with its own goal and start, one reset seed each.
+    dev = make_eval_pairs(env, n_pairs=120)
+    assert len(dev) == 120 and len(distinct_goals(dev)) == 120
+    assert all(not np.array_equal(start, goal) for start, goal in dev)
+    assert all(
+        np.array_equal(a, b)
+        for pair, again in zip(dev, make_eval_pairs(env, n_pairs=120), strict=True)
+        for a, b in zip(pair, again, strict=True)
+    )
+
+
+def test_dev_and_test_sets_are_disjoint():
+    env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    # Each named set owns its own range of reset seeds, whatever the protocol and size asked for.
+    owned = {name: range(first, first + SET_SEEDS) for name, first in EVAL_SETS.items()}
+    assert not set(owned["dev"]) & set(owned["test"])
+    for name in EVAL_SETS:
+        for kwargs in (dict(protocol="pairs", n_pairs=SET_SEEDS), dict(protocol="paper", n_goals=1000, n_starts=1000)):
+            seeds = eval_set_seeds(name, **kwargs)
+            assert all(seed in owned[name] for seeds_range in seeds for seed in (seeds_range[0], seeds_range[-1]))
+    with pytest.raises(ValueError, match="has 1000000 seeds"):
+        eval_set_seeds("dev", n_pairs=SET_SEEDS + 1)
+    with pytest.raises(ValueError, match="choose one of"):
+        eval_set_seeds("train")
+    dev, test = (make_eval_pairs(env, name, n_pairs=100) for name in ("dev", "test"))
+    assert not any(np.array_equal(a, b) for _, a in dev for _, b in test)  # and so no goal is in both
 
 
 class _GoalStatePolicy:
@@ -42,7 +72,7 @@ class _GoalStatePolicy:
 
 def test_success_from_true_state():
     envs = [gym.make("PixelGoalPointMass-v0", **ENV_KWARGS) for _ in range(2)]
-    pairs = make_eval_pairs(envs[0], 2, 2, seed=0)
+    pairs = paper(envs[0], 2, 2, seed=0)
     reached = [(goal, goal) for _, goal in pairs]  # start at the goal, do nothing: the mass stays there
     assert evaluate_goal_success(_GoalStatePolicy(), envs, reached)["success_rate"] == 1.0
     far = evaluate_goal_success(_GoalStatePolicy(), envs, pairs)
@@ -66,9 +96,8 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
     )
     callback = GoalSuccessEvalCallback(
         "PixelGoalPointMass-v0",
-        n_starts=2,
-        n_goals=2,
         eval_freq=6,
+        n_pairs=2,
         env_kwargs=ENV_KWARGS,
         best_model_save_path=str(tmp_path),
         log_path=str(tmp_path),
@@ -82,6 +111,7 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
     assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(pairs, callback.pairs, strict=True))
     lines = [json.loads(line) for line in (tmp_path / "evaluations.jsonl").read_text().splitlines()]
     assert [line["timesteps"] for line in lines] == [6, 12]
+    assert all(line["eval_set"] == "dev" and line["protocol"] == "pairs" and len(line["eval_pairs"]) == 16 for line in lines)
     assert all(0.0 <= line["success_rate"] <= line["success_any"] <= 1.0 for line in lines)
     with open(tmp_path / "log" / "progress.csv") as file_handler:
         rows = [row for row in csv.DictReader(file_handler) if row["eval/success_rate"] != ""]
@@ -98,7 +128,7 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
     (tmp_path / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in history))
     best = (tmp_path / "best_model.zip").read_bytes()
     resumed = GoalSuccessEvalCallback(
-        "PixelGoalPointMass-v0", n_starts=2, n_goals=2, eval_freq=6, env_kwargs=ENV_KWARGS,
+        "PixelGoalPointMass-v0", eval_freq=6, n_pairs=2, env_kwargs=ENV_KWARGS,
         best_model_save_path=str(tmp_path), log_path=str(tmp_path), verbose=0,
     )  # fmt: skip
     model.learn(6, callback=resumed, reset_num_timesteps=False)
@@ -114,7 +144,7 @@ def test_callback_evaluates_the_online_actor_of_a_target_actor_model(tmp_path, t
         seed=0, device="cpu", predict_with_target_actor=True,
     )  # fmt: skip
     callback = GoalSuccessEvalCallback(
-        "PixelGoalPointMass-v0", n_starts=2, n_goals=2, eval_freq=12, env_kwargs=ENV_KWARGS, log_path=str(tmp_path),
+        "PixelGoalPointMass-v0", eval_freq=12, n_pairs=2, env_kwargs=ENV_KWARGS, log_path=str(tmp_path),
         verbose=0,
     )  # fmt: skip
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
@@ -138,7 +168,7 @@ def test_critic_at_goals_scores_the_first_q_net_on_the_goal_frame(tiny_policy_kw
         seed=0, device="cpu",
     )  # fmt: skip
     model.learn(16)  # a few updates, so the critic is not its initialisation
-    pairs = make_eval_pairs(env, 3, 2, seed=0)
+    pairs = paper(env, 3, 2, seed=0)
     goals = distinct_goals(pairs)
     assert len(goals) == 2 and all(np.array_equal(goal, pairs[3 * k][1]) for k, goal in enumerate(goals))
     critic = critic_at_goals(model, env, goals)

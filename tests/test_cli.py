@@ -17,10 +17,9 @@ from stable_baselines3 import TD3
 from sb3_pixgoal import ContrastiveTD3, PixelEncoder, load_pixel_encoder, save_pixel_encoder
 from sb3_pixgoal.cli import build_parser, main
 from sb3_pixgoal.cli.common import load_model
-from sb3_pixgoal.cli.evaluate import pairs_digest
 from sb3_pixgoal.cli.plot import aggregate
-from sb3_pixgoal.common.callbacks import make_eval_pairs
 from sb3_pixgoal.common.datasets import load_dataset, save_dataset
+from sb3_pixgoal.common.eval_sets import make_eval_pairs, pairs_digest
 
 ENV_ID = "PixelGoalPointMass-v0"
 TINY = ["--image-size", "36", "--episode-length", "5"]
@@ -133,27 +132,53 @@ def test_collect_with_model(tiny_model: tuple[str, str], workdir: Path) -> None:
 
 
 def test_eval_fixed_set(tiny_model: tuple[str, str], workdir: Path) -> None:
-    args = ["eval", tiny_model[0], "--env", ENV_ID, "--n-starts", "2", "--n-goals", "3", "--episode-length", "5", *QUIET]
+    args = ["eval", tiny_model[0], "--env", ENV_ID, "--protocol", "paper", "--n-starts", "2", "--n-goals", "3"]
+    args += ["--episode-length", "5", *QUIET]
     first = cli(*args, "--n-parallel", "4", "--output", str(workdir / "eval1.json"))
     second = cli(*args, "--output", str(workdir / "eval2.json"))
     assert first["n_episodes"] == 6 and first["image_size"] == 36  # read from the model
     assert 0.0 <= first["success_rate"] <= first["success_any"] <= 1.0 and first["final_distance"] > 0
     # Same pairs whatever the batching, and the same as the training callback's evaluation set.
     env = gym.make(ENV_ID, image_size=36, episode_length=5)
-    assert first["eval_set"] == second["eval_set"] == pairs_digest(make_eval_pairs(env, 2, 3, 0))
+    digest = pairs_digest(make_eval_pairs(env, "dev", "paper", n_starts=2, n_goals=3))
+    assert first["eval_pairs"] == second["eval_pairs"] == digest and first["eval_set"] == "dev"
     for key in ("success_rate", "success_any", "final_distance"):
         assert first[key] == pytest.approx(second[key])
     # One success rate per goal, whose mean over the equal-sized goal groups is the success rate.
     assert len(first["success_by_goal"]) == 3 and first["success_by_goal"] == second["success_by_goal"]
     assert np.mean(first["success_by_goal"]) == pytest.approx(first["success_rate"])
     written = json.loads((workdir / "eval1.json").read_text())
-    assert written["eval_set"] == first["eval_set"] and written["success_rate"] == first["success_rate"]
-    other_seed = cli(*args, "--seed", "1", "--output", "")
-    assert other_seed["eval_set"] != first["eval_set"] and "output" not in other_seed
+    assert written["eval_pairs"] == first["eval_pairs"] and written["success_rate"] == first["success_rate"]
+    other_set = cli(*args, "--eval-set", "test", "--output", "")
+    assert other_set["eval_pairs"] != first["eval_pairs"] and "output" not in other_set
+    # The default: the development pairs, each with its own goal, with the standard error of the rate.
+    pairs = cli("eval", tiny_model[0], "--env", ENV_ID, "--n-pairs", "4", "--episode-length", "5", "--output", "", *QUIET)
+    assert pairs["protocol"] == "pairs" and pairs["n_episodes"] == len(pairs["success_by_goal"]) == 4
+    rate = pairs["success_rate"]
+    assert pairs["success_rate_se"] == pytest.approx(np.sqrt(rate * (1 - rate) / 4))
+
+
+def test_eval_a_policy_saved_alone(workdir: Path) -> None:
+    env = gym.make(ENV_ID, image_size=36, episode_length=5)
+    policy_kwargs = dict(net_arch=[32, 32], features_extractor_kwargs=dict(features_dim=16, n_filters=(8, 8), strides=(2, 2)))
+    model = ContrastiveTD3(
+        "MultiInputPolicy", env, buffer_size=100, learning_starts=5, batch_size=8, policy_kwargs=policy_kwargs,
+        freeze_reward_encoder_at=3, predict_with_target_actor=True, seed=0,
+    )  # fmt: skip
+    model.learn(12)
+    model.save(workdir / "full.zip")
+    model.policy.save(workdir / "policy.zip")
+    assert (workdir / "policy.zip").stat().st_size < 0.7 * (workdir / "full.zip").stat().st_size  # no optimizer states
+    policy = load_model(str(workdir / "policy.zip"))
+    assert policy.predict_with_target_actor
+    args = ["--env", ENV_ID, "--n-pairs", "3", "--episode-length", "5", "--output", "", *QUIET]
+    full, alone = cli("eval", str(workdir / "full.zip"), *args), cli("eval", str(workdir / "policy.zip"), *args)
+    for key in ("success_rate", "final_distance", "eval_pairs"):
+        assert full[key] == alone[key]
 
 
 def test_eval_online_or_target_actor(tiny_model: tuple[str, str]) -> None:
-    args = ["eval", tiny_model[0], "--env", ENV_ID, "--n-starts", "2", "--n-goals", "2", "--episode-length", "5"]
+    args = ["eval", tiny_model[0], "--env", ENV_ID, "--n-pairs", "4", "--episode-length", "5"]
     saved, online, target = (cli(*args, "--actor", actor, "--output", "", *QUIET) for actor in ("saved", "online", "target"))
     assert saved["final_distance"] == online["final_distance"]  # the model was saved acting with its online actor
     assert target["final_distance"] != online["final_distance"] and target["actor"] == "target"
@@ -169,9 +194,7 @@ def test_eval_other_algo(workdir: Path) -> None:
         "td3",
         "--env",
         ENV_ID,
-        "--n-starts",
-        "1",
-        "--n-goals",
+        "--n-pairs",
         "2",
         "--episode-length",
         "3",

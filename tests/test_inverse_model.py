@@ -7,8 +7,9 @@ from stable_baselines3.common.logger import configure
 
 from sb3_pixgoal import PixelEncoder, save_pixel_encoder
 from sb3_pixgoal.baselines import InverseModel
-from sb3_pixgoal.common.callbacks import evaluate_goal_success, make_eval_pairs
+from sb3_pixgoal.common.callbacks import evaluate_goal_success
 from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
+from sb3_pixgoal.common.eval_sets import make_eval_pairs
 
 TINY = dict(features_dim=16, net_arch=(64, 64), n_filters=(8, 8), strides=(2, 1))
 ENV_KWARGS = dict(image_size=36, episode_length=5)
@@ -96,7 +97,7 @@ def test_env_dataset_end_to_end(tmp_path):
     action, _ = model.predict(obs)
     assert action.shape == env.action_space.shape and env.action_space.contains(action.astype(np.float32))
     envs = [env, gym.make(env_id, **ENV_KWARGS)]
-    metrics = evaluate_goal_success(model, envs, make_eval_pairs(env, n_starts=2, n_goals=1, seed=0))
+    metrics = evaluate_goal_success(model, envs, make_eval_pairs(env, n_pairs=2))
     assert metrics["n_episodes"] == 2 and 0.0 <= metrics["success_rate"] <= 1.0
 
     model.save(tmp_path / "inverse.pt")

@@ -57,7 +57,7 @@ def test_train_reads_the_zoo_entry_and_writes_everything(tmp_path, capsys):
     assert zoo["predict_with_target_actor"] and model.policy.predict_with_target_actor
 
     evaluations = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
-    assert [e["timesteps"] for e in evaluations] == [12, 24] and all(e["n_episodes"] == 4 for e in evaluations)
+    assert [e["timesteps"] for e in evaluations] == [12, 24] and all(e["n_episodes"] == 2 for e in evaluations)
     assert all(0 <= e["online_actor"]["success_rate"] <= 1 for e in evaluations)
     assert (out / "best_model.zip").exists() and (out / "rollouts.png").stat().st_size > 0
     assert list(out.glob("events.out.tfevents.*")), "no TensorBoard event file"

@@ -124,7 +124,7 @@ def test_goal_success_zoo_callback(tmp_path: Path, tiny_policy_kwargs: dict) -> 
     model = ContrastiveTD3(
         "MultiInputPolicy", env, buffer_size=100, learning_starts=10, batch_size=8, policy_kwargs=tiny_policy_kwargs
     )
-    callback = GoalSuccessZooCallback(eval_freq=10, n_starts=1, n_goals=2, verbose=0)
+    callback = GoalSuccessZooCallback(eval_freq=10, n_pairs=2, verbose=0)
     model.learn(20, callback=callback)
     lines = (tmp_path / "evaluations.jsonl").read_text().splitlines()
     assert [json.loads(line)["timesteps"] for line in lines] == [10, 20]

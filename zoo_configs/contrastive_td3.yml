@@ -29,12 +29,13 @@ PixelGoalReacher-v0: &pixgoal-defaults
     action_repeat: 10
   # rl-zoo3 logs is_success only for gym-robotics / panda envs: ask for it (monitor csv, rollout/success_rate)
   monitor_kwargs: "dict(info_keywords=('is_success',))"
-  # True-state success rate on a fixed, seeded set of (start, goal) pairs (eval/success_rate)
+  # True-state success rate on the development set: 100 seeded (start, goal) pairs, each with its own goal
+  # (eval/success_rate; docs/evaluation.md). The test set is kept for published figures (sb3-pixgoal eval --eval-set test).
   callback:
     - sb3_pixgoal.zoo.GoalSuccessZooCallback:
         eval_freq: 5000
-        n_starts: 10
-        n_goals: 10
+        eval_set: dev
+        n_pairs: 100
 
 PixelGoalPointMass-v0:
   <<: *pixgoal-defaults

@@ -73,7 +73,8 @@ def load_model(path: str, algo: str = "contrastive_td3", device: str = "cpu") ->
     :param path: A saved model (``.zip``).
     :param algo: A key of :data:`ALGOS`.
     :param device: Torch device.
-    :return: The loaded model (anything with SB3's ``predict``); an off-policy model comes without its replay buffer.
+    :return: The loaded model (anything with SB3's ``predict``); an off-policy model comes without its replay buffer,
+        and a file written by ``model.policy.save()`` loads as that policy.
     :raises FileNotFoundError: If ``path`` is not a file.
     :raises ValueError: If it is not a saved model, or ``algo`` is unknown.
     """
@@ -86,6 +87,10 @@ def load_model(path: str, algo: str = "contrastive_td3", device: str = "cpu") ->
 
     module_name, class_name = ALGOS[algo].split(":")
     algo_class = getattr(importlib.import_module(module_name), class_name)
+    with zipfile.ZipFile(path) as archive:
+        saved_alone = "data" not in archive.namelist()  # model.save() writes a "data" entry, policy.save() a torch file
+    if saved_alone and hasattr(algo_class, "policy_aliases"):
+        return algo_class.policy_aliases["MultiInputPolicy"].load(path, device=device)
     if isinstance(algo_class, type) and issubclass(algo_class, OffPolicyAlgorithm):
         # Only predict() is needed: a one-slot default buffer, since SB3 cannot rebuild a HER buffer without an env.
         return algo_class.load(path, device=device, custom_objects=PREDICT_ONLY)

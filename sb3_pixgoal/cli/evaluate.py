@@ -1,14 +1,12 @@
-"""``sb3-pixgoal eval``: success rate of a saved model on the fixed, seeded evaluation set (paper III.D)."""
+"""``sb3-pixgoal eval``: success rate of a saved model on a seeded evaluation set, judged on the true state."""
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from sb3_pixgoal.cli.common import ALGOS, add_progress_argument, check_env_id, check_model_fits_env, image_size_of, load_model
+from sb3_pixgoal.common.eval_sets import PROTOCOLS
 
 #: ``--actor`` choices: the model's own ``predict_with_target_actor``, or an override (see :func:`choose_actor`).
 ACTORS = ("saved", "online", "target")
@@ -27,7 +25,7 @@ def choose_actor(model: Any, actor: str) -> None:
     """
     if actor == "saved":
         return
-    policy = getattr(model, "policy", None)
+    policy = getattr(model, "policy", model)  # a model, or a policy saved alone
     if not hasattr(policy, "predict_with_target_actor"):
         raise ValueError(
             f"--actor {actor} needs a ContrastiveTD3 model (it has a target actor); {type(model).__name__} has none: "
@@ -36,27 +34,23 @@ def choose_actor(model: Any, actor: str) -> None:
     policy.predict_with_target_actor = actor == "target"
 
 
-def pairs_digest(pairs: list[tuple[np.ndarray, np.ndarray]]) -> str:
-    """A short hash of the evaluation set, to check that two evaluations used the same (start, goal) pairs."""
-    data = np.stack([np.concatenate([start, goal]) for start, goal in pairs]).astype(np.float64)
-    return hashlib.sha1(data.tobytes()).hexdigest()[:16]
-
-
 def evaluate(args: argparse.Namespace) -> dict:
     """
-    Evaluate a saved model on ``n_starts x n_goals`` seeded (start, goal) pairs, judged on the true state.
+    Evaluate a saved model (or a policy saved alone) on a seeded evaluation set, judged on the true state.
 
     :param args: Parsed command-line arguments.
-    :return: The metrics of ``evaluate_goal_success`` (``success_by_goal`` included) and the run's settings
-        (also written to ``--output``).
+    :return: The metrics of ``evaluate_goal_success`` (``success_by_goal`` included), the standard error of the
+        success rate (``pairs`` protocol) and the settings (also written to ``--output``).
     """
     import gymnasium as gym
 
-    from sb3_pixgoal.common.callbacks import evaluate_goal_success, make_eval_pairs
+    from sb3_pixgoal.common.callbacks import evaluate_goal_success
+    from sb3_pixgoal.common.eval_sets import make_eval_pairs, pairs_digest, success_standard_error
 
-    if min(args.n_starts, args.n_goals, args.n_parallel) < 1:
-        counts = f"{args.n_starts}, {args.n_goals} and {args.n_parallel}"
-        raise ValueError(f"--n-starts, --n-goals and --n-parallel must be >= 1, got {counts}.")
+    if args.n_parallel < 1:
+        raise ValueError(f"--n-parallel must be >= 1, got {args.n_parallel}.")
+    set_kwargs = dict(n_pairs=args.n_pairs, n_starts=args.n_starts, n_goals=args.n_goals)
+    eval_set = int(args.eval_set) if args.eval_set.lstrip("-").isdigit() else args.eval_set
     check_env_id(args.env)
     model = load_model(args.model, args.algo, args.device)
     choose_actor(model, args.actor)
@@ -64,22 +58,23 @@ def evaluate(args: argparse.Namespace) -> dict:
     env_kwargs = dict(image_size=image_size, episode_length=args.episode_length)
     if args.action_repeat is not None:
         env_kwargs["action_repeat"] = args.action_repeat
-    n_parallel = min(args.n_parallel, args.n_starts * args.n_goals)
-    envs = [gym.make(args.env, **env_kwargs) for _ in range(n_parallel)]
+    envs = [gym.make(args.env, **env_kwargs) for _ in range(args.n_parallel)]
     check_model_fits_env(model, envs[0], args.env)
-    pairs = make_eval_pairs(envs[0], args.n_starts, args.n_goals, args.seed)
+    pairs = make_eval_pairs(envs[0], eval_set, args.protocol, **set_kwargs)
     summary: dict[str, Any] = evaluate_goal_success(
         model, envs, pairs, deterministic=not args.stochastic, progress_bar=not args.no_progress
     )
+    if args.protocol == "pairs":
+        summary["success_rate_se"] = success_standard_error(summary["success_rate"], len(pairs))
     summary.update(
         model=str(args.model),
         algo=args.algo,
         actor=args.actor,
         env=args.env,
-        seed=args.seed,
-        n_starts=args.n_starts,
-        n_goals=args.n_goals,
-        eval_set=pairs_digest(pairs),
+        eval_set=eval_set,
+        protocol=args.protocol,
+        **({"n_pairs": args.n_pairs} if args.protocol == "pairs" else {"n_starts": args.n_starts, "n_goals": args.n_goals}),
+        eval_pairs=pairs_digest(pairs),
         **env_kwargs,
     )
     if args.output:
@@ -97,10 +92,10 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     """
     parser = commands.add_parser(
         "eval",
-        help="Evaluate a saved model on the fixed, seeded (start, goal) set; write a JSON summary.",
-        description="Success rate (true state, final step) of a saved model on n_starts x n_goals seeded pairs.",
+        help="Evaluate a saved model on a seeded evaluation set (dev or test); write a JSON summary.",
+        description="Success rate (true state, final step) of a saved model or policy on a seeded evaluation set.",
     )
-    parser.add_argument("model", help="Saved model (.zip).")
+    parser.add_argument("model", help="Saved model (.zip, from model.save) or policy (from model.policy.save).")
     parser.add_argument("--algo", default="contrastive_td3", choices=sorted(ALGOS), help="Class that loads the model.")
     parser.add_argument(
         "--actor",
@@ -110,9 +105,21 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "predict_with_target_actor.",
     )
     parser.add_argument("--env", default="PixelGoalReacher-v0", help="Registered env id.")
-    parser.add_argument("--n-starts", type=int, default=10, help="Seeded start states (paper: 10).")
-    parser.add_argument("--n-goals", type=int, default=10, help="Seeded goal states (paper: 10).")
-    parser.add_argument("--seed", type=int, default=0, help="Seed of the evaluation set.")
+    parser.add_argument(
+        "--eval-set",
+        default="dev",
+        help="dev (development: curves and config choices), test (held out: published figures) or the first seed "
+        "of a custom set.",
+    )
+    parser.add_argument(
+        "--protocol",
+        default="pairs",
+        choices=PROTOCOLS,
+        help="pairs: --n-pairs pairs, each with its own goal; paper: --n-goals goals x --n-starts starts.",
+    )
+    parser.add_argument("--n-pairs", type=int, default=100, help="Pairs of the pairs protocol.")
+    parser.add_argument("--n-starts", type=int, default=10, help="Start states of the paper protocol (paper: 10).")
+    parser.add_argument("--n-goals", type=int, default=10, help="Goal states of the paper protocol (paper: 10).")
     parser.add_argument("--image-size", type=int, default=None, help="Frame side (default: the model's).")
     parser.add_argument("--episode-length", type=int, default=50, help="Agent steps per episode.")
     parser.add_argument(

@@ -258,8 +258,8 @@ def train(args: argparse.Namespace) -> dict:
         callbacks.append(
             GoalSuccessEvalCallback(
                 settings["env"],
-                n_starts=settings["n_eval"],
-                n_goals=settings["n_eval"],
+                eval_set="dev",
+                n_pairs=settings["n_eval"],
                 eval_freq=settings["eval_freq"],
                 env_kwargs=env_kwargs,
                 best_model_save_path=str(output),
@@ -357,7 +357,9 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     p_train.add_argument(
         "--eval-freq", type=_non_negative_int, default=0, help="Success-rate evaluation every N steps (0: off)."
     )
-    p_train.add_argument("--n-eval", type=_positive_int, default=10, help="Starts and goals of that evaluation (N x N pairs).")
+    p_train.add_argument(
+        "--n-eval", type=_positive_int, default=100, help="(Start, goal) pairs of that evaluation, from the development set."
+    )
     p_train.add_argument(
         "--eval-episodes", type=_non_negative_int, default=4, help="Seeded episodes of the final rollout image."
     )

@@ -10,26 +10,11 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
+from sb3_pixgoal.common.eval_sets import Pairs, distinct_goals, make_eval_pairs, pairs_digest
 from sb3_pixgoal.common.run_logs import read_evaluations
 
 #: What ``evaluations.jsonl`` keeps of the online actor's evaluation when the model predicts with its target actor.
 ONLINE_ACTOR_KEYS = ("success_rate", "success_any", "final_distance", "success_by_goal")
-
-
-def make_eval_pairs(env: gym.Env, n_starts: int, n_goals: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """
-    Draw the evaluation set once: ``n_goals`` goal states and ``n_starts`` start states from the env's own samplers,
-    seeded, so the set is identical at every evaluation and across runs with the same seed.
-
-    :param env: A pixel goal env (its ``reset`` reports ``state`` and ``goal_state`` in ``info``).
-    :param n_starts: Number of start states.
-    :param n_goals: Number of goal states.
-    :param seed: Seed of the set.
-    :return: ``n_starts * n_goals`` pairs ``(start_state, goal_state)``, all starts for goal 0 first.
-    """
-    goals = [np.array(env.reset(seed=seed + i)[1]["goal_state"]) for i in range(n_goals)]
-    starts = [np.array(env.reset(seed=seed + 100_000 + j)[1]["state"]) for j in range(n_starts)]
-    return [(start, goal) for goal in goals for start in starts]
 
 
 def rollout_episode(
@@ -57,7 +42,7 @@ def rollout_episode(
 def evaluate_goal_success(
     model: Any,
     envs: list[gym.Env],
-    pairs: list[tuple[np.ndarray, np.ndarray]],
+    pairs: Pairs,
     deterministic: bool = True,
     progress_bar: bool = False,
 ) -> dict[str, Any]:
@@ -110,18 +95,6 @@ def evaluate_goal_success(
     )
 
 
-def distinct_goals(pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
-    """
-    :param pairs: An evaluation set, from :func:`make_eval_pairs`.
-    :return: Its distinct goal states, in the order they first appear (the order of ``success_by_goal``).
-    """
-    goals: list[np.ndarray] = []
-    for _, goal in pairs:
-        if not any(np.array_equal(seen, goal) for seen in goals):
-            goals.append(goal)
-    return goals
-
-
 def critic_at_goals(model: Any, env: gym.Env, goals: list[np.ndarray]) -> dict[str, list[float]] | None:
     """
     The online critic's first Q-net at rest on each goal (the current frame is the goal frame, so every reward of a
@@ -150,23 +123,28 @@ def critic_at_goals(model: Any, env: gym.Env, goals: list[np.ndarray]) -> dict[s
 
 class GoalSuccessEvalCallback(BaseCallback):
     """
-    Evaluate the deterministic policy every ``eval_freq`` steps on a FIXED, seeded set of ``n_starts x n_goals``
-    (start, goal) pairs and log ``eval/success_rate`` (final step, true state), ``eval/success_any``,
-    ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. A TD3-family model's critic
-    is also scored at rest on each goal (:func:`critic_at_goals`; ``eval/q_rest_at_goal`` and ``eval/q_act_at_goal``,
-    the means, and ``critic_at_goal`` in ``evaluations.jsonl``). A model that predicts with
-    its target actor (``predict_with_target_actor``) is evaluated with its online actor too
+    Evaluate the deterministic policy every ``eval_freq`` steps on a FIXED, seeded evaluation set (by default the
+    100 (start, goal) pairs of the development set, each with its own goal; see
+    :func:`~sb3_pixgoal.common.eval_sets.make_eval_pairs`) and log ``eval/success_rate`` (final step, true state),
+    ``eval/success_any``, ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. A
+    TD3-family model's critic is also scored at rest on each goal (:func:`critic_at_goals`; ``eval/q_rest_at_goal``
+    and ``eval/q_act_at_goal``, the means, and ``critic_at_goal`` in ``evaluations.jsonl``). A model that predicts
+    with its target actor (``predict_with_target_actor``) is evaluated with its online actor too
     (``eval/online_actor_success_rate``, ``online_actor`` in ``evaluations.jsonl``). When training resumes (the
     model already has timesteps), the evaluations in ``log_path`` up to that step are read back, so the best model
     is judged against the whole run.
 
     :param eval_env: Env id or env; ``n_parallel`` copies are made from its spec when it is an id.
-    :param n_starts: Random start states (paper: 10).
-    :param n_goals: Random goal states (paper: 10).
     :param eval_freq: Evaluate every this many calls of the callback (env steps per env).
-    :param seed: Seed of the evaluation set.
+    :param eval_set: ``"dev"`` (default: the set for training curves and config choices), ``"test"`` (held out for
+        published figures) or the first seed of a custom set.
+    :param protocol: ``"pairs"`` (``n_pairs`` pairs, each with its own goal) or ``"paper"`` (``n_goals`` goals
+        crossed with ``n_starts`` starts).
+    :param n_pairs: Pairs of the ``"pairs"`` protocol.
+    :param n_starts: Starts of the ``"paper"`` protocol (paper: 10).
+    :param n_goals: Goals of the ``"paper"`` protocol (paper: 10).
     :param env_kwargs: Keyword arguments of ``gym.make`` when ``eval_env`` is an id.
-    :param n_parallel: Episodes run in lockstep (batched policy calls); defaults to ``n_goals``.
+    :param n_parallel: Episodes run in lockstep (batched policy calls).
     :param best_model_save_path: Folder for ``best_model.zip`` (None: not saved).
     :param log_path: Folder for ``evaluations.jsonl``, one line per evaluation (None: not written).
     :param video_path: Folder for an mp4 of the first evaluation episode at each evaluation (None: no video).
@@ -177,12 +155,14 @@ class GoalSuccessEvalCallback(BaseCallback):
     def __init__(
         self,
         eval_env: str | gym.Env,
+        eval_freq: int = 5000,
+        eval_set: str | int = "dev",
+        protocol: str = "pairs",
+        n_pairs: int = 100,
         n_starts: int = 10,
         n_goals: int = 10,
-        eval_freq: int = 5000,
-        seed: int = 0,
         env_kwargs: dict[str, Any] | None = None,
-        n_parallel: int | None = None,
+        n_parallel: int = 10,
         best_model_save_path: str | None = None,
         log_path: str | None = None,
         video_path: str | None = None,
@@ -190,14 +170,15 @@ class GoalSuccessEvalCallback(BaseCallback):
         verbose: int = 1,
     ) -> None:
         super().__init__(verbose)
-        n_parallel = n_parallel or n_goals
         if isinstance(eval_env, str):
             self.envs = [gym.make(eval_env, **(env_kwargs or {})) for _ in range(n_parallel)]
         else:
             copies = [gym.make(eval_env.spec, **(env_kwargs or {})) for _ in range(n_parallel - 1)] if eval_env.spec else []
             self.envs = [eval_env, *copies]
-        self.pairs = make_eval_pairs(self.envs[0], n_starts, n_goals, seed)
+        self.pairs = make_eval_pairs(self.envs[0], eval_set, protocol, n_pairs, n_starts, n_goals)
         self.goals = distinct_goals(self.pairs)
+        #: What names the set in ``evaluations.jsonl``: the set, the protocol and a hash of the pairs.
+        self.set_info = dict(eval_set=eval_set, protocol=protocol, eval_pairs=pairs_digest(self.pairs))
         self.eval_freq = eval_freq
         self.best_model_save_path = best_model_save_path
         self.log_path = log_path
@@ -241,7 +222,7 @@ class GoalSuccessEvalCallback(BaseCallback):
             metrics["critic_at_goal"] = critic
             for name, values in critic.items():
                 self.logger.record(f"eval/q_{name}_at_goal", float(np.mean(values)))
-        metrics.update(timesteps=self.num_timesteps, n_updates=getattr(self.model, "_n_updates", 0))
+        metrics.update(timesteps=self.num_timesteps, n_updates=getattr(self.model, "_n_updates", 0), **self.set_info)
         self.evaluations.append(metrics)
         for key in ("success_rate", "success_any", "final_distance", "n_updates"):
             self.logger.record(f"eval/{key}", metrics[key])

@@ -127,7 +127,8 @@ class ContrastiveTD3Policy(TD3Policy):
         data.update(
             encoder_lr=self.encoder_lr,
             contrastive_lr=self.contrastive_lr,
-            reward_encoder_kwargs=self.reward_encoder_kwargs,
+            # An encoder added by freeze_reward_encoder_at too, so that a policy saved alone loads its state dict.
+            reward_encoder_kwargs=None if self.reward_encoder is None else self.reward_encoder.kwargs,
             predict_with_target_actor=self.predict_with_target_actor,
         )
         return data
