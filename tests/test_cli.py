@@ -369,7 +369,7 @@ def test_plot(workdir: Path) -> None:
     write_run(workdir / "ragged" / "seed1", [0.0, 0.4, 0.8])
     ragged = cli("plot", str(workdir / "ragged"), "--output", str(path))["groups"]["ragged"]
     assert ragged["final_mean"] == pytest.approx(0.3) and ragged["all_seeds_until_updates"] == 200
-    grid, mean, _, low, high, count = aggregate(
+    grid, mean, _, low, high, count, _ = aggregate(
         [(np.array([1.0, 2.0]), np.array([0.0, 0.2])), (np.array([1.0, 3.0]), np.array([0.0, 0.8]))]
     )
     assert grid.tolist() == [1, 2, 3] and count.tolist() == [2, 2, 1]

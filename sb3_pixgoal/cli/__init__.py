@@ -8,7 +8,7 @@ import sys
 from typing import NoReturn
 
 #: Subcommand modules, in ``--help`` order.
-SUBCOMMANDS = ("train", "evaluate", "collect", "pretrain", "heatmap", "plot", "select_goals")
+SUBCOMMANDS = ("train", "evaluate", "collect", "pretrain", "heatmap", "plot", "summary", "select_goals")
 #: Exit status of an error the user can fix (argparse's).
 USAGE_ERROR = 2
 

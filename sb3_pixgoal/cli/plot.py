@@ -5,40 +5,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, read_evaluations
+from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, default_label, evaluation_metric, find_runs, read_evaluations
+from sb3_pixgoal.common.statistics import mean_curve_interval
 
 X_AXES = (("n_updates", "gradient updates"), ("timesteps", "env steps"))
-
-
-def default_label(path: Path) -> str:
-    """:return: The group of a run folder (its parent's name), or of a folder of runs (its own name)."""
-    return path.resolve().parent.name if (path / "evaluations.jsonl").is_file() else path.resolve().name
-
-
-def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path]]:
-    """
-    Group run folders: by ``labels`` (one per path) if given, else by the parent folder's name. A path without
-    ``evaluations.jsonl`` stands for all runs below it, grouped under its own name (``runs/cosine/seed*`` ->
-    ``cosine``).
-
-    :param paths: Run folders, or folders of runs.
-    :param labels: One group label per path, or None.
-    :return: Group label -> run folders, in order of first appearance.
-    """
-    if labels is not None and len(labels) != len(paths):
-        raise ValueError(f"Got {len(labels)} --labels for {len(paths)} run paths; give one label per path.")
-    groups: dict[str, list[Path]] = {}
-    for i, name in enumerate(paths):
-        path = Path(name)
-        if (path / "evaluations.jsonl").is_file():
-            runs = [path]
-        else:
-            runs = sorted(file.parent for file in path.rglob("evaluations.jsonl"))
-        label = default_label(path)
-        if not runs:
-            raise FileNotFoundError(f"No evaluations.jsonl in or below {path}; pass folders written with log_path=.")
-        groups.setdefault(labels[i] if labels is not None else label, []).extend(runs)
-    return groups
+#: ``--band`` choices and their titles.
+BANDS = {"ci": "95% bootstrap interval of the mean", "minmax": "min-max over seeds", "std": "mean ± std over seeds"}
 
 
 def group_metrics(paths: list[str], labels: list[str] | None, metrics: list[str]) -> dict[str, str]:
@@ -66,14 +38,28 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, 
     schedule, or a single seed, are thus shown at their exact evaluations.
 
     :param curves: ``(x, y)`` per seed, ``x`` increasing.
-    :return: ``grid, mean, std, min, max, count``.
+    :return: ``grid, mean, std, min, max, count`` and ``values``, each seed's curve on the grid (NaN past its end).
     """
     start = max(x[0] for x, _ in curves)
     grid = np.unique(np.concatenate([x for x, _ in curves]))
     grid = grid[grid >= start]
     values = np.stack([np.where(grid <= x[-1], np.interp(grid, x, y), np.nan) for x, y in curves])
     count = np.isfinite(values).sum(0)
-    return grid, np.nanmean(values, 0), np.nanstd(values, 0), np.nanmin(values, 0), np.nanmax(values, 0), count
+    return grid, np.nanmean(values, 0), np.nanstd(values, 0), np.nanmin(values, 0), np.nanmax(values, 0), count, values
+
+
+def mean_interval(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    :param values: Each seed's curve on a common grid, ``(n_seeds, n_points)``, NaN past a seed's last evaluation.
+    :return: The 95% stratified-bootstrap interval of the mean at each point, over the seeds that reach it.
+    """
+    low, high = np.empty(values.shape[1]), np.empty(values.shape[1])
+    full = np.isfinite(values).all(axis=0)
+    if full.any():  # the points every seed reaches, in one bootstrap
+        low[full], high[full] = mean_curve_interval(values[:, full])
+    for k in np.flatnonzero(~full):
+        low[k : k + 1], high[k : k + 1] = mean_curve_interval(values[np.isfinite(values[:, k]), k : k + 1])
+    return low, high
 
 
 def plot(args: argparse.Namespace) -> dict:
@@ -107,8 +93,8 @@ def plot(args: argparse.Namespace) -> dict:
                 )
                 for evals in evaluations
             ]
-            grid, mean, std, low, high, count = aggregate(curves)
-            lower, upper = (low, high) if args.band == "minmax" else (mean - std, mean + std)
+            grid, mean, std, low, high, count, values = aggregate(curves)
+            lower, upper = {"minmax": (low, high), "std": (mean - std, mean + std)}.get(args.band) or mean_interval(values)
             full = count == len(curves)
             if not full.any():
                 raise ValueError(
@@ -134,7 +120,9 @@ def plot(args: argparse.Namespace) -> dict:
                     all_seeds_until_updates=int(grid[last_full]),
                 )
             ax.set_ylabel(" / ".join(dict.fromkeys(metrics.values())).replace("_", " "))
-    band = "min-max over seeds" if args.band == "minmax" else "mean ± std over seeds"
+    band = {"minmax": "min-max over seeds", "std": "mean ± std over seeds", "ci": "95% bootstrap interval of the mean"}[
+        args.band
+    ]
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -167,7 +155,12 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         help="y axis, one for every path or one per path; online_actor_success_rate: the online actor of a run "
         "acting with its target actor.",
     )
-    parser.add_argument("--band", default="minmax", choices=["minmax", "std"], help="Spread shown over seeds.")
+    parser.add_argument(
+        "--band",
+        default="ci",
+        choices=list(BANDS),
+        help="Band around the mean over seeds: its 95%% stratified-bootstrap interval (rliable), min-max, or std.",
+    )
     parser.add_argument("--title", default="", help="Title prefix.")
     parser.add_argument("--output", default="curves.png", help="Output PNG.")
     parser.set_defaults(func=plot)

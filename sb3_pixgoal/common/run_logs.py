@@ -12,6 +12,37 @@ def _run_file(path: str | Path, name: str) -> Path:
     return path / name if path.is_dir() else path
 
 
+def default_label(path: Path) -> str:
+    """:return: The group of a run folder (its parent's name), or of a folder of runs (its own name)."""
+    return path.resolve().parent.name if (path / "evaluations.jsonl").is_file() else path.resolve().name
+
+
+def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path]]:
+    """
+    Group run folders: by ``labels`` (one per path) if given, else by the parent folder's name. A path without
+    ``evaluations.jsonl`` stands for all runs below it, grouped under its own name (``runs/cosine/seed*`` ->
+    ``cosine``).
+
+    :param paths: Run folders, or folders of runs.
+    :param labels: One group label per path, or None.
+    :return: Group label -> run folders, in order of first appearance.
+    """
+    if labels is not None and len(labels) != len(paths):
+        raise ValueError(f"Got {len(labels)} --labels for {len(paths)} run paths; give one label per path.")
+    groups: dict[str, list[Path]] = {}
+    for i, name in enumerate(paths):
+        path = Path(name)
+        if (path / "evaluations.jsonl").is_file():
+            runs = [path]
+        else:
+            runs = sorted(file.parent for file in path.rglob("evaluations.jsonl"))
+        label = default_label(path)
+        if not runs:
+            raise FileNotFoundError(f"No evaluations.jsonl in or below {path}; pass folders written with log_path=.")
+        groups.setdefault(labels[i] if labels is not None else label, []).extend(runs)
+    return groups
+
+
 #: Metrics of an ``evaluations.jsonl`` line: the deployed policy's, and the online actor's of a model that predicts
 #: with its target actor (``online_actor`` in the line).
 EVALUATION_METRICS = ("success_rate", "success_any", "final_distance", "online_actor_success_rate")

@@ -1,0 +1,73 @@
+"""``sb3-pixgoal summary``: the result of each group of runs, the mean and the IQM over seeds with 95% intervals."""
+
+import argparse
+import json
+from pathlib import Path
+
+from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, find_runs, read_evaluations
+from sb3_pixgoal.common.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
+
+
+def run_score(run: Path, args: argparse.Namespace) -> float:
+    """
+    :param run: A run folder.
+    :param args: Parsed arguments with ``metric``, ``last`` and ``eval_file``.
+    :return: The run's score: the mean of its last ``--last`` evaluations, or the metric in its ``--eval-file``.
+    """
+    if args.eval_file is None:
+        return final_score(read_evaluations(run), args.metric, args.last)
+    path = run / args.eval_file
+    if not path.is_file():
+        raise FileNotFoundError(f"No file {path}: write it with `sb3-pixgoal eval MODEL --output {path}`.")
+    return evaluation_metric(json.loads(path.read_text()), args.metric)
+
+
+def summary(args: argparse.Namespace) -> dict:
+    """
+    Score each run, then aggregate each group over its runs (seeds) with rliable: the mean and the interquartile
+    mean, each with its 95% stratified-bootstrap interval.
+
+    :param args: Parsed command-line arguments.
+    :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``mean_ci``, ``iqm`` and ``iqm_ci``.
+    """
+    if args.last < 1:
+        raise ValueError(f"--last must be >= 1, got {args.last}.")
+    source = f"{args.eval_file}" if args.eval_file else f"mean of the last {args.last} evaluations"
+    groups = {}
+    for label, runs in find_runs(args.runs, args.labels).items():
+        scores = [run_score(run, args) for run in runs]
+        groups[label] = dict(
+            runs=[str(run) for run in runs],
+            scores=scores,
+            **aggregate_with_intervals(scores, reps=args.reps, seed=args.seed),
+        )
+    result = dict(metric=args.metric, score=source, groups=groups)
+    if args.output:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.output).write_text(json.dumps(result, indent=2))
+    return result
+
+
+def add_parser(commands: "argparse._SubParsersAction") -> None:
+    """
+    Register ``summary``.
+
+    :param commands: The subparsers of ``sb3-pixgoal``.
+    """
+    parser = commands.add_parser(
+        "summary",
+        help="The mean and IQM over seeds of each group of runs, with 95% bootstrap intervals (rliable).",
+        description="Score each run by the mean of its last --last evaluations (or by an --eval-file that "
+        "`sb3-pixgoal eval` wrote in it), then aggregate each group over its runs with rliable.",
+    )
+    parser.add_argument("runs", nargs="+", help="Run folders (with evaluations.jsonl) or folders of run folders.")
+    parser.add_argument("--labels", nargs="+", default=None, help="Group label of each path (same label = same group).")
+    parser.add_argument("--metric", default="success_rate", choices=EVALUATION_METRICS, help="The metric scored.")
+    parser.add_argument("--last", type=int, default=3, help="A run's score is the mean of its last this many evaluations.")
+    parser.add_argument(
+        "--eval-file", default=None, help="Score each run by this JSON in its folder instead (e.g. test.json from eval)."
+    )
+    parser.add_argument("--reps", type=int, default=BOOTSTRAP_REPS, help="Bootstrap replications.")
+    parser.add_argument("--seed", type=int, default=0, help="Seed of the bootstrap.")
+    parser.add_argument("--output", default="", help="Also write the summary to this JSON file.")
+    parser.set_defaults(func=summary)

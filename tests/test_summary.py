@@ -1,0 +1,70 @@
+"""``sb3-pixgoal summary`` and the rliable statistics behind it, on synthetic logs whose answers are known."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_pixgoal.cli import main
+from sb3_pixgoal.common.statistics import aggregate_with_intervals, final_score, mean_curve_interval
+
+
+def write_run(folder: Path, success: list[float]) -> None:
+    folder.mkdir(parents=True)
+    lines = [dict(success_rate=s, success_any=s, final_distance=1 - s, timesteps=200 * (i + 1), n_updates=100 * (i + 1))
+             for i, s in enumerate(success)]  # fmt: skip
+    (folder / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+
+
+def summary(capsys: pytest.CaptureFixture, *argv: str) -> dict:
+    main(["--debug", "summary", *argv])
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_scores_are_the_mean_of_the_last_evaluations() -> None:
+    evaluations = [dict(success_rate=s) for s in (0.0, 0.2, 0.7, 0.8, 0.9)]
+    assert final_score(evaluations) == pytest.approx(0.8)
+    assert final_score(evaluations, last=1) == 0.9
+    with pytest.raises(ValueError, match="last 6 evaluations, but the run has 5"):
+        final_score(evaluations, last=6)
+
+
+def test_mean_and_iqm_with_intervals(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # Five seeds whose last three evaluations are 0, 0.5, 0.6, 0.7 and 1 (earlier ones differ).
+    for seed, score in enumerate([0.0, 0.5, 0.6, 0.7, 1.0]):
+        write_run(tmp_path / "main" / f"seed{seed}", [0.3, 0.9, score, score, score])
+    result = summary(capsys, str(tmp_path / "main"), "--reps", "5000")
+    group = result["groups"]["main"]
+    assert group["scores"] == pytest.approx([0.0, 0.5, 0.6, 0.7, 1.0]) and group["n_runs"] == 5
+    assert group["mean"] == pytest.approx(0.56) and group["iqm"] == pytest.approx(0.6)  # the middle three seeds
+    assert 0.0 <= group["mean_ci"][0] < 0.56 < group["mean_ci"][1] <= 1.0
+    assert 0.0 <= group["iqm_ci"][0] < 0.6 < group["iqm_ci"][1] <= 1.0
+    assert result["score"] == "mean of the last 3 evaluations"
+    # Scored by a file that `eval` wrote in each run instead: three seeds at 0.9 have no spread at all.
+    for seed in range(3):
+        (tmp_path / "main" / f"seed{seed}" / "test.json").write_text(json.dumps(dict(success_rate=0.9)))
+    runs = [str(tmp_path / "main" / f"seed{k}") for k in range(3)]
+    tested = summary(capsys, *runs, "--eval-file", "test.json", "--reps", "2000")
+    assert tested["groups"]["main"]["mean_ci"] == pytest.approx([0.9, 0.9])
+    with pytest.raises(FileNotFoundError, match=r"test\.json"):
+        summary(capsys, str(tmp_path / "main"), "--eval-file", "test.json")
+
+
+def test_interval_of_the_mean_matches_the_normal_approximation() -> None:
+    scores = [0.0] * 20 + [1.0] * 20  # mean 0.5, standard error sqrt(0.25 / 40)
+    result = aggregate_with_intervals(scores, reps=5000)
+    half_width = 1.96 * np.sqrt(0.25 / 40)
+    assert result["mean"] == 0.5
+    assert result["mean_ci"] == pytest.approx([0.5 - half_width, 0.5 + half_width], abs=0.02)
+    low, high = mean_curve_interval(np.array([[0.0, 0.2, 1.0], [0.0, 0.6, 1.0]]), reps=2000)
+    assert low.tolist() == pytest.approx([0.0, 0.2, 1.0]) and high.tolist() == pytest.approx([0.0, 0.6, 1.0])
+
+
+def test_plot_draws_the_interval_band(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    for seed, curve in enumerate([[0.0, 0.4, 0.8], [0.0, 0.6, 1.0], [0.2, 0.5, 0.9]]):
+        write_run(tmp_path / "runs" / f"seed{seed}", curve)
+    main(["plot", str(tmp_path / "runs"), "--output", str(tmp_path / "curves.png")])
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["groups"]["runs"]["final_mean"] == pytest.approx(0.9)
+    assert (tmp_path / "curves.png").stat().st_size > 10_000
