@@ -12,6 +12,7 @@ ENV_IDS = {
     "PixelGoalReacher-v0": "sb3_pixgoal.envs.dmc:PixelGoalReacherEnv",
     "PixelGoalPointMass-v0": "sb3_pixgoal.envs.dmc:PixelGoalPointMassEnv",
     "PixelGoalFetchReach-v0": "sb3_pixgoal.envs.fetch:PixelGoalFetchReachEnv",
+    "PixelGoalDMC-v0": "sb3_pixgoal.envs.wrapper:make_pixel_goal_dmc",
 }
 
 for _env_id, _entry_point in ENV_IDS.items():
@@ -27,6 +28,8 @@ _LAZY = {
     "PixelGoalReacherEnv": "sb3_pixgoal.envs.dmc",
     "PixelGoalPointMassEnv": "sb3_pixgoal.envs.dmc",
     "PixelGoalFetchReachEnv": "sb3_pixgoal.envs.fetch",
+    "PixelGoalDMCEnv": "sb3_pixgoal.envs.wrapper",
+    "PixelGoalWrapper": "sb3_pixgoal.envs.wrapper",
     "FastRenderer": "sb3_pixgoal.envs.render",
     "WallBandGoalWrapper": "sb3_pixgoal.envs.wall_goals",
 }

@@ -111,6 +111,10 @@ class PixelGoalEnv(GoalEnv):
     def _sample_state(self) -> np.ndarray:
         """Draw a random valid state with ``self.np_random`` (the task's own initial-state sampler)."""
 
+    def _sample_goal_state(self) -> np.ndarray:
+        """Draw a goal state; by default as a start is drawn (:meth:`_sample_state`)."""
+        return self._sample_state()
+
     @abstractmethod
     def _set_state(self, state: np.ndarray) -> None:
         """Put the simulator at rest in ``state`` (as close as it can get)."""
@@ -148,7 +152,7 @@ class PixelGoalEnv(GoalEnv):
         super().reset(seed=seed)
 
         goal = options.get("goal_state")
-        self._set_state(self._sample_state() if goal is None else self._check_state("goal_state", goal))
+        self._set_state(self._sample_goal_state() if goal is None else self._check_state("goal_state", goal))
         self._goal_state = self._get_state()
         self._goal_frame = self._render_frame()
 
