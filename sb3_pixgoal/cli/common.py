@@ -34,6 +34,16 @@ def add_progress_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="Hide the progress bar.")
 
 
+def add_runs_arguments(parser: argparse.ArgumentParser) -> None:
+    """
+    Add the run folders and ``--labels``, as :func:`~sb3_pixgoal.common.run_logs.find_runs` groups them.
+
+    :param parser: A subcommand's parser.
+    """
+    parser.add_argument("runs", nargs="+", help="Run folders (with evaluations.jsonl) or folders of run folders.")
+    parser.add_argument("--labels", nargs="+", default=None, help="Group label of each path (same label = same group).")
+
+
 def existing_file(path: str, what: str) -> str:
     """
     :param path: A file the user named.

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_pixgoal.cli.common import add_runs_arguments
 from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, default_label, evaluation_metric, find_runs, read_evaluations
 from sb3_pixgoal.common.statistics import mean_curve_interval
 
@@ -145,8 +146,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         description="Plot an evaluation metric against gradient updates and env steps: mean and spread over seeds, "
         "one curve per group. Runs are grouped by --labels (one per path) or by their parent folder's name.",
     )
-    parser.add_argument("runs", nargs="+", help="Run folders (with evaluations.jsonl) or folders of run folders.")
-    parser.add_argument("--labels", nargs="+", default=None, help="Group label of each path (same label = same group).")
+    add_runs_arguments(parser)
     parser.add_argument(
         "--metric",
         nargs="+",

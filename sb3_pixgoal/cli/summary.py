@@ -4,6 +4,7 @@ import argparse
 import json
 from pathlib import Path
 
+from sb3_pixgoal.cli.common import add_runs_arguments
 from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, find_runs, read_evaluations
 from sb3_pixgoal.common.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
 
@@ -60,8 +61,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         description="Score each run by the mean of its last --last evaluations (or by an --eval-file that "
         "`sb3-pixgoal eval` wrote in it), then aggregate each group over its runs with rliable.",
     )
-    parser.add_argument("runs", nargs="+", help="Run folders (with evaluations.jsonl) or folders of run folders.")
-    parser.add_argument("--labels", nargs="+", default=None, help="Group label of each path (same label = same group).")
+    add_runs_arguments(parser)
     parser.add_argument("--metric", default="success_rate", choices=EVALUATION_METRICS, help="The metric scored.")
     parser.add_argument("--last", type=int, default=3, help="A run's score is the mean of its last this many evaluations.")
     parser.add_argument(
