@@ -45,12 +45,14 @@ def evaluate(args: argparse.Namespace) -> dict:
     import gymnasium as gym
 
     from sb3_pixgoal.common.callbacks import evaluate_goal_success
-    from sb3_pixgoal.common.eval_sets import make_eval_pairs, pairs_digest, success_standard_error
+    from sb3_pixgoal.common.eval_sets import eval_set_seeds, make_eval_pairs, pairs_digest, success_standard_error
 
     if args.n_parallel < 1:
         raise ValueError(f"--n-parallel must be >= 1, got {args.n_parallel}.")
     set_kwargs = dict(n_pairs=args.n_pairs, n_starts=args.n_starts, n_goals=args.n_goals)
     eval_set = int(args.eval_set) if args.eval_set.lstrip("-").isdigit() else args.eval_set
+    seeds = eval_set_seeds(eval_set, args.protocol, **set_kwargs)  # a bad set fails before anything is loaded
+    n_pairs = len(seeds[0]) * (len(seeds[1]) if len(seeds) == 2 else 1)
     check_env_id(args.env)
     model = load_model(args.model, args.algo, args.device)
     choose_actor(model, args.actor)
@@ -58,8 +60,9 @@ def evaluate(args: argparse.Namespace) -> dict:
     env_kwargs = dict(image_size=image_size, episode_length=args.episode_length)
     if args.action_repeat is not None:
         env_kwargs["action_repeat"] = args.action_repeat
-    envs = [gym.make(args.env, **env_kwargs) for _ in range(args.n_parallel)]
+    envs = [gym.make(args.env, **env_kwargs)]
     check_model_fits_env(model, envs[0], args.env)
+    envs += [gym.make(args.env, **env_kwargs) for _ in range(min(args.n_parallel, n_pairs) - 1)]
     pairs = make_eval_pairs(envs[0], eval_set, args.protocol, **set_kwargs)
     summary: dict[str, Any] = evaluate_goal_success(
         model, envs, pairs, deterministic=not args.stochastic, progress_bar=not args.no_progress

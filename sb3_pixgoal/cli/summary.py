@@ -57,7 +57,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     """
     parser = commands.add_parser(
         "summary",
-        help="The mean and IQM over seeds of each group of runs, with 95% bootstrap intervals (rliable).",
+        help="The mean and IQM over seeds of each group of runs, with 95%% bootstrap intervals (rliable).",
         description="Score each run by the mean of its last --last evaluations (or by an --eval-file that "
         "`sb3-pixgoal eval` wrote in it), then aggregate each group over its runs with rliable.",
     )
