@@ -1,4 +1,4 @@
-# rl-zoo-style hyperparameters of ContrastiveTD3, one entry per registered env.
+# rl-zoo-style hyperparameters of ContrastiveTD3, one entry per registered task (the generic PixelGoalDMC-v0 has none).
 # Run with the launcher (rl-zoo3's own CLI cannot name a plugin algorithm):
 #   python -m sb3_pixgoal.zoo train --env PixelGoalReacher-v0
 # Class-valued entries use the zoo's string convention (evaluated by rl_zoo3's exp_manager).
@@ -67,3 +67,21 @@ PixelGoalFetchReach-v0:
     image_size: 64
     episode_length: 50
     action_repeat: 1
+
+# RoboYoga pose copying (docs/envs.md, "Pose copying"): reacher's config on the benchmark's frames, action repeat and
+# 500-step episodes, for at most 100k updates. Not measured on these envs yet.
+PixelGoalWalkerPose-v0:
+  <<: *pixgoal-defaults
+  n_timesteps: 101000
+  env_kwargs:
+    image_size: 64
+    episode_length: 500
+    action_repeat: 2
+
+PixelGoalQuadrupedPose-v0:
+  <<: *pixgoal-defaults
+  n_timesteps: 101000
+  env_kwargs:
+    image_size: 64
+    episode_length: 500
+    action_repeat: 2

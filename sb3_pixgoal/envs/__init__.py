@@ -13,6 +13,8 @@ ENV_IDS = {
     "PixelGoalPointMass-v0": "sb3_pixgoal.envs.dmc:PixelGoalPointMassEnv",
     "PixelGoalFetchReach-v0": "sb3_pixgoal.envs.fetch:PixelGoalFetchReachEnv",
     "PixelGoalDMC-v0": "sb3_pixgoal.envs.wrapper:make_pixel_goal_dmc",
+    "PixelGoalWalkerPose-v0": "sb3_pixgoal.envs.pose:make_walker_pose",
+    "PixelGoalQuadrupedPose-v0": "sb3_pixgoal.envs.pose:make_quadruped_pose",
 }
 
 for _env_id, _entry_point in ENV_IDS.items():

@@ -131,6 +131,10 @@ class PixelGoalEnv(GoalEnv):
     def _render_frame(self) -> np.ndarray:
         """Render the current state as a ``(3, S, S)`` ``uint8`` array."""
 
+    def _render_goal_frame(self) -> np.ndarray:
+        """Render the goal image of the state just set (by default as any frame)."""
+        return self._render_frame()
+
     def _check_state(self, name: str, value: Any) -> np.ndarray:
         state = np.asarray(value, dtype=np.float64)
         if state.shape != (self.state_dim,) or not np.all(np.isfinite(state)):
@@ -154,7 +158,7 @@ class PixelGoalEnv(GoalEnv):
         goal = options.get("goal_state")
         self._set_state(self._sample_goal_state() if goal is None else self._check_state("goal_state", goal))
         self._goal_state = self._get_state()
-        self._goal_frame = self._render_frame()
+        self._goal_frame = self._render_goal_frame()
 
         start = options.get("start_state")
         self._set_state(self._sample_state() if start is None else self._check_state("start_state", start))

@@ -86,6 +86,8 @@ class PixelGoalDMCEnv(PixelGoalEnv):
     :param pixel_threshold: Changed-pixel fraction of :meth:`compute_reward` (default 0.02).
     :param render_mode: None or ``"rgb_array"``.
     :param previous_frame: Add the previous frame as ``previous_observation``.
+    :param goal_settle_steps: Control steps with a zero action between setting a goal state and rendering it (the
+        goal state stays the one set), so that a pose held by contacts looks as it will when reached.
     """
 
     def __init__(
@@ -105,7 +107,11 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         pixel_threshold: float | None = None,
         render_mode: str | None = None,
         previous_frame: bool = False,
+        goal_settle_steps: int = 0,
     ) -> None:
+        if goal_settle_steps < 0:
+            raise ValueError(f"goal_settle_steps={goal_settle_steps} must be >= 0.")
+        self.goal_settle_steps = goal_settle_steps
         self._dm_env = env
         self.physics = env.physics
         self.task = env.task
@@ -200,6 +206,13 @@ class PixelGoalDMCEnv(PixelGoalEnv):
 
     def _render_frame(self) -> np.ndarray:
         return self._renderer.render(self.data)
+
+    def _render_goal_frame(self) -> np.ndarray:
+        for _ in range(self.goal_settle_steps):
+            self.task.before_step(np.zeros(self._dm_env.action_spec().shape), self.physics)
+            self.physics.step(self._n_sub_steps)
+            self.task.after_step(self.physics)
+        return self._render_frame()
 
     def _get_info(self) -> dict[str, Any]:
         info = super()._get_info()
