@@ -6,6 +6,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal.common.callbacks import evaluate_goal_success
+from sb3_pixgoal.common.eval_sets import make_eval_pairs
 from sb3_pixgoal.envs.pose import (
     QUADRUPED_GOALS,
     WALKER_GOALS,
@@ -82,3 +84,21 @@ def test_pose_envs(env_id: str, state_dim: int) -> None:
     for seed in range(5):
         goal = env.reset(seed=seed)[1]["goal_state"]
         assert not any(np.allclose(goal, benchmark, atol=1e-3) for benchmark in env.benchmark_goals)
+
+
+def test_the_benchmark_protocol_scores_each_goal() -> None:
+    env = gym.make("PixelGoalWalkerPose-v0", image_size=36, episode_length=2)
+    pairs = make_eval_pairs(env, "test", "benchmark", n_starts=2)
+    assert len(pairs) == 24 and all(np.array_equal(goal, WALKER_GOALS[k // 2]) for k, (_, goal) in enumerate(pairs))
+    assert not np.array_equal(pairs[0][0], pairs[1][0])  # two starts per goal
+    result = evaluate_goal_success(_Still(), [env], pairs)
+    assert len(result["success_by_goal"]) == 12 and result["n_episodes"] == 24
+    with pytest.raises(ValueError, match="needs an env with benchmark_goals"):
+        make_eval_pairs(gym.make("PixelGoalPointMass-v0", image_size=36), "dev", "benchmark", n_starts=1)
+
+
+class _Still:
+    """Not a learner: zero torques, to score the benchmark protocol's bookkeeping."""
+
+    def predict(self, obs, deterministic=True):
+        return np.zeros((len(obs["observation"]), 6), np.float32), None

@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,14 @@ def choose_actor(model: Any, actor: str) -> None:
     policy.predict_with_target_actor = actor == "target"
 
 
+#: The flags that size the set of each protocol, as they appear in the summary.
+SET_SIZES = {
+    "pairs": lambda args: dict(n_pairs=args.n_pairs),
+    "paper": lambda args: dict(n_starts=args.n_starts, n_goals=args.n_goals),
+    "benchmark": lambda args: dict(n_starts=args.n_starts),
+}
+
+
 def evaluate(args: argparse.Namespace) -> dict:
     """
     Evaluate a saved model (or a policy saved alone) on a seeded evaluation set, judged on the true state.
@@ -52,12 +61,14 @@ def evaluate(args: argparse.Namespace) -> dict:
     set_kwargs = dict(n_pairs=args.n_pairs, n_starts=args.n_starts, n_goals=args.n_goals)
     eval_set = int(args.eval_set) if args.eval_set.lstrip("-").isdigit() else args.eval_set
     seeds = eval_set_seeds(eval_set, args.protocol, **set_kwargs)  # a bad set fails before anything is loaded
-    n_pairs = len(seeds[0]) * (len(seeds[1]) if len(seeds) == 2 else 1)
+    n_pairs = math.prod(len(seed_range) for seed_range in seeds)  # at least, for the benchmark's goals
     check_env_id(args.env)
     model = load_model(args.model, args.algo, args.device)
     choose_actor(model, args.actor)
     image_size = args.image_size or image_size_of(model, 64)
-    env_kwargs = dict(image_size=image_size, episode_length=args.episode_length)
+    env_kwargs = dict(image_size=image_size)
+    if args.episode_length is not None:
+        env_kwargs["episode_length"] = args.episode_length
     if args.action_repeat is not None:
         env_kwargs["action_repeat"] = args.action_repeat
     envs = [gym.make(args.env, **env_kwargs)]
@@ -76,7 +87,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         env=args.env,
         eval_set=eval_set,
         protocol=args.protocol,
-        **({"n_pairs": args.n_pairs} if args.protocol == "pairs" else {"n_starts": args.n_starts, "n_goals": args.n_goals}),
+        **SET_SIZES[args.protocol](args),
         eval_pairs=pairs_digest(pairs),
         **env_kwargs,
     )
@@ -118,13 +129,14 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "--protocol",
         default="pairs",
         choices=PROTOCOLS,
-        help="pairs: --n-pairs pairs, each with its own goal; paper: --n-goals goals x --n-starts starts.",
+        help="pairs: --n-pairs pairs, each with its own goal; paper: --n-goals goals x --n-starts starts; benchmark: the "
+        "env's fixed goals (RoboYoga's 12 poses) x --n-starts starts, with the success of each goal.",
     )
     parser.add_argument("--n-pairs", type=int, default=100, help="Pairs of the pairs protocol.")
     parser.add_argument("--n-starts", type=int, default=10, help="Start states of the paper protocol (paper: 10).")
     parser.add_argument("--n-goals", type=int, default=10, help="Goal states of the paper protocol (paper: 10).")
     parser.add_argument("--image-size", type=int, default=None, help="Frame side (default: the model's).")
-    parser.add_argument("--episode-length", type=int, default=50, help="Agent steps per episode.")
+    parser.add_argument("--episode-length", type=int, default=None, help="Agent steps per episode (default: the env's).")
     parser.add_argument(
         "--action-repeat", type=int, default=None, help="Control steps per action (default: the env's, 10; FetchReach 1)."
     )

@@ -13,7 +13,9 @@ EVAL_SETS = {"dev": 1_000_000, "test": 2_000_000}
 SET_SEEDS = 1_000_000
 #: ``"pairs"``: each (start, goal) pair is one reset of its own seed, so ``n_pairs`` pairs have ``n_pairs`` distinct
 #: goals. ``"paper"``: the paper's protocol (III.D), ``n_goals`` goals crossed with ``n_starts`` starts.
-PROTOCOLS = ("pairs", "paper")
+#: ``"benchmark"``: the env's fixed goal list (``env.unwrapped.benchmark_goals``, e.g. RoboYoga's 12 poses), each
+#: from ``n_starts`` starts.
+PROTOCOLS = ("pairs", "paper", "benchmark")
 #: Seed offset of the starts under the paper protocol (its goals take the first seeds).
 PAPER_STARTS_OFFSET = 100_000
 
@@ -37,12 +39,14 @@ def eval_set_seeds(
         raise ValueError(f"eval_set={eval_set!r}: choose one of {sorted(EVAL_SETS)} or give a seed (an integer).")
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol={protocol!r}: choose one of {PROTOCOLS}.")
-    counts = (n_pairs,) if protocol == "pairs" else (n_goals, n_starts)
+    counts = {"pairs": (n_pairs,), "paper": (n_goals, n_starts), "benchmark": (n_starts,)}[protocol]
     if min(counts) < 1:
         raise ValueError(f"An evaluation set needs at least one pair, got {counts} for protocol={protocol!r}.")
     first = EVAL_SETS[eval_set] if isinstance(eval_set, str) else int(eval_set)
     if protocol == "pairs":
         seeds = [range(first, first + n_pairs)]
+    elif protocol == "benchmark":  # the goals are given: the starts take the seeds of the paper protocol's starts
+        seeds = [range(first + PAPER_STARTS_OFFSET, first + PAPER_STARTS_OFFSET + n_starts)]
     else:
         seeds = [range(first, first + n_goals), range(first + PAPER_STARTS_OFFSET, first + PAPER_STARTS_OFFSET + n_starts)]
     overlapping = len(seeds) == 2 and seeds[0].stop > seeds[1].start  # paper goals past the starts' first seed
@@ -63,13 +67,14 @@ def make_eval_pairs(
     Draw an evaluation set from the env's own samplers, seeded, so it is identical at every evaluation and in
     every run. Under ``"pairs"`` the reset of seed ``s`` gives pair ``s``, its start and its own goal; under
     ``"paper"`` the reset of each goal seed gives a goal and that of each start seed a start, and all goals are
-    crossed with all starts (all starts of goal 0 first).
+    crossed with all starts (all starts of goal 0 first); under ``"benchmark"`` the env's ``benchmark_goals`` are
+    crossed with ``n_starts`` starts.
 
     :param env: A pixel goal env (its ``reset`` reports ``state`` and ``goal_state`` in ``info``).
     :param eval_set: ``"dev"``, ``"test"`` or the first seed of a custom set (see :func:`eval_set_seeds`).
-    :param protocol: ``"pairs"`` (default) or ``"paper"``.
+    :param protocol: ``"pairs"`` (default), ``"paper"`` or ``"benchmark"``.
     :param n_pairs: Pairs of the ``"pairs"`` protocol.
-    :param n_starts: Starts of the ``"paper"`` protocol.
+    :param n_starts: Starts of the ``"paper"`` and ``"benchmark"`` protocols.
     :param n_goals: Goals of the ``"paper"`` protocol.
     :return: Pairs ``(start_state, goal_state)``.
     """
@@ -77,6 +82,14 @@ def make_eval_pairs(
     if protocol == "pairs":
         infos = [env.reset(seed=seed)[1] for seed in seeds[0]]
         return [(np.array(info["state"]), np.array(info["goal_state"])) for info in infos]
+    if protocol == "benchmark":
+        benchmark_goals = getattr(env.unwrapped, "benchmark_goals", None)
+        if benchmark_goals is None:
+            raise ValueError(
+                f"protocol='benchmark' needs an env with benchmark_goals (e.g. PixelGoalWalkerPose-v0), not {env}."
+            )
+        starts = [np.array(env.reset(seed=seed)[1]["state"]) for seed in seeds[0]]
+        return [(start, np.array(goal)) for goal in benchmark_goals for start in starts]
     goals = [np.array(env.reset(seed=seed)[1]["goal_state"]) for seed in seeds[0]]
     starts = [np.array(env.reset(seed=seed)[1]["state"]) for seed in seeds[1]]
     return [(start, goal) for goal in goals for start in starts]
