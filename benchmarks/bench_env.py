@@ -1,9 +1,10 @@
 """Agent steps per second of each PixelGoal env: the fast renderer against each task's default renderer.
 
 Both runs use the same env (same physics, action repeat, resets, reward); only the frame source differs:
-dm_control's ``physics.render(height, width, camera_id=0)`` for reacher / point_mass, and gymnasium-robotics'
-own ``rgb_array`` render (its ``MujocoRenderer`` at the frame size) for FetchReach. Random actions, episodes
-of 50 agent steps (resets included). The last line printed is one JSON object.
+dm_control's ``physics.render(height, width, camera_id=...)`` through the env's camera for reacher, point_mass and
+the RoboYoga walker and quadruped, and gymnasium-robotics' own ``rgb_array`` render (its ``MujocoRenderer`` at the
+frame size) for FetchReach. Random actions, resets included; ``--action-repeat`` for the first three envs, the
+benchmark's (2, in 500-step episodes) for the pose envs. The last line printed is one JSON object.
 
     MUJOCO_GL=egl python benchmarks/bench_env.py [--steps 1000] [--image-size 64] [--action-repeat 10]
 """
@@ -18,6 +19,8 @@ import numpy as np
 import sb3_pixgoal  # noqa: F401  (registers the ids)
 
 ENV_IDS = ("PixelGoalReacher-v0", "PixelGoalPointMass-v0", "PixelGoalFetchReach-v0")
+#: Envs timed with their own action repeat and episode length.
+POSE_IDS = ("PixelGoalWalkerPose-v0", "PixelGoalQuadrupedPose-v0")
 
 
 def use_default_renderer(env: gym.Env, image_size: int) -> None:
@@ -28,10 +31,11 @@ def use_default_renderer(env: gym.Env, image_size: int) -> None:
     :param image_size: Frame side.
     """
     base = env.unwrapped
-    if hasattr(base, "physics"):  # dm_control
+    if hasattr(base, "physics"):  # dm_control, through the camera the fast renderer uses (a free camera: the first)
+        camera = base._renderer.camera if isinstance(base._renderer.camera, int) else 0
 
         def render() -> np.ndarray:
-            return base.physics.render(image_size, image_size, camera_id=0).transpose(2, 0, 1).copy()
+            return base.physics.render(image_size, image_size, camera_id=camera).transpose(2, 0, 1).copy()
 
     else:  # gymnasium-robotics Fetch
         from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
@@ -79,11 +83,12 @@ def main() -> None:
     args = parser.parse_args()
 
     results = {}
-    for env_id in ENV_IDS:
+    for env_id in ENV_IDS + POSE_IDS:
         steps = args.steps // 5 if "Fetch" in env_id else args.steps
+        repeat = {} if env_id in POSE_IDS else dict(action_repeat=args.action_repeat)
         figures = {}
         for renderer in ("fast", "default"):
-            env = gym.make(env_id, image_size=args.image_size, action_repeat=args.action_repeat)
+            env = gym.make(env_id, image_size=args.image_size, **repeat)
             if renderer == "default":
                 use_default_renderer(env, args.image_size)
             figures[renderer] = steps_per_second(env, steps)
