@@ -130,3 +130,16 @@ def test_train_wraps_the_training_env_with_the_entrys_env_wrapper(tmp_path, caps
     assert len(goals) == 4
     low, high = stop_lines(WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", image_size=36)))
     assert all(0.002 <= wall_distance(goal, low, high) < 0.03 for goal in goals)
+
+
+def test_train_takes_its_length_from_the_zoo_entry(tmp_path, capsys):
+    config = tmp_path / "config.yml"
+    config.write_text("PixelGoalPointMass-v0:\n  n_timesteps: 1.2e1\n  learning_starts: 6\n  batch_size: 4\n")
+    out = tmp_path / "run"
+    main(
+        ["train", "--env", "PixelGoalPointMass-v0", "--config", str(config), "--output", str(out), "--image-size", "36",
+         "--episode-length", "4", "--buffer-size", "100", "--eval-episodes", "0", "--policy-kwargs", TINY,
+         "--log-formats", "csv", "--no-progress"]
+    )  # fmt: skip
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["timesteps"] == summary["num_timesteps"] == 12 and summary["n_updates"] == 6

@@ -17,7 +17,7 @@ import numpy as np
 
 from sb3_pixgoal.cli.common import add_progress_argument
 
-#: Env steps of a run without ``--timesteps``.
+#: Env steps of a run without ``--timesteps`` whose zoo entry gives no ``n_timesteps``.
 DEFAULT_TIMESTEPS = 1500
 #: What a training run writes into its output folder; a folder that holds any of them holds a run.
 RUN_FILES = (
@@ -98,8 +98,9 @@ def new_run_settings(args: argparse.Namespace) -> dict[str, Any]:
     check_env_id(args.env)
     _policy_kwargs(args.policy_kwargs)
     settings = {key: value for key, value in vars(args).items() if key not in NOT_SAVED}
-    settings["timesteps"] = DEFAULT_TIMESTEPS if args.timesteps is None else args.timesteps
     settings["zoo_entry"] = {} if args.config == "none" else read_zoo_entry(args.env, args.config)
+    zoo_length = int(float(settings["zoo_entry"].get("n_timesteps", DEFAULT_TIMESTEPS)))  # YAML may write 2e4
+    settings["timesteps"] = zoo_length if args.timesteps is None else args.timesteps
     settings["started_at"] = datetime.datetime.now(datetime.timezone.utc).isoformat()
     settings["run_id"] = run_identity(settings)
     return settings
@@ -326,14 +327,16 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     p_train = commands.add_parser(
         "train",
         help="Train ContrastiveTD3 on a pixel goal env and write model, logs, images.",
-        description="Train ContrastiveTD3 into an output folder that belongs to this run; --resume continues it.",
+        description="Train ContrastiveTD3 into an output folder that belongs to this run; --resume continues it. The "
+        "zoo entry of --env (--config) gives n_timesteps and every other setting, unless a flag below overrides it.",
     )
     p_train.add_argument("--env", default="PixelGoalReacher-v0", help="Registered env id.")
     p_train.add_argument(
         "--timesteps",
         type=_positive_int,
         default=None,
-        help=f"Env steps to train for (default {DEFAULT_TIMESTEPS}); with --resume, the run's new length.",
+        help=f"Env steps to train for (default: the zoo entry's n_timesteps, or {DEFAULT_TIMESTEPS} with --config none or "
+        "an entry without it); with --resume, the run's new length.",
     )
     p_train.add_argument("--output", default="runs/train", help="Folder for model.zip, progress.csv, rollouts.png.")
     p_train.add_argument(
