@@ -21,15 +21,16 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3 import TD3
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.noise import NormalActionNoise
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
-from sb3_pixgoal.common.checkpoints import AtomicCheckpointCallback, list_checkpoints, load_latest_checkpoint, resume_logger
+from sb3_pixgoal.common.checkpoints import list_checkpoints
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
+from sb3_pixgoal.common.training import build_or_resume, learn_to, run_callbacks, set_run_logger
 from sb3_pixgoal.contrastive_td3.contrastive_td3 import DEFAULT_NOISE_STD
 from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper
 from sb3_pixgoal.zoo_config import (
@@ -225,7 +226,7 @@ def pretrain_reward_encoder(env_id: str, env_kwargs: dict[str, Any], args: argpa
 
 def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) -> Any:
     """Stock SB3 TD3 + HerReplayBuffer, MultiInputPolicy defaults, the env's pixel-space reward; shared TD3 settings."""
-    from stable_baselines3 import TD3, HerReplayBuffer
+    from stable_baselines3 import HerReplayBuffer
 
     shared = {
         key: hyperparams[key] for key in ("buffer_size", "learning_starts", "batch_size", "learning_rate", "gamma", "tau")
@@ -344,34 +345,32 @@ def main() -> None:
         callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
     if wall_goal_ratio is not None:
         env = WallBandGoalWrapper(env, ratio=wall_goal_ratio)
-    if resumed:  # a killed run continues from its last complete checkpoint (model + replay buffer)
-        from stable_baselines3 import TD3
 
-        model = load_latest_checkpoint(checkpoints, env, algo_class=TD3 if baseline == "sb3_her" else ContrastiveTD3)
-        model.set_logger(resume_logger(str(out), ["csv", "log"]))
-    elif baseline == "sb3_her":
-        model = make_sb3_her_baseline(env, hyperparams, args.seed)
-        model.set_logger(configure(str(out), ["csv", "log"]))
-    else:
-        hyperparams = apply_zoo_action_noise(hyperparams, env.action_space)
-        model = ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **hyperparams)
-        model.set_logger(configure(str(out), ["csv", "log"]))
+    def build() -> Any:
+        if baseline == "sb3_her":
+            return make_sb3_her_baseline(env, hyperparams, args.seed)
+        return ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **apply_zoo_action_noise(hyperparams, env.action_space))
+
+    # A killed run continues from its last complete checkpoint (model + replay buffer).
+    algo_class = TD3 if baseline == "sb3_her" else ContrastiveTD3
+    model, resumed, notices = build_or_resume(out, env, build, resume=resumed, algo_class=algo_class)
+    for notice in notices:
+        print(notice)
+    set_run_logger(model, out, ["csv", "log"], resumed)
     env_steps_per_update = steps_per_update(model)  # the callbacks count env steps
-    callbacks.append(
-        AtomicCheckpointCallback(math.ceil(args.checkpoint_freq * env_steps_per_update), checkpoints, keep_last=1)
-    )
-    callback = GoalSuccessEvalCallback(
-        env_id,
+    run, callback = run_callbacks(
+        out,
+        math.ceil(args.checkpoint_freq * env_steps_per_update),
+        checkpoint_keep=1,
+        eval_env=env_id,
         eval_freq=math.ceil(args.eval_freq * env_steps_per_update),
-        **eval_set_kwargs(args),
         env_kwargs=env_kwargs,
-        log_path=str(out),
-        best_model_save_path=str(out),
+        **eval_set_kwargs(args),
     )
-    callbacks.append(callback)
+    callbacks += run
     start = time.time()
-    total = model.learning_starts + math.ceil(args.updates * env_steps_per_update)
-    model.learn(max(total - model.num_timesteps, 0), callback=callbacks, reset_num_timesteps=not resumed)
+    learn_to(model, model.learning_starts + math.ceil(args.updates * env_steps_per_update), callbacks, resumed)
+    assert callback is not None
     metrics = callback.evaluate()
     model.save(out / "final_model")
     model.policy.save(out / "final_policy.zip")  # the networks alone: what results/ keeps to re-score a run

@@ -8,7 +8,6 @@ import json
 import os
 import shutil
 import sys
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -185,19 +184,12 @@ def train(args: argparse.Namespace) -> dict:
     :return: A summary (also written to ``summary.json``).
     """
     import cv2
-    from stable_baselines3.common.logger import configure
 
     from sb3_pixgoal import ContrastiveTD3
     from sb3_pixgoal.cli.common import make_env
-    from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, rollout_episode
-    from sb3_pixgoal.common.checkpoints import (
-        AtomicCheckpointCallback,
-        CheckpointWarning,
-        list_checkpoints,
-        load_latest_checkpoint,
-        resume_logger,
-        write_json_atomic,
-    )
+    from sb3_pixgoal.common.callbacks import rollout_episode
+    from sb3_pixgoal.common.checkpoints import write_json_atomic
+    from sb3_pixgoal.common.training import build_or_resume, learn_to, run_callbacks, set_run_logger
     from sb3_pixgoal.zoo_config import apply_zoo_action_noise, parse_env_wrapper
 
     settings = resumed_run_settings(args) if args.resume else new_run_settings(args)
@@ -208,24 +200,13 @@ def train(args: argparse.Namespace) -> dict:
     wrap = parse_env_wrapper(settings["zoo_entry"].get("env_wrapper"))
     if wrap is not None:
         env = wrap(env)
-    checkpoints = str(output / "checkpoints")
-    resumed_from, buffer_size_at_resume, notices = None, None, []
-    if args.resume and list_checkpoints(checkpoints):
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", CheckpointWarning)
-            model = load_latest_checkpoint(checkpoints, env, run_id=run_id)
-        for warning in caught:  # a damaged checkpoint, as one line; other warnings as usual
-            if issubclass(warning.category, CheckpointWarning):
-                notices.append(str(warning.message))
-            else:
-                warnings.showwarning(warning.message, warning.category, warning.filename, warning.lineno)
-        resumed_from, buffer_size_at_resume = model.num_timesteps, model.replay_buffer.size()
-        notices.append(f"Resuming {output} from its checkpoint at {resumed_from} steps")
-    else:
-        if args.resume:
-            notices.append(f"{output} has no complete checkpoint: training its run again from step 0")
-        hyperparams = apply_zoo_action_noise(hyperparams, env.action_space)
-        model = ContrastiveTD3("MultiInputPolicy", env, seed=settings["seed"], verbose=1, **hyperparams)
+
+    def build() -> ContrastiveTD3:
+        kwargs = apply_zoo_action_noise(hyperparams, env.action_space)
+        return ContrastiveTD3("MultiInputPolicy", env, seed=settings["seed"], verbose=1, **kwargs)
+
+    model, resumed, notices = build_or_resume(output, env, build, resume=args.resume is not None, run_id=run_id)
+    resumed_from, buffer_size_at_resume = (model.num_timesteps, model.replay_buffer.size()) if resumed else (None, None)
     timesteps = settings["timesteps"]
     if args.resume and args.timesteps is not None and args.timesteps != timesteps:
         if args.timesteps <= model.num_timesteps:
@@ -245,33 +226,19 @@ def train(args: argparse.Namespace) -> dict:
         output.mkdir(parents=True, exist_ok=True)
     write_json_atomic(str(output / "args.json"), {**settings, "timesteps": timesteps})
 
-    # A resumed run continues progress.csv (rows after the last checkpoint appear twice, as those steps are redone).
-    formats = _log_formats(settings["log_formats"])
-    model.set_logger(resume_logger(str(output), formats) if args.resume else configure(str(output), formats))
-    callbacks: list = []
-    if settings["checkpoint_freq"]:
-        callbacks.append(
-            AtomicCheckpointCallback(
-                settings["checkpoint_freq"], checkpoints, keep_last=settings["checkpoint_keep"], run_id=run_id
-            )
-        )
-    if settings["eval_freq"]:
-        callbacks.append(
-            GoalSuccessEvalCallback(
-                settings["env"],
-                eval_set="dev",
-                n_pairs=settings["n_eval"],
-                eval_freq=settings["eval_freq"],
-                env_kwargs=env_kwargs,
-                best_model_save_path=str(output),
-                log_path=str(output),
-            )
-        )
-    remaining = timesteps - model.num_timesteps
-    if remaining > 0:
-        model.learn(
-            remaining, callback=callbacks or None, reset_num_timesteps=resumed_from is None, progress_bar=not args.no_progress
-        )
+    set_run_logger(model, output, _log_formats(settings["log_formats"]), resumed=args.resume is not None)
+    callbacks, _ = run_callbacks(
+        output,
+        settings["checkpoint_freq"],
+        settings["checkpoint_keep"],
+        run_id,
+        eval_env=settings["env"],
+        eval_freq=settings["eval_freq"],
+        eval_set="dev",
+        n_pairs=settings["n_eval"],
+        env_kwargs=env_kwargs,
+    )
+    learn_to(model, timesteps, callbacks, resumed, progress_bar=not args.no_progress)
     model.save(output / "model.zip")
 
     eval_env = make_env(settings["env"], **env_kwargs)
