@@ -293,6 +293,11 @@ def main() -> None:
     parser.add_argument("--inverse-episodes", type=int, default=200, help="Random-policy episodes for the inverse model.")
     parser.add_argument("--pretrain-episodes", type=int, default=200, help="Random-policy episodes, pretrained rows.")
     parser.add_argument("--pretrain-updates", type=int, default=5000, help="CURL steps of the pretrained reward encoder.")
+    parser.add_argument(
+        "--diagnostics",
+        action="store_true",
+        help="Also log the critic at rest on each goal and, for a target-actor model, its online actor's evaluation.",
+    )
     parser.add_argument("--threads", type=int, default=None, help="Torch threads (1 per run when running two at once).")
     args = parser.parse_args()
     if args.threads:
@@ -365,6 +370,8 @@ def main() -> None:
         eval_env=env_id,
         eval_freq=math.ceil(args.eval_freq * env_steps_per_update),
         env_kwargs=env_kwargs,
+        critic_probes=args.diagnostics,
+        other_actor=args.diagnostics,
         **eval_set_kwargs(args),
     )
     callbacks += run

@@ -102,6 +102,7 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
         best_model_save_path=str(tmp_path),
         log_path=str(tmp_path),
         video_path=str(tmp_path / "videos"),
+        critic_probes=True,
         verbose=0,
     )
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
@@ -145,7 +146,7 @@ def test_callback_evaluates_the_online_actor_of_a_target_actor_model(tmp_path, t
     )  # fmt: skip
     callback = GoalSuccessEvalCallback(
         "PixelGoalPointMass-v0", eval_freq=12, n_pairs=2, env_kwargs=ENV_KWARGS, log_path=str(tmp_path),
-        verbose=0,
+        other_actor=True, verbose=0,
     )  # fmt: skip
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
     model.learn(12, callback=callback)

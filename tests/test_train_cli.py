@@ -53,12 +53,12 @@ def test_train_reads_the_zoo_entry_and_writes_everything(tmp_path, capsys):
     assert model.batch_size == 8 and model.learning_starts == 8  # flags win
     assert model.replay_buffer_kwargs["reward_fn"] == zoo["replay_buffer_kwargs"]["reward_fn"]
     assert model.observation_space["observation"].shape == (3, 36, 36)
-    # point_mass's entry acts with the target actor, so each evaluation also scores the online one
+    # point_mass's entry acts with the target actor; the online one's evaluation is an opt-in diagnostic
     assert zoo["predict_with_target_actor"] and model.policy.predict_with_target_actor
 
     evaluations = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
     assert [e["timesteps"] for e in evaluations] == [12, 24] and all(e["n_episodes"] == 2 for e in evaluations)
-    assert all(0 <= e["online_actor"]["success_rate"] <= 1 for e in evaluations)
+    assert not any("online_actor" in e or "critic_at_goal" in e for e in evaluations)
     assert (out / "best_model.zip").exists() and (out / "rollouts.png").stat().st_size > 0
     assert list(out.glob("events.out.tfevents.*")), "no TensorBoard event file"
     assert "eval/success_rate" in (out / "progress.csv").read_text().splitlines()[0]

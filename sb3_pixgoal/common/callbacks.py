@@ -126,13 +126,15 @@ class GoalSuccessEvalCallback(BaseCallback):
     Evaluate the deterministic policy every ``eval_freq`` steps on a FIXED, seeded evaluation set (by default the
     100 (start, goal) pairs of the development set, each with its own goal; see
     :func:`~sb3_pixgoal.common.eval_sets.make_eval_pairs`) and log ``eval/success_rate`` (final step, true state),
-    ``eval/success_any``, ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. A
-    TD3-family model's critic is also scored at rest on each goal (:func:`critic_at_goals`; ``eval/q_rest_at_goal``
-    and ``eval/q_act_at_goal``, the means, and ``critic_at_goal`` in ``evaluations.jsonl``). A model that predicts
-    with its target actor (``predict_with_target_actor``) is evaluated with its online actor too
-    (``eval/online_actor_success_rate``, ``online_actor`` in ``evaluations.jsonl``). When training resumes (the
-    model already has timesteps), the evaluations in ``log_path`` up to that step are read back, so the best model
-    is judged against the whole run.
+    ``eval/success_any``, ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. When
+    training resumes (the model already has timesteps), the evaluations in ``log_path`` up to that step are read
+    back, so the best model is judged against the whole run.
+
+    Two diagnostics are opt-in: ``critic_probes`` scores a TD3-family model's critic at rest on each goal
+    (:func:`critic_at_goals`; ``eval/q_rest_at_goal`` and ``eval/q_act_at_goal``, the means, and ``critic_at_goal``
+    in ``evaluations.jsonl``), and ``other_actor`` also evaluates a model that predicts with its target actor
+    (``predict_with_target_actor``) with its online actor (``eval/online_actor_success_rate``, ``online_actor`` in
+    ``evaluations.jsonl``), at twice the cost.
 
     :param eval_env: Env id or env; ``n_parallel`` copies are made from its spec when it is an id.
     :param eval_freq: Evaluate every this many calls of the callback (env steps per env).
@@ -149,6 +151,8 @@ class GoalSuccessEvalCallback(BaseCallback):
     :param log_path: Folder for ``evaluations.jsonl``, one line per evaluation (None: not written).
     :param video_path: Folder for an mp4 of the first evaluation episode at each evaluation (None: no video).
     :param deterministic: Deterministic actions.
+    :param critic_probes: Also score the critic at rest on each goal.
+    :param other_actor: Also evaluate a target-actor model with its online actor.
     :param verbose: 1 prints each evaluation.
     """
 
@@ -167,9 +171,13 @@ class GoalSuccessEvalCallback(BaseCallback):
         log_path: str | None = None,
         video_path: str | None = None,
         deterministic: bool = True,
+        critic_probes: bool = False,
+        other_actor: bool = False,
         verbose: int = 1,
     ) -> None:
         super().__init__(verbose)
+        self.critic_probes = critic_probes
+        self.other_actor = other_actor
         if isinstance(eval_env, str):
             self.envs = [gym.make(eval_env, **(env_kwargs or {})) for _ in range(n_parallel)]
         else:
@@ -208,7 +216,7 @@ class GoalSuccessEvalCallback(BaseCallback):
         """
         metrics = evaluate_goal_success(self.model, self.envs, self.pairs, self.deterministic)
         policy = self.model.policy
-        if getattr(policy, "predict_with_target_actor", False):
+        if self.other_actor and getattr(policy, "predict_with_target_actor", False):
             # Same model, online actor: the two success rates of one run side by side.
             policy.predict_with_target_actor = False
             try:
@@ -217,7 +225,7 @@ class GoalSuccessEvalCallback(BaseCallback):
                 policy.predict_with_target_actor = True
             metrics["online_actor"] = {key: online[key] for key in ONLINE_ACTOR_KEYS}
             self.logger.record("eval/online_actor_success_rate", online["success_rate"])
-        critic = critic_at_goals(self.model, self.envs[0], self.goals)
+        critic = critic_at_goals(self.model, self.envs[0], self.goals) if self.critic_probes else None
         if critic is not None:
             metrics["critic_at_goal"] = critic
             for name, values in critic.items():
