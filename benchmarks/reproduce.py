@@ -1,5 +1,5 @@
 """
-Run one row of the results tables (docs/results.md) by name, writing logs under ``runs/<row>/seed<k>/``.
+Run one row of the results tables (docs/benchmarks.md) by name, writing logs under ``runs/<row>/seed<k>/``.
 Resumable: run the same command again after a crash and it continues from the last checkpoint.
 
 Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
@@ -70,7 +70,7 @@ for _short in ("reacher", "point_mass"):
 # The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
 for _short in ("reacher", "point_mass"):
     ROWS[f"previous_frame-{_short}"] = dict(env=ENV_IDS[_short], env_kwargs=dict(previous_frame=True))
-# The same on point_mass's round-13 config, pinned so the row keeps its meaning if the zoo entry changes again.
+# The same with the shared translation and the target actor set here, so the row keeps its meaning if the entry changes.
 ROWS["previous_frame-target_actor-point_mass"] = dict(
     env="PixelGoalPointMass-v0",
     env_kwargs=dict(previous_frame=True),
@@ -86,14 +86,12 @@ for _coef in (0.03, 0.1, 1.0):
 ROWS["action_l2_0.1_until_15000-point_mass"] = dict(env="PixelGoalPointMass-v0", action_l2=0.1, action_l2_until=15000)
 # One translation offset for a sample's current and goal frames (the paper's are independent): their relative offset is
 # what the policy must resolve, and independent offsets blur it by up to 4 px, the size of the 0.03 m radius.
-# Point_mass ships it since round 11 ("main-point_mass", first run as shared_translation-point_mass); its row with
-# independent offsets keeps the config before that, first run as main-point_mass.
+# Point_mass ships it ("main-point_mass"); its row with independent offsets turns it off.
 ROWS["shared_translation-reacher"] = dict(env="PixelGoalReacher-v0", shared_translation=True)
 ROWS["independent_translation-point_mass"] = dict(env="PixelGoalPointMass-v0", shared_translation=False)
 # Act with TD3's Polyak-averaged actor: the misses are whole goals that flip between evaluations 2k updates apart.
-# The online actor of the same runs is evaluated too (online_actor in evaluations.jsonl). Point_mass ships it since
-# round 13 ("main-point_mass", first run as target_actor-point_mass); its online-actor row keeps the config before that,
-# first run as main-point_mass.
+# With --diagnostics the online actor of the same runs is evaluated too (online_actor in evaluations.jsonl).
+# Point_mass ships it ("main-point_mass"); its online-actor row turns it off.
 ROWS["target_actor-reacher"] = dict(env="PixelGoalReacher-v0", predict_with_target_actor=True)
 ROWS["online_actor-point_mass"] = dict(env="PixelGoalPointMass-v0", predict_with_target_actor=False)
 # Every learning rate (heads, encoder, bilinear W) linear to 0 at the last update (the zoo's lin_1e-3): the evaluations
@@ -125,19 +123,14 @@ ROWS["augmentation_pad_1-point_mass"] = dict(env="PixelGoalPointMass-v0", augmen
 ROWS["wall_goals_0.5-point_mass"] = dict(env="PixelGoalPointMass-v0", wall_goal_ratio=0.5)
 # Half the discount horizon (gamma 0.9, 10 steps of 0.2 s): near a goal a seed pins, the critic's value of resting
 # peaked 3-4 cm off it while the encoder reward peaks on it, and the dense reward already guides from afar.
-# Round 25: 1.00 and 0.87 on seeds 5-6, its rule failed (docs/results.md, "A shorter horizon").
 ROWS["gamma_0.9-point_mass"] = dict(env="PixelGoalPointMass-v0", gamma=0.9)
-# Critic-only routing on point_mass's round-13 config (pinned, like previous_frame-target_actor): critic only reached
-# 0.95 at 8 of 21 late evaluations on seeds 0-2 in round 8, against 0 of 18, but its seeds lost the corner goal again
-# by 20k; acting with the target actor, shipped since, is what recovered late-lost goals.
-# Round 26: 1.00 and 0.90 on seeds 5-6 at 20k, its rule failed (docs/results.md, "Critic only, acting with the target
-# actor"); seed 6 freed its pinned goal at 24k-26k and lost it again by 28k.
+# Critic-only routing with the shared translation and the target actor set here (like previous_frame-target_actor).
 ROWS["routing-critic-target_actor-point_mass"] = dict(
     env="PixelGoalPointMass-v0", encoder_gradients="critic", shared_translation=True, predict_with_target_actor=True
 )
 # Three critics, the target taking the minimum of all three (Maxmin Q-learning's pessimism, one step past TD3's twin
 # minimum): at every pinned wall goal the critic scores the actor's push into the wall above rest while its own
-# backup scores it below (round 26's backup check), an overestimate at the action the actor picks.
+# backup scores it below, an overestimate at the action the actor picks.
 ROWS["n_critics_3-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_kwargs=dict(n_critics=3))
 # Half HER's relabelling (n_sampled_goal 2: 2 of 3 goals relabelled, against 4 of 5): a third of each batch, not a
 # fifth, keeps the env's own goal. HER's future goals are states the agent reached; only the env's goals show the
@@ -147,31 +140,28 @@ ROWS["n_sampled_goal_2-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_b
 # bound, so 0.1 noise barely spreads the actions the critic sees there; its push-over-rest ranking is never tested
 # against the rest action that would hold the goal.
 ROWS["noise_std_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_type="normal", noise_std=0.2)
-# Round 30: the actor (and the target networks) step every 4th critic update instead of every 2nd, so the actor
+# The actor (and the target networks) step every 4th critic update instead of every 2nd, so the actor
 # follows a critic that has had longer to correct its push-over-rest overestimate at the wall goals.
 ROWS["policy_delay_4-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_delay=4)
-# Round 32: half the exploration noise (std 0.05). Twice the noise (round 29) lost the same wall goal; with half, the
-# episodes stay closer to the deterministic policy the evaluation runs, and a mass resting on a goal jitters less.
+# Half the exploration noise (std 0.05): the episodes stay closer to the deterministic policy the evaluation runs, and
+# a mass resting on a goal jitters less.
 ROWS["noise_std_0.05-point_mass"] = dict(env="PixelGoalPointMass-v0", noise_type="normal", noise_std=0.05)
-# Round 34: twice HER's relabelling (n_sampled_goal 8: 8 of 9 goals relabelled, against 4 of 5). Round 33's probe
-# found the missed wall goal's critic underrating rest, not overrating the push; future goals are states the agent
-# reached, so more of them label more resting states near a wall with the success reward. Point_mass ships it since
-# round 35 ("main-point_mass", first run as n_sampled_goal_8-point_mass); this row keeps the config before that (HER's
-# 4 of 5), first run as main-point_mass.
+# HER relabelling 4 of 5 goals, against the 8 of 9 point_mass ships ("main-point_mass"): future goals are states the
+# agent reached, so more of them label more resting states near a wall with the success reward.
 ROWS["n_sampled_goal_4-point_mass"] = dict(env="PixelGoalPointMass-v0", replay_buffer_kwargs=dict(n_sampled_goal=4))
 # Drop-off study (paper IV.B): a slower-moving momentum encoder, which labels the rewards and the critic targets.
 for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
-# FetchReach's drop-off: the shipped config freezes the reward encoder at 5000 updates ("main-fetch_reach", first run
-# as dropoff-freeze_5000-fetch_reach); this row keeps the reward online throughout, the config before the fix.
+# FetchReach's drop-off: the shipped config freezes the reward encoder at 5000 updates ("main-fetch_reach"); this row
+# keeps the reward online throughout.
 ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_reward_encoder_at=None)
 # Gradient routing on point_mass (paper Figure 6): with the online reward, and as in the paper with the pretrained one
 # (without the contrastive loss nothing else shapes the online reward's latent space).
 for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
     ROWS[f"routing_pretrained-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, pretrained=True)
-# Critic-only routing, the best on point_mass at 9k-17k, ships for reacher since round 9 and for FetchReach since
-# round 10 ("main-*"); these rows keep their configs before that, first run as main-reacher and main-fetch_reach.
+# Critic-only routing ships for reacher and FetchReach ("main-*"); these rows train the encoder with the contrastive
+# loss too.
 for _short in ("reacher", "fetch_reach"):
     ROWS[f"routing-critic+contrastive-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive")
 

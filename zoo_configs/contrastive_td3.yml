@@ -14,12 +14,12 @@ PixelGoalReacher-v0: &pixgoal-defaults
   encoder_tau: 0.05
   augmentation_pad: 2
   # Critic only: no contrastive loss, so the encoder, and the momentum encoder that labels the rewards, follow the
-  # critic alone. On reacher it was behind early and ended at 0.96 +- 0.05 over three seeds at 20k
-  # updates (docs/results.md, "Critic only on reacher"); FetchReach too, point_mass keeps critic+contrastive below.
+  # critic alone. Reacher: 0.95 [0.93, 0.97] against 0.87 [0.84, 0.89] for critic+contrastive (docs/benchmarks.md,
+  # "Gradient routing"); FetchReach too, point_mass keeps critic+contrastive below.
   encoder_gradients: 'critic'
   replay_buffer_class: "__import__('sb3_pixgoal').EncoderHerReplayBuffer"
-  # cosine_sqrt_dense, not the paper's cosine_dense: it does not flatten out at the goal, and it led cosine_dense on
-  # both reacher and point_mass with the same seed (docs/results.md, "Final-step precision")
+  # cosine_sqrt_dense, not the paper's cosine_dense: it does not flatten out at the goal (docs/benchmarks.md,
+  # "Reward functions")
   replay_buffer_kwargs: "dict(reward_fn='cosine_sqrt_dense', n_sampled_goal=4, goal_selection_strategy='future')"
   normalize: False
   # Env constructor kwargs (the envs' defaults, spelled out so -params env_kwargs:"dict(...)" has a template)
@@ -39,28 +39,26 @@ PixelGoalReacher-v0: &pixgoal-defaults
 
 PixelGoalPointMass-v0:
   <<: *pixgoal-defaults
-  # Critic only was ahead from 9k updates but not at 20k here (docs/results.md, "Critic only, three seeds").
+  # Critic+contrastive: critic only was not ahead at 20k updates here (docs/benchmarks.md, "Gradient routing").
   encoder_gradients: 'critic+contrastive'
   # One translation offset for the current and goal frames: independent ones blur their relative position by up to
-  # 4 px, about the success radius. 0.96 +- 0.06 at 19k updates on seeds 0-2 (0.92 at 20k with seed 3), against 0.90 for
-  # independent offsets (docs/results.md, "Shared translation (point_mass)").
+  # 4 px, about the success radius (docs/benchmarks.md, "Components of the shipped configs").
   shared_translation: True
   # Act (and explore) with TD3's Polyak-averaged actor: the online actor's misses are whole goals that come and go
-  # between evaluations. 0.946 +- 0.043 at 20k updates on five fresh seeds (4-8; 0.96 on 4-6), against 0.92 +- 0.04 for
-  # the online actor on seeds 0-3 (docs/results.md, "Acting with the target actor (point_mass)").
+  # between evaluations (docs/benchmarks.md, "Components of the shipped configs").
   predict_with_target_actor: True
   # HER relabels 8 of 9 sampled goals with future ones (4 of 5 above): more resting states near a wall get the success
-  # reward they earn. 0.956 +- 0.046 at 20k updates on seeds 4-8, against 0.946 +- 0.043 for 4 of 5 (docs/results.md,
-  # "Twice HER's relabelling (point_mass)").
+  # reward they earn. 0.92 [0.89, 0.94] on seeds 4-8, as 4 of 5 on the same seeds, 0.92 [0.90, 0.94]
+  # (docs/benchmarks.md, "Components of the shipped configs").
   replay_buffer_kwargs: "dict(reward_fn='cosine_sqrt_dense', n_sampled_goal=8, goal_selection_strategy='future')"
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
-  # Critic only held 1.00 from 7k to 10k updates on three seeds, where critic+contrastive fell to 0.88 +- 0.12
-  # (docs/results.md, "Critic only on FetchReach").
+  # Critic only: 1.00 [1.00, 1.00] on three seeds to 10k updates, against 0.90 [0.81, 0.96] for critic+contrastive
+  # (docs/benchmarks.md, "Gradient routing").
   encoder_gradients: 'critic'
-  # Its online reward sharpens after the policy is good and success then falls (docs/results.md, "The drop-off on
-  # FetchReach, and its fix"): freeze the reward encoder at the updates where every seed of the online reward peaked.
+  # Its online reward sharpens after the policy is good and success then falls (docs/benchmarks.md, "The drop-off and
+  # its fix"): the reward encoder is frozen where the online reward's mean success peaks.
   freeze_reward_encoder_at: 5000
   # One native FetchReach step is already 20 physics substeps (0.04 s) and may move the gripper 5 cm.
   env_kwargs:

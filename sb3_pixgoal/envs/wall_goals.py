@@ -3,10 +3,9 @@ Extra training goals just off point_mass's walls: the goals a bang-bang policy l
 
 HER's ``future`` goals are the agent's own achieved states, and a policy that saturates its actions spends 32-51% of
 its near-wall states pressed against a wall (7% by area) and visits the band a few centimetres off it 2-3x less than
-by area (docs/results.md, "Starting on the goal"). This wrapper draws a share of the env's training goals uniformly
-from that band, so that resting just off a wall is rewarded more often. Evaluation envs stay unwrapped: their goals
-are the env's own. Measured (round 24, "Goals just off the walls"): at ``ratio=0.5`` two seeds ended at 1.00 and
-0.90, as the shipped config does, so the zoo config does not use it.
+by area. This wrapper draws a share of the env's training goals uniformly from that band, so that resting just off
+a wall is rewarded more often. Evaluation envs stay unwrapped: their goals are the env's own. At ``ratio=0.5`` it
+measured no gain (docs/benchmarks.md, "Tried, no gain"), so the zoo config does not use it.
 """
 
 from typing import Any
