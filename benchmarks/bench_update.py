@@ -1,28 +1,41 @@
 """
 Milliseconds per gradient update (batch 128, 64x64 frames, this CPU) and replay bytes per transition, in one run:
 
-(a) ContrastiveTD3 + EncoderHerReplayBuffer (one shared encoder, CURL loss, encoder rewards);
+(a) ContrastiveTD3 + EncoderHerReplayBuffer (one shared encoder, CURL loss, encoder rewards), in float32 and with
+    bfloat16 convolutions (``precision="bfloat16"``); the faster of the two is reported as the fastest precision;
 (b) SB3 TD3 + HerReplayBuffer with MultiInputPolicy defaults (one NatureCNN per image key, per network);
 (c) SB3 TD3 + HerReplayBuffer given our encoder architecture (separate copies for actor and critic, SB3's way);
-plus (a) with bfloat16 convolutions (``precision="bfloat16"``) and (a) with the previous frame as a policy input
-(``previous_frame=True``: three frames per sample through the encoder instead of two).
+plus (a) with the previous frame as a policy input (``previous_frame=True``: three frames per sample, not two).
 
-Usage: ``python benchmarks/bench_update.py [--updates 20] [--env PixelGoalReacher-v0]``. Last line: one JSON object.
+For (a) in float32 it also reports where an update's time goes (wall time per phase, each call counted in the
+outermost phase it runs in: the reward labelling inside ``sample`` counts as sampling), the FLOPs of one update
+(``torch.utils.flop_counter``) and the fraction of this machine's peak they reach, the peak being measured in the
+same run by a matmul and a convolution microbenchmark, and the CPU model with its ``amx`` / ``avx512_bf16`` flags.
+
+Usage: ``python benchmarks/bench_update.py [--updates 20] [--threads 2] [--env PixelGoalReacher-v0]``.
+Last line: one JSON object.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from stable_baselines3 import TD3, HerReplayBuffer
+from torch.utils.flop_counter import FlopCounterMode
 
 import sb3_pixgoal  # noqa: F401
+import sb3_pixgoal.contrastive_td3.contrastive_td3 as contrastive_td3_module
 from sb3_pixgoal import ContrastiveTD3, GoalImageEncoder
 
 
@@ -38,6 +51,121 @@ def time_updates(model: TD3, updates: int, batch_size: int) -> float:
     start = time.perf_counter()
     model.train(gradient_steps=updates, batch_size=batch_size)
     return 1000 * (time.perf_counter() - start) / updates
+
+
+def cpu_info() -> dict[str, Any]:
+    """The CPU model and the flags that decide whether bfloat16 has native support (Linux /proc/cpuinfo)."""
+    model, flags = "unknown", set()
+    with contextlib.suppress(OSError), open("/proc/cpuinfo") as cpuinfo:
+        for line in cpuinfo:
+            key, _, value = line.partition(":")
+            if key.strip() == "model name":
+                model = value.strip()
+            elif key.strip() == "flags":
+                flags = set(value.split())
+                break
+    return {
+        "cpu_model": model,
+        "cpu_amx": any(flag.startswith("amx") for flag in flags),
+        "cpu_avx512_bf16": "avx512_bf16" in flags,
+        "cpu_avx512f": "avx512f" in flags,
+    }
+
+
+def best_gflops(fn: Callable[[], Any], flops: float, repeats: int = 10) -> float:
+    """GFLOP/s of the fastest of ``repeats`` calls of ``fn`` (after one warm-up call)."""
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return flops / best / 1e9
+
+
+def peak_gflops() -> dict[str, float]:
+    """This machine's float32 peak as seen by torch: a 2048^3 matmul and a dense 3x3 convolution (64 -> 64 channels)."""
+    a, b = th.randn(2048, 2048), th.randn(2048, 2048)
+    images = th.randn(64, 64, 32, 32).contiguous(memory_format=th.channels_last)
+    weight = th.randn(64, 64, 3, 3)
+    with th.no_grad():
+        matmul = best_gflops(lambda: a @ b, 2 * 2048**3)
+        conv = best_gflops(lambda: F.conv2d(images, weight, padding=1), 2 * 64 * 32 * 32 * 64 * 64 * 9)
+    return {"peak_gflops_matmul": round(matmul, 1), "peak_gflops_conv": round(conv, 1)}
+
+
+def flops_per_update(model: ContrastiveTD3, batch_size: int) -> float:
+    """FLOPs of one update, forward and backward, averaged over two (the actor steps every ``policy_delay``)."""
+    updates = 2 * model.policy_delay
+    with FlopCounterMode(display=False) as counter:
+        model.train(gradient_steps=updates, batch_size=batch_size)
+    return counter.get_total_flops() / updates
+
+
+class PhaseTimer:
+    """Wall time per named phase; a call made inside another timed call counts in the outer one only."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+        self._active = False
+
+    def wrap(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            if self._active:
+                return fn(*args, **kwargs)
+            self._active = True
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds[name] += time.perf_counter() - start
+                self._active = False
+
+        return timed
+
+
+@contextlib.contextmanager
+def patched(obj: Any, name: str, value: Any) -> Iterator[None]:
+    """Set ``obj.name`` to ``value`` for the duration of the block."""
+    had_own = name in vars(obj)
+    old = vars(obj)[name] if had_own else None
+    setattr(obj, name, value)
+    try:
+        yield
+    finally:
+        if had_own:
+            setattr(obj, name, old)
+        else:
+            delattr(obj, name)
+
+
+def phase_breakdown(model: ContrastiveTD3, updates: int, batch_size: int) -> dict[str, float]:
+    """Milliseconds per update spent in each phase of ContrastiveTD3.train, by wrapping the calls it makes."""
+    timer = PhaseTimer()
+    policy = model.policy
+    optimizers = [model.actor.optimizer, model.critic.optimizer, policy.encoder.optimizer, policy.curl_head.optimizer]
+    with contextlib.ExitStack() as stack:
+        enter = stack.enter_context
+        enter(patched(model.replay_buffer, "sample", timer.wrap("sample_and_reward", model.replay_buffer.sample)))
+        enter(patched(policy.encoder, "translate", timer.wrap("augmentation", policy.encoder.translate)))
+        for encoder in (policy.encoder.pixel_encoder, policy.encoder_target.pixel_encoder):
+            enter(patched(encoder, "forward", timer.wrap("encoder_forward", encoder.forward)))
+        enter(patched(th.Tensor, "backward", timer.wrap("backward", th.Tensor.backward)))
+        enter(patched(policy.curl_head, "loss", timer.wrap("contrastive_loss", policy.curl_head.loss)))
+        duplicates = timer.wrap("contrastive_loss", contrastive_td3_module.duplicate_frames)
+        enter(patched(contrastive_td3_module, "duplicate_frames", duplicates))
+        for optimizer in optimizers:
+            enter(patched(optimizer, "step", timer.wrap("optimizers", optimizer.step)))
+            enter(patched(optimizer, "zero_grad", timer.wrap("optimizers", optimizer.zero_grad)))
+        polyak = timer.wrap("target_updates", contrastive_td3_module.polyak_update)
+        enter(patched(contrastive_td3_module, "polyak_update", polyak))
+        start = time.perf_counter()
+        model.train(gradient_steps=updates, batch_size=batch_size)
+        total = time.perf_counter() - start
+    phases = {name: 1000 * seconds / updates for name, seconds in timer.seconds.items()}
+    phases["other (heads, TD target, losses)"] = 1000 * total / updates - sum(phases.values())
+    phases["total"] = 1000 * total / updates
+    return {name: round(ms, 1) for name, ms in phases.items()}
 
 
 def main() -> None:
@@ -67,7 +195,9 @@ def main() -> None:
         **her,
         policy_kwargs=dict(features_extractor_class=GoalImageEncoder, net_arch=[256, 256]),
     )
-    result = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}
+    result: dict[str, Any] = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}
+    result.update(cpu_info())
+    result["torch"] = th.__version__
     models = dict(
         ours=ours,
         ours_bfloat16=ours_bf16,
@@ -78,7 +208,7 @@ def main() -> None:
     for model in models.values():
         model.learn(args.fill_steps)  # fill the buffer without training (learning_starts is never reached)
         model.train(gradient_steps=3, batch_size=args.batch_size)  # warm-up: allocations, first-call overheads
-    # Two interleaved rounds, best of each: the first model timed on a cold machine ran 2x slow in one trial.
+    # Interleaved rounds, best of each: the first model timed on a cold machine ran 2x slow in one trial.
     timings: dict[str, list[float]] = {name: [] for name in models}
     for _ in range(2):
         for name, model in models.items():
@@ -86,12 +216,28 @@ def main() -> None:
     for name, values in timings.items():
         result[f"ms_per_update_{name}"] = round(min(values), 1)
         print(name, [round(v, 1) for v in values], "ms/update", flush=True)
+    precisions = {"float32": result["ms_per_update_ours"], "bfloat16": result["ms_per_update_ours_bfloat16"]}
+    result["fastest_precision"] = min(precisions, key=precisions.__getitem__)
+    result["ms_per_update_ours_fastest"] = precisions[result["fastest_precision"]]
+
+    breakdown = phase_breakdown(ours, args.updates, args.batch_size)
+    print("phases of (a), ms per update:", breakdown, flush=True)
+    result["phases_ms_ours"] = breakdown
+    result["gflop_per_update_ours"] = round(flops_per_update(ours, args.batch_size) / 1e9, 2)
+    result.update(peak_gflops())
+    result["gflops_ours"] = round(result["gflop_per_update_ours"] / (result["ms_per_update_ours"] / 1000), 1)
+    peak = max(result["peak_gflops_matmul"], result["peak_gflops_conv"])
+    result["fraction_of_peak_ours"] = round(result["gflops_ours"] / peak, 3)
+
     frame_bytes = int(np.prod(ours.observation_space["observation"].shape))
     result["frame_bytes"] = frame_bytes
     result["bytes_per_transition_ours"] = round(ours.replay_buffer.bytes_per_transition, 1)
     result["bytes_per_transition_sb3"] = round(her_bytes_per_transition(sb3_default.replay_buffer), 1)
     result["ratio_update_ours_vs_same_encoder"] = round(
         result["ms_per_update_ours"] / result["ms_per_update_sb3_same_encoder"], 3
+    )
+    result["ratio_update_ours_fastest_vs_same_encoder"] = round(
+        result["ms_per_update_ours_fastest"] / result["ms_per_update_sb3_same_encoder"], 3
     )
     result["ratio_memory_sb3_vs_ours"] = round(result["bytes_per_transition_sb3"] / result["bytes_per_transition_ours"], 2)
     print(json.dumps(result))
