@@ -9,7 +9,7 @@ from stable_baselines3.common.preprocessing import is_image_space, is_image_spac
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_pixgoal.common.augmentations import center_translate, random_offsets, random_translate
+from sb3_pixgoal.common.augmentations import center_translate, random_offsets, random_translate, translate_by
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 #: The frame before ``observation``, in the observations of envs made with ``previous_frame=True``.
@@ -134,7 +134,7 @@ class PixelEncoder(nn.Module):
             images = center_translate(images, self.augmentation_pad)
         if images.dtype == th.uint8:
             images = images.float().div_(255.0)  # the canvas stays uint8 up to here: a quarter of the bytes to move
-        images = images.contiguous(memory_format=th.channels_last)
+        images = images.contiguous(memory_format=th.channels_last)  # a no-op on the canvases of the translations
         if self.conv_dtype == th.float32:
             return self.head(self.convs(images))
         with th.autocast(device_type=images.device.type, dtype=self.conv_dtype):
@@ -238,8 +238,8 @@ class GoalImageEncoder(BaseFeaturesExtractor):
             others = random_offsets((n_frames - 2) * batch, pad, images.device, generator)
             offsets = th.cat([current, current, others], dim=1)
         else:
-            offsets = None
-        return random_translate(images, pad, generator, offsets)
+            return random_translate(images, pad, generator)
+        return translate_by(images, pad, offsets)
 
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         return self.merge_latents(self.pixel_encoder(self.stack_images(observations)))
