@@ -1,5 +1,6 @@
 """ContrastiveTD3 policy: TD3 heads on ONE shared goal-image encoder, its EMA target, and the CURL head."""
 
+import inspect
 from typing import Any
 
 import torch as th
@@ -34,7 +35,9 @@ class ContrastiveTD3Policy(TD3Policy):
     :param normalize_images: Must stay True: SB3 then scales frames to [0, 1] when acting, as the encoder does with
         the uint8 frames of training.
     :param optimizer_class: Optimizer of every part.
-    :param optimizer_kwargs: Extra optimizer arguments.
+    :param optimizer_kwargs: Extra optimizer arguments. ``foreach=True`` is added where the optimizer takes it and
+        neither ``foreach`` nor ``fused`` is given: torch's multi-tensor implementation, the same arithmetic as its
+        per-tensor loop (bitwise, for Adam on the CPU) in fewer kernels.
     :param n_critics: Number of critics.
     :param share_features_extractor: Must stay True: the encoder is always shared (see above).
     :param encoder_lr: Initial learning rate of the encoder (the algorithm schedules it).
@@ -73,6 +76,9 @@ class ContrastiveTD3Policy(TD3Policy):
         self.contrastive_lr = contrastive_lr
         self.reward_encoder_kwargs = reward_encoder_kwargs
         self.predict_with_target_actor = predict_with_target_actor
+        optimizer_kwargs = dict(optimizer_kwargs or {})
+        if "foreach" in inspect.signature(optimizer_class).parameters and not {"foreach", "fused"} & set(optimizer_kwargs):
+            optimizer_kwargs["foreach"] = True
         super().__init__(
             observation_space,
             action_space,
