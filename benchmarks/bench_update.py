@@ -157,8 +157,8 @@ def phase_breakdown(model: ContrastiveTD3, updates: int, batch_size: int) -> dic
         for optimizer in optimizers:
             enter(patched(optimizer, "step", timer.wrap("optimizers", optimizer.step)))
             enter(patched(optimizer, "zero_grad", timer.wrap("optimizers", optimizer.zero_grad)))
-        polyak = timer.wrap("target_updates", contrastive_td3_module.polyak_update)
-        enter(patched(contrastive_td3_module, "polyak_update", polyak))
+        polyak = timer.wrap("target_updates", contrastive_td3_module.foreach_polyak_update)
+        enter(patched(contrastive_td3_module, "foreach_polyak_update", polyak))
         start = time.perf_counter()
         model.train(gradient_steps=updates, batch_size=batch_size)
         total = time.perf_counter() - start

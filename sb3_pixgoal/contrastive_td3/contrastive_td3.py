@@ -15,7 +15,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
+from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 
 from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
 from sb3_pixgoal.common.curl import duplicate_frames
@@ -33,6 +33,25 @@ SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
 ENCODER_GRADIENTS = ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor")
 # Gaussian exploration noise when none is given, as in SB3's TD3 examples and rl-zoo3's TD3 configs.
 DEFAULT_NOISE_STD = 0.1
+# The losses logged under train/, and those that must stay finite, in the order in which an update computes them.
+LOGGED_LOSSES = ("critic_loss", "actor_loss", "contrastive_loss", "action_l2_loss")
+CHECKED_LOSSES = ("contrastive_loss", "critic_loss", "actor_loss")
+
+
+@th.no_grad()
+def foreach_polyak_update(params: list[th.Tensor], target_params: list[th.Tensor], tau: float) -> None:
+    """
+    SB3's ``polyak_update`` (``target = (1 - tau) * target + tau * param``) in two multi-tensor kernels instead of two
+    per tensor: the same arithmetic, bitwise, with far fewer kernel launches on a GPU.
+
+    :param params: Parameters to follow.
+    :param target_params: Their targets, updated in place.
+    :param tau: Soft update coefficient, in [0, 1].
+    """
+    if len(params) != len(target_params):
+        raise ValueError(f"{len(params)} parameters for {len(target_params)} targets.")
+    th._foreach_mul_(target_params, 1 - tau)
+    th._foreach_add_(target_params, params, alpha=tau)
 
 
 class ContrastiveTD3(TD3):
@@ -293,26 +312,46 @@ class ContrastiveTD3(TD3):
         encoder = self.policy.encoder
         return encoder.merge_latents(encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad)))
 
-    def _check_finite(self, **losses: th.Tensor) -> None:
-        for name, loss in losses.items():
-            if not th.isfinite(loss):
-                raise FloatingPointError(
-                    f"{name} became {loss.item()} at update {self._n_updates}; lower the learning rates, "
-                    "check the rewards lie in [-1, 0], or train in float32."
-                )
+    def _record_train_logs(self, logs: dict[str, list[tuple[int, th.Tensor]]]) -> None:
+        """
+        Record the mean of each logged loss, and raise if one was not finite.
+
+        The losses stay tensors during :meth:`train`, so that a GPU update never waits on the host: this is its one
+        host sync, once per call rather than once per update.
+
+        :param logs: Per loss name, ``(update number, loss)`` of each update that computed it, in update order.
+        """
+        names = [name for name in LOGGED_LOSSES if logs[name]]
+        if not names:
+            return
+        flat = th.stack([loss for name in names for _, loss in logs[name]]).tolist()
+        values: dict[str, list[float]] = {}
+        for name in names:
+            values[name], flat = flat[: len(logs[name])], flat[len(logs[name]) :]
+            self.logger.record(f"train/{name}", float(np.mean(values[name])))
+        # The first non-finite loss, by update and then in the order of the update.
+        failures = [
+            (update, CHECKED_LOSSES.index(name), name, value)
+            for name in CHECKED_LOSSES
+            if name in values
+            for (update, _), value in zip(logs[name], values[name], strict=True)
+            if not np.isfinite(value)
+        ]
+        if failures:
+            update, _, name, value = min(failures)
+            raise FloatingPointError(
+                f"{name} became {value} at update {update}; lower the learning rates, "
+                "check the rewards lie in [-1, 0], or train in float32."
+            )
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rates()
         encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
         routes = set(self.encoder_gradients.split("+"))
-        logs: dict[str, list[float]] = {
-            "critic_loss": [],
-            "actor_loss": [],
-            "contrastive_loss": [],
-            "action_l2_loss": [],
-            "action_l2_weight": [],
-        }
+        # Losses stay tensors until the end of the call (see _record_train_logs).
+        logs: dict[str, list[tuple[int, th.Tensor]]] = {name: [] for name in LOGGED_LOSSES}
+        action_l2_weights: list[float] = []
 
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -352,10 +391,8 @@ class ContrastiveTD3(TD3):
                     positives = encoder_target.pixel_encoder(encoder.translate(images, self.augmentation_pad))
                 contrastive_loss = self.policy.curl_head.loss(latents, positives, duplicate_frames(images))
                 loss = loss + self.contrastive_coef * contrastive_loss
-                logs["contrastive_loss"].append(contrastive_loss.item())
-                self._check_finite(contrastive_loss=contrastive_loss)
-            self._check_finite(critic_loss=critic_loss)
-            logs["critic_loss"].append(critic_loss.item())
+                logs["contrastive_loss"].append((self._n_updates, contrastive_loss.detach()))
+            logs["critic_loss"].append((self._n_updates, critic_loss.detach()))
 
             optimizers = [self.critic.optimizer, encoder.optimizer, self.policy.curl_head.optimizer]
             for optimizer in optimizers:
@@ -377,27 +414,26 @@ class ContrastiveTD3(TD3):
                 if action_l2_weight > 0:
                     action_l2_loss = actions.pow(2).mean()
                     actor_loss = actor_loss + action_l2_weight * action_l2_loss
-                    logs["action_l2_loss"].append(action_l2_loss.item())
-                    logs["action_l2_weight"].append(action_l2_weight)
-                self._check_finite(actor_loss=actor_loss)
-                logs["actor_loss"].append(actor_loss.item())
+                    logs["action_l2_loss"].append((self._n_updates, action_l2_loss.detach()))
+                    action_l2_weights.append(action_l2_weight)
+                logs["actor_loss"].append((self._n_updates, actor_loss.detach()))
                 self.actor.optimizer.zero_grad()
                 encoder.optimizer.zero_grad()
                 actor_loss.backward()
                 self.actor.optimizer.step()
                 if "actor" in routes:
                     encoder.optimizer.step()
-                polyak_update(self._head_params, self._head_target_params, self.tau)
+                foreach_polyak_update(self._head_params, self._head_target_params, self.tau)
 
-            polyak_update(self._encoder_params, self._encoder_target_params, self.encoder_tau)
+            foreach_polyak_update(self._encoder_params, self._encoder_target_params, self.encoder_tau)
             if self._n_updates == self.freeze_reward_encoder_at:
                 self.policy.freeze_reward_encoder()
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/reward_encoder_frozen", float(self.policy.reward_encoder_frozen))
-        for key, values in logs.items():
-            if values:
-                self.logger.record(f"train/{key}", float(np.mean(values)))
+        self._record_train_logs(logs)
+        if action_l2_weights:
+            self.logger.record("train/action_l2_weight", float(np.mean(action_l2_weights)))
         for key, value in getattr(self.replay_buffer, "last_reward_stats", {}).items():
             self.logger.record(f"train/{key}", value)
 
