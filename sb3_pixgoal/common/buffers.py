@@ -252,7 +252,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         if reward_fn == "oracle" and self.distance_threshold is None:
             raise ValueError("reward_fn='oracle' needs distance_threshold (none given and the env has no such attribute)")
         self.encode_fn = None
-        self.last_reward_stats: dict[str, float] = {}
+        # Rewards and true success of the last sample, for last_reward_stats (read once per train(), not per sample)
+        self._last_rewards: tuple[th.Tensor, np.ndarray | None] | None = None
 
     @property
     def uses_encoder(self) -> bool:
@@ -260,6 +261,23 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         :return: Whether rewards come from the encoder (so :meth:`set_encoder` is required)
         """
         return self._latent_reward is not None
+
+    @property
+    def last_reward_stats(self) -> dict[str, float]:
+        """
+        :return: Statistics of the rewards of the last sampled batch: ``reward_mean`` (and ``encoder_reward_mean``
+            for encoder rewards), plus, with true states, those of
+            :func:`~sb3_pixgoal.common.rewards.reward_agreement`. Computed when read (on a GPU, one host sync).
+        """
+        if self._last_rewards is None:
+            return {}
+        rewards, success = self._last_rewards
+        stats = {"reward_mean": rewards.mean().item()}
+        if self.uses_encoder:
+            stats["encoder_reward_mean"] = stats["reward_mean"]
+        if success is not None:
+            stats.update(reward_agreement(rewards, success, self.decision_threshold))
+        return stats
 
     @property
     def nbytes(self) -> int:
@@ -297,7 +315,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         written rows are kept, so a checkpoint grows with the data rather than weighing the whole capacity.
         """
         state = self.__dict__.copy()
-        del state["env"], state["encode_fn"]
+        del state["env"], state["encode_fn"], state["_last_rewards"]
         if not self.full:
             trimmed = {}
             for name in self._RING_ARRAYS:
@@ -323,9 +341,11 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
             # np.zeros is lazy: the unwritten capacity costs no memory until it fills
             state[name] = np.zeros(shape, dtype=written.dtype) if fill == 0 else np.full(shape, fill, dtype=written.dtype)
             state[name][: len(written)] = written
+        state.pop("last_reward_stats", None)  # an attribute in files written before it was computed on read
         self.__dict__.update(state)
         self.env = None
         self.encode_fn = None
+        self._last_rewards = None
 
     # ------------------------------------------------------------------ storage
 
@@ -600,6 +620,23 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         goal_states[n_real:] = self.next_states[goal_batch_indices, env_indices[n_real:]]
         return np.linalg.norm(next_states - goal_states, axis=-1) < self.distance_threshold
 
+    @property
+    def _pin(self) -> bool:
+        """Whether sampled batches are staged in pinned (page-locked) host memory: only for a CUDA device."""
+        return self.device.type == "cuda"
+
+    def _to_device(self, tensor: th.Tensor) -> th.Tensor:
+        """
+        :param tensor: A host tensor of a freshly sampled batch (not a view of the buffer's storage).
+        :return: It on the buffer's device: itself on the CPU; on a GPU a copy that does not wait for the host
+            (``non_blocking`` from pinned memory: a copy from pageable memory would synchronize the stream).
+        """
+        if self.device.type == "cpu":
+            return tensor
+        if self._pin and not tensor.is_pinned():
+            tensor = tensor.pin_memory()
+        return tensor.to(self.device, non_blocking=self._pin)
+
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> EncoderHerSamples:  # type: ignore[override]
         """
         Sample a minibatch: the first ``batch_size - int(her_ratio * batch_size)`` transitions keep their goal,
@@ -635,7 +672,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
 
         # One array [obs, next_obs, goal(, previous obs)] -> one host-to-device copy; [next_obs, goal] is contiguous
         # for the encoder
-        frames = np.empty((3 + self.previous_frame, batch_size, *self.frame_shape), dtype=np.uint8)
+        frames_host = th.empty((3 + self.previous_frame, batch_size, *self.frame_shape), dtype=th.uint8, pin_memory=self._pin)
+        frames = frames_host.numpy()
         flat_indices = batch_indices * self.n_envs + env_indices
         np.take(self.frames.reshape(-1, *self.frame_shape), flat_indices, axis=0, out=frames[0], mode="clip")
         if self.previous_frame:
@@ -644,7 +682,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self._gather_next_frames(batch_indices, env_indices, t, slots, frames[1])
         frames[2, :n_real] = self.goal_frames[slots[:n_real]]
         self._gather_next_frames(goal_batch_indices, env_indices[n_real:], goal_t, slots[n_real:], frames[2, n_real:])
-        frames_th = th.as_tensor(frames, device=self.device)
+        frames_th = self._to_device(frames_host)  # still uint8: a quarter of the bytes of float frames
         obs_th, next_obs_th, goal_th = frames_th[0], frames_th[1], frames_th[2]
 
         success = self._true_success(batch_indices, env_indices, goal_batch_indices, n_real)
@@ -657,18 +695,12 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
                 rewards = self._latent_reward(next_latents, goal_latents).reshape(-1, 1).float()
         elif self.reward_fn == "oracle":
             assert success is not None
-            rewards = self.to_torch(success.astype(np.float32).reshape(-1, 1) - 1.0)
+            rewards = self._to_device(th.from_numpy(success.astype(np.float32).reshape(-1, 1) - 1.0))
         else:
-            rewards = self.to_torch(self._env_rewards(batch_indices, env_indices, frames, n_real, env))
+            rewards = self._to_device(th.from_numpy(self._env_rewards(batch_indices, env_indices, frames, n_real, env)))
         if rewards.shape != (batch_size, 1):
             raise ValueError(f"reward_fn must return {batch_size} rewards, got shape {tuple(rewards.shape)}")
-
-        stats = {"reward_mean": rewards.mean().item()}
-        if self.uses_encoder:
-            stats["encoder_reward_mean"] = stats["reward_mean"]
-        if success is not None:
-            stats.update(reward_agreement(rewards, success, self.decision_threshold))
-        self.last_reward_stats = stats
+        self._last_rewards = (rewards, success)
 
         dones = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
         observations = {"observation": obs_th, "achieved_goal": obs_th, "desired_goal": goal_th}
@@ -677,9 +709,9 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
             observations[PREVIOUS_FRAME_KEY], next_observations[PREVIOUS_FRAME_KEY] = frames_th[3], obs_th
         return EncoderHerSamples(
             observations=observations,
-            actions=self.to_torch(self.actions[batch_indices, env_indices]),
+            actions=self._to_device(th.from_numpy(self.actions[batch_indices, env_indices])),
             next_observations=next_observations,
-            dones=self.to_torch(dones).reshape(-1, 1),
+            dones=self._to_device(th.from_numpy(dones)).reshape(-1, 1),
             rewards=rewards,
             next_latents=next_latents,
             goal_latents=goal_latents,

@@ -1,5 +1,7 @@
 """CURL's contrastive head (paper, Algorithm 2): a learned bilinear similarity between anchors and positives."""
 
+import functools
+
 import torch as th
 import torch.nn.functional as F
 from torch import nn
@@ -55,8 +57,13 @@ def duplicate_frames(images: th.Tensor) -> th.Tensor:
     :return: ``(N, N)`` bool mask, True where two different batch entries hold the same frame.
     """
     flat = images[:, :, ::2, ::2].reshape(images.shape[0], -1).float()
-    generator = th.Generator(device="cpu").manual_seed(0)  # fixed: must not consume the training RNG
-    projection = th.rand(flat.shape[1], 2, generator=generator).to(images.device)
-    keys = flat @ projection
+    keys = flat @ _projection(flat.shape[1], images.device)
     same = (keys[:, None, :] == keys[None, :, :]).all(dim=2)
     return same & ~th.eye(len(images), dtype=th.bool, device=images.device)
+
+
+@functools.cache
+def _projection(n_features: int, device: th.device) -> th.Tensor:
+    """The fixed random projection of :func:`duplicate_frames`, made once per size and device (no copy per update)."""
+    generator = th.Generator(device="cpu").manual_seed(0)  # fixed: must not consume the training RNG
+    return th.rand(n_features, 2, generator=generator).to(device)
