@@ -12,7 +12,7 @@ outermost phase it runs in: the reward labelling inside ``sample`` counts as sam
 (``torch.utils.flop_counter``) and the fraction of this machine's peak they reach, the peak being measured in the
 same run by a matmul and a convolution microbenchmark, and the CPU model with its ``amx`` / ``avx512_bf16`` flags.
 
-Usage: ``python benchmarks/bench_update.py [--updates 20] [--threads 2] [--env PixelGoalReacher-v0]``.
+Usage: ``python benchmarks/bench_update.py [--updates 20] [--threads 2] [--rounds 3] [--env PixelGoalReacher-v0]``.
 Last line: one JSON object.
 """
 
@@ -176,6 +176,7 @@ def main() -> None:
     parser.add_argument("--fill-steps", type=int, default=600)
     parser.add_argument("--buffer-size", type=int, default=20_000)
     parser.add_argument("--threads", type=int, default=th.get_num_threads())
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds; each figure is the best")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -208,11 +209,15 @@ def main() -> None:
     for model in models.values():
         model.learn(args.fill_steps)  # fill the buffer without training (learning_starts is never reached)
         model.train(gradient_steps=3, batch_size=args.batch_size)  # warm-up: allocations, first-call overheads
-    # Interleaved rounds, best of each: the first model timed on a cold machine ran 2x slow in one trial.
+    # Interleaved rounds, best of each (peaks and phases too): other jobs on the machine slow some rounds down
+    # several-fold, and the first model timed on a cold machine ran 2x slow in one trial.
     timings: dict[str, list[float]] = {name: [] for name in models}
-    for _ in range(2):
+    breakdowns, peaks = [], []
+    for _ in range(args.rounds):
         for name, model in models.items():
             timings[name].append(time_updates(model, args.updates, args.batch_size))
+        breakdowns.append(phase_breakdown(ours, args.updates, args.batch_size))
+        peaks.append(peak_gflops())
     for name, values in timings.items():
         result[f"ms_per_update_{name}"] = round(min(values), 1)
         print(name, [round(v, 1) for v in values], "ms/update", flush=True)
@@ -220,11 +225,11 @@ def main() -> None:
     result["fastest_precision"] = min(precisions, key=precisions.__getitem__)
     result["ms_per_update_ours_fastest"] = precisions[result["fastest_precision"]]
 
-    breakdown = phase_breakdown(ours, args.updates, args.batch_size)
-    print("phases of (a), ms per update:", breakdown, flush=True)
+    breakdown = min(breakdowns, key=lambda phases: phases["total"])
+    print("phases of (a), ms per update, fastest round:", breakdown, flush=True)
     result["phases_ms_ours"] = breakdown
     result["gflop_per_update_ours"] = round(flops_per_update(ours, args.batch_size) / 1e9, 2)
-    result.update(peak_gflops())
+    result.update({key: max(peak[key] for peak in peaks) for key in peaks[0]})
     result["gflops_ours"] = round(result["gflop_per_update_ours"] / (result["ms_per_update_ours"] / 1000), 1)
     peak = max(result["peak_gflops_matmul"], result["peak_gflops_conv"])
     result["fraction_of_peak_ours"] = round(result["gflops_ours"] / peak, 3)

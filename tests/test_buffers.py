@@ -188,6 +188,23 @@ def test_reward_from_encoder_and_agreement():
     assert buffer.last_reward_stats["reward_correlation"] == 0.0
 
 
+@pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_sample_sends_uint8_frames_without_a_host_sync():
+    buffer = _make_buffer(distance_threshold=0.5, device="cuda")
+    CraftedFiller(buffer, 2).run(300)
+    buffer.set_encoder(lambda frames: frames[:, 0, 0, :].float())
+    buffer.sample(64)  # the first call allocates the pinned staging memory
+    th.cuda.set_sync_debug_mode("error")  # any synchronizing CUDA call raises
+    try:
+        samples = buffer.sample(64)
+    finally:
+        th.cuda.set_sync_debug_mode("default")
+    frames = [samples.observations["observation"], samples.observations["desired_goal"]]
+    assert all(frame.is_cuda and frame.dtype == th.uint8 for frame in [*frames, samples.next_observations["observation"]])
+    assert samples.actions.is_cuda and samples.dones.is_cuda and samples.rewards.is_cuda
+    assert -1.0 <= buffer.last_reward_stats["reward_mean"] <= 0.0  # read afterwards: the one sync
+
+
 def test_oracle_reward():
     buffer = _make_buffer(reward_fn="oracle", distance_threshold=0.5)
     CraftedFiller(buffer, 2).run(300)
@@ -274,6 +291,7 @@ def test_pickle_round_trip(tmp_path, buffer_size):
         assert all(len(buffer.__getstate__()[name]) == buffer.pos for name in ("frames", "actions", "next_states"))
     loaded = load_from_pkl(path)
     assert loaded.encode_fn is None and loaded.env is None
+    assert loaded.last_reward_stats == {}  # the last batch is not pickled; the next sample sets them again
     for name in EncoderHerReplayBuffer._RING_ARRAYS:
         if getattr(buffer, name) is not None:
             assert getattr(loaded, name).shape == getattr(buffer, name).shape, name

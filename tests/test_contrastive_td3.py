@@ -1,6 +1,7 @@
 """ContrastiveTD3: runs, gradient routing, EMA, errors, determinism."""
 
 import copy
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -12,10 +13,11 @@ from gymnasium import spaces
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.envs import BitFlippingEnv, FakeImageEnv
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import polyak_update
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
-from sb3_pixgoal.contrastive_td3.contrastive_td3 import ENCODER_GRADIENTS
+from sb3_pixgoal.contrastive_td3.contrastive_td3 import ENCODER_GRADIENTS, foreach_polyak_update
 
 
 def bitflip_env() -> BitFlippingEnv:
@@ -155,13 +157,74 @@ def test_determinism_same_seed(tiny_policy_kwargs):
     assert first == second
 
 
+def _trained_state(policy_kwargs, seed: int = 5, **kwargs) -> list[th.Tensor]:
+    model = make_model(bitflip_env(), policy_kwargs, seed=seed, **kwargs)
+    model.learn(60)
+    optimizers = [model.actor.optimizer, model.critic.optimizer, model.policy.encoder.optimizer]
+    optimizers.append(model.policy.curl_head.optimizer)
+    moments = [value for o in optimizers for state in o.state.values() for value in state.values()]
+    return [*model.policy.state_dict().values(), *moments]
+
+
+@pytest.mark.parametrize("kwargs", [{}, dict(shared_translation=True, encoder_gradients="critic+contrastive+actor")])
+def test_same_seed_gives_bitwise_identical_weights(tiny_policy_kwargs, kwargs):
+    """CPU float32 training is bitwise reproducible: weights, EMA targets and Adam moments after 40 updates."""
+    first, second = _trained_state(tiny_policy_kwargs, **kwargs), _trained_state(tiny_policy_kwargs, **kwargs)
+    assert len(first) == len(second) > 50
+    assert all(th.equal(a, b) for a, b in zip(first, second, strict=True))
+    other_seed = _trained_state(tiny_policy_kwargs, seed=6, **kwargs)
+    assert not all(th.equal(a, b) for a, b in zip(first, other_seed, strict=True))
+
+
+def test_foreach_polyak_update_is_bitwise_sb3s():
+    generator = th.Generator().manual_seed(0)
+    params = [th.randn(shape, generator=generator) for shape in [(50, 1568), (50,), (3, 3), ()]]
+    targets = [th.randn(p.shape, generator=generator) for p in params]
+    expected = [t.clone() for t in targets]
+    polyak_update(params, expected, 0.05)
+    foreach_polyak_update(params, targets, 0.05)
+    assert all(th.equal(a, b) for a, b in zip(targets, expected, strict=True))
+    with pytest.raises(ValueError, match="2 parameters for 1 targets"):
+        foreach_polyak_update(params[:2], targets[:1], 0.05)
+
+
+def test_optimizers_default_to_foreach(tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs)
+    assert all(o.defaults["foreach"] is True for o in (model.actor.optimizer, model.policy.encoder.optimizer))
+    kwargs = {**tiny_policy_kwargs, "optimizer_kwargs": dict(foreach=False)}
+    assert make_model(bitflip_env(), kwargs).critic.optimizer.defaults["foreach"] is False
+
+
 def test_non_finite_loss_raises_with_update_number(tiny_policy_kwargs):
     model = make_model(bitflip_env(), tiny_policy_kwargs)
     model.learn(30)
     with th.no_grad():
         model.policy.critic.q_networks[0][0].weight.fill_(float("nan"))
-    with pytest.raises(FloatingPointError, match=r"critic_loss became nan at update \d+"):
-        model.train(gradient_steps=1, batch_size=16)
+    # Checked once per train() call; the message names the first update whose loss was not finite.
+    first = model._n_updates + 1
+    with pytest.raises(FloatingPointError, match=rf"critic_loss became nan at update {first};"):
+        model.train(gradient_steps=3, batch_size=16)
+
+
+@pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_updates_sync_with_the_host_once_per_train_call(tiny_policy_kwargs):
+    model = make_model(bitflip_env(), tiny_policy_kwargs, device="cuda")
+    model.learn(40)
+    assert model.policy.encoder.pixel_encoder.head[0].weight.is_cuda
+
+    def syncs(gradient_steps: int) -> int:
+        th.cuda.set_sync_debug_mode("warn")
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                model.train(gradient_steps=gradient_steps, batch_size=16)
+        finally:
+            th.cuda.set_sync_debug_mode("default")
+        return sum("synchroniz" in str(warning.message) for warning in caught)
+
+    syncs(2)  # warm-up: first-call allocations
+    assert syncs(2) == syncs(8)  # the logging at the end of the call, not once per update
+    assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
 
 
 class _SpaceEnv(gym.Env):

@@ -54,6 +54,10 @@ def test_center_translate_is_the_unshifted_view():
     out = center_translate(images, 2)
     assert out.shape == (2, 3, 12, 12)
     assert all(_offset(c, i, 2) == [(2, 2)] for c, i in zip(out, images, strict=True))
+    # channels-last, so that the encoder converts it to float without a layout copy; from either input layout
+    assert out.is_contiguous(memory_format=th.channels_last)
+    assert th.equal(center_translate(images.contiguous(memory_format=th.channels_last), 2), out)
+    assert th.equal(out, th.nn.functional.pad(images, (2, 2, 2, 2)))
 
 
 def test_pixel_encoder_centres_plain_frames_and_scales_uint8():
