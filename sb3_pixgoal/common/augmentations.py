@@ -75,9 +75,12 @@ def _padded_channels_last(images: th.Tensor, margin: int) -> th.Tensor:
     """
     if images.is_contiguous(memory_format=th.channels_last):
         return F.pad(images.permute(0, 2, 3, 1), (0, 0, margin, margin, margin, margin))
-    # Pad while channel-first, then transpose by stacking the channel planes: 2x faster than
-    # permute().contiguous() on the CPU for 3 channels (copies with a unit inner stride vectorize).
-    return th.stack(F.pad(images, (margin, margin, margin, margin)).unbind(1), dim=-1)
+    padded = F.pad(images, (margin, margin, margin, margin))
+    if images.dtype == th.uint8:
+        # Transpose by stacking the channel planes: 2x faster than permute().contiguous() on the CPU for 3 uint8
+        # channels (measured; not for float32 frames, which keep the plain copy).
+        return th.stack(padded.unbind(1), dim=-1)
+    return padded.permute(0, 2, 3, 1).contiguous()
 
 
 def center_translate(images: th.Tensor, pad: int) -> th.Tensor:
