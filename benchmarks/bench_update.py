@@ -199,12 +199,13 @@ def main() -> None:
     result: dict[str, Any] = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}
     result.update(cpu_info())
     result["torch"] = th.__version__
+    # (a) and (c) back to back in each round, so that the load of other jobs on the machine hits both alike.
     models = dict(
         ours=ours,
+        sb3_same_encoder=sb3_same_encoder,
         ours_bfloat16=ours_bf16,
         ours_previous_frame=ours_previous,
         sb3_default=sb3_default,
-        sb3_same_encoder=sb3_same_encoder,
     )
     for model in models.values():
         model.learn(args.fill_steps)  # fill the buffer without training (learning_starts is never reached)
@@ -241,6 +242,8 @@ def main() -> None:
     result["ratio_update_ours_vs_same_encoder"] = round(
         result["ms_per_update_ours"] / result["ms_per_update_sb3_same_encoder"], 3
     )
+    ratios = [a / c for a, c in zip(timings["ours"], timings["sb3_same_encoder"], strict=True)]
+    result["ratio_update_ours_vs_same_encoder_per_round"] = [round(ratio, 3) for ratio in ratios]
     result["ratio_update_ours_fastest_vs_same_encoder"] = round(
         result["ms_per_update_ours_fastest"] / result["ms_per_update_sb3_same_encoder"], 3
     )
