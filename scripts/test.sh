@@ -8,5 +8,5 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}"
 .venv/bin/pip install -q -e ".[tests,docs]"
 .venv/bin/ruff check sb3_pixgoal tests benchmarks
 .venv/bin/ruff format --check sb3_pixgoal tests benchmarks
-.venv/bin/python -m pytest -n 2 -q tests
+.venv/bin/python -m pytest -n 2 -q --durations=10 tests
 .venv/bin/sphinx-build -W -q -b html docs docs/_build/html
