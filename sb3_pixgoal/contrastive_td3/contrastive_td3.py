@@ -14,11 +14,11 @@ from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
+from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer, EncoderHerSamples
 from sb3_pixgoal.common.curl import duplicate_frames
 from sb3_pixgoal.common.encoders import (
     check_goal_image_space,
@@ -371,7 +371,6 @@ class ContrastiveTD3(TD3):
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rates()
-        encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
         routes = set(self.encoder_gradients.split("+"))
         # Losses stay tensors until the end of the call (see _record_train_logs).
         logs: dict[str, list[tuple[int, th.Tensor]]] = {name: [] for name in LOGGED_LOSSES}
@@ -380,75 +379,12 @@ class ContrastiveTD3(TD3):
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            images = encoder.stack_images(data.observations)
-
-            with th.no_grad():
-                next_latents = getattr(data, "next_latents", None)
-                if not self.policy.reward_encoder_frozen and next_latents is not None:
-                    # The buffer labelled the reward with these very EMA latents of (next frame, goal): reuse them.
-                    middle = []  # the next step's previous frame is this step's frame
-                    if encoder.with_previous_frame:
-                        middle = [encoder_target.pixel_encoder(data.observations["observation"])]
-                    next_features = th.cat([next_latents, *middle, data.goal_latents], dim=1)
-                else:
-                    next_features = encoder_target(data.next_observations)
-                noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(
-                    -self.target_noise_clip, self.target_noise_clip
-                )
-                next_actions = (self.actor_target.mu(next_features) + noise).clamp(-1, 1)
-                next_q_input = th.cat([next_features, next_actions], dim=1)
-                next_q = th.cat([q_net(next_q_input) for q_net in self.critic_target.q_networks], dim=1)
-                next_q = next_q.min(dim=1, keepdim=True).values
-                # n-step buffers (CnnPolicy with n_steps > 1) return summed rewards and their gamma ** k.
-                discounts = data.discounts if getattr(data, "discounts", None) is not None else self.gamma
-                target_q = data.rewards + (1 - data.dones) * discounts * next_q
-
-            # CRUCIAL: obs and goal frames go through the shared encoder in ONE batched pass.
-            latents = encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad))
-            features = encoder.merge_latents(latents)
-            q_input = th.cat([features, data.actions], dim=1)
-            critic_loss = sum(F.mse_loss(q_net(q_input), target_q) for q_net in self.critic.q_networks)
-            assert isinstance(critic_loss, th.Tensor)
-            loss = critic_loss
-            if "contrastive" in routes:
-                with th.no_grad():
-                    positives = encoder_target.pixel_encoder(encoder.translate(images, self.augmentation_pad))
-                contrastive_loss = self.policy.curl_head.loss(latents, positives, duplicate_frames(images))
-                loss = loss + self.contrastive_coef * contrastive_loss
-                logs["contrastive_loss"].append((self._n_updates, contrastive_loss.detach()))
-            logs["critic_loss"].append((self._n_updates, critic_loss.detach()))
-
-            optimizers = [self.critic.optimizer, encoder.optimizer, self.policy.curl_head.optimizer]
-            for optimizer in optimizers:
-                optimizer.zero_grad()
-            loss.backward()
-            for optimizer in optimizers:
-                optimizer.step()
-
+            images = self.policy.encoder.stack_images(data.observations)
+            target_q = self._critic_target(data)
+            features = self._update_critic_and_encoder(data, images, target_q, routes, logs)
             if self._n_updates % self.policy_delay == 0:
-                if "actor" in routes:
-                    # The encoder just stepped in place, so the actor needs a fresh pass to backpropagate into it.
-                    actor_features = self._encode_augmented(images)
-                else:
-                    actor_features = features.detach()
-                actions = self.actor.mu(actor_features)
-                actor_q_input = th.cat([actor_features, actions], dim=1)
-                actor_loss = -self.critic.q_networks[0](actor_q_input).mean()
-                action_l2_weight = self._action_l2_weight()
-                if action_l2_weight > 0:
-                    action_l2_loss = actions.pow(2).mean()
-                    actor_loss = actor_loss + action_l2_weight * action_l2_loss
-                    logs["action_l2_loss"].append((self._n_updates, action_l2_loss.detach()))
-                    action_l2_weights.append(action_l2_weight)
-                logs["actor_loss"].append((self._n_updates, actor_loss.detach()))
-                self.actor.optimizer.zero_grad()
-                encoder.optimizer.zero_grad()
-                actor_loss.backward()
-                self.actor.optimizer.step()
-                if "actor" in routes:
-                    encoder.optimizer.step()
+                action_l2_weights += self._update_actor(images, features, routes, logs)
                 foreach_polyak_update(self._head_params, self._head_target_params, self.tau)
-
             foreach_polyak_update(self._encoder_params, self._encoder_target_params, self.encoder_tau)
             if self._n_updates == self.freeze_reward_encoder_at:
                 self.policy.freeze_reward_encoder()
@@ -460,6 +396,94 @@ class ContrastiveTD3(TD3):
             self.logger.record("train/action_l2_weight", float(np.mean(action_l2_weights)))
         for key, value in getattr(self.replay_buffer, "last_reward_stats", {}).items():
             self.logger.record(f"train/{key}", value)
+
+    @th.no_grad()
+    def _critic_target(self, data: EncoderHerSamples | ReplayBufferSamples) -> th.Tensor:
+        """TD3's target: the target critics' minimum at the target actor's smoothed next action, from the EMA encoder."""
+        encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
+        next_latents = getattr(data, "next_latents", None)
+        if not self.policy.reward_encoder_frozen and next_latents is not None:
+            # The buffer labelled the reward with these very EMA latents of (next frame, goal): reuse them.
+            middle = []  # the next step's previous frame is this step's frame
+            if encoder.with_previous_frame:
+                middle = [encoder_target.pixel_encoder(data.observations["observation"])]
+            next_features = th.cat([next_latents, *middle, data.goal_latents], dim=1)
+        else:
+            next_features = encoder_target(data.next_observations)
+        noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(-self.target_noise_clip, self.target_noise_clip)
+        next_actions = (self.actor_target.mu(next_features) + noise).clamp(-1, 1)
+        next_q_input = th.cat([next_features, next_actions], dim=1)
+        next_q = th.cat([q_net(next_q_input) for q_net in self.critic_target.q_networks], dim=1)
+        next_q = next_q.min(dim=1, keepdim=True).values
+        # n-step buffers (CnnPolicy with n_steps > 1) return summed rewards and their gamma ** k.
+        discounts = data.discounts if getattr(data, "discounts", None) is not None else self.gamma
+        return data.rewards + (1 - data.dones) * discounts * next_q
+
+    def _update_critic_and_encoder(
+        self,
+        data: EncoderHerSamples | ReplayBufferSamples,
+        images: th.Tensor,
+        target_q: th.Tensor,
+        routes: set[str],
+        logs: dict[str, list],
+    ) -> th.Tensor:
+        """
+        One step of the critics, the encoder and the bilinear head on the critic loss (and the contrastive loss).
+
+        :return: The features the critic saw, for the actor update.
+        """
+        encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
+        # CRUCIAL: obs and goal frames go through the shared encoder in ONE batched pass.
+        latents = encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad))
+        features = encoder.merge_latents(latents)
+        q_input = th.cat([features, data.actions], dim=1)
+        critic_loss = sum(F.mse_loss(q_net(q_input), target_q) for q_net in self.critic.q_networks)
+        assert isinstance(critic_loss, th.Tensor)
+        loss = critic_loss
+        if "contrastive" in routes:
+            with th.no_grad():
+                positives = encoder_target.pixel_encoder(encoder.translate(images, self.augmentation_pad))
+            contrastive_loss = self.policy.curl_head.loss(latents, positives, duplicate_frames(images))
+            loss = loss + self.contrastive_coef * contrastive_loss
+            logs["contrastive_loss"].append((self._n_updates, contrastive_loss.detach()))
+        logs["critic_loss"].append((self._n_updates, critic_loss.detach()))
+
+        optimizers = [self.critic.optimizer, encoder.optimizer, self.policy.curl_head.optimizer]
+        for optimizer in optimizers:
+            optimizer.zero_grad()
+        loss.backward()
+        for optimizer in optimizers:
+            optimizer.step()
+        return features
+
+    def _update_actor(self, images: th.Tensor, features: th.Tensor, routes: set[str], logs: dict[str, list]) -> list[float]:
+        """
+        One step of the actor on the first critic; the encoder too only with the ``actor`` route.
+
+        :return: The action penalty's weight, if one was applied.
+        """
+        encoder = self.policy.encoder
+        if "actor" in routes:
+            # The encoder just stepped in place, so the actor needs a fresh pass to backpropagate into it.
+            actor_features = self._encode_augmented(images)
+        else:
+            actor_features = features.detach()
+        actions = self.actor.mu(actor_features)
+        actor_q_input = th.cat([actor_features, actions], dim=1)
+        actor_loss = -self.critic.q_networks[0](actor_q_input).mean()
+        action_l2_weight = self._action_l2_weight()
+        if action_l2_weight > 0:
+            action_l2_loss = actions.pow(2).mean()
+            actor_loss = actor_loss + action_l2_weight * action_l2_loss
+            logs["action_l2_loss"].append((self._n_updates, action_l2_loss.detach()))
+        logs["actor_loss"].append((self._n_updates, actor_loss.detach()))
+        self.actor.optimizer.zero_grad()
+        encoder.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+        if "actor" in routes:
+            encoder.optimizer.step()
+        return [action_l2_weight] if action_l2_weight > 0 else []
 
     def learn(
         self: SelfContrastiveTD3,
