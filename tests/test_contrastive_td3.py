@@ -42,7 +42,9 @@ def test_learn_bitflipping_defaults_to_encoder_buffer(tiny_policy_kwargs):
     assert isinstance(model.replay_buffer, EncoderHerReplayBuffer)
     model.learn(60)
     assert model._n_updates > 0
-    assert "train/contrastive_loss" in model.logger.name_to_value
+    # The defaults: the critic loss alone trains the encoder, and the reward is cosine_sqrt_dense.
+    assert "train/critic_loss" in model.logger.name_to_value and "train/contrastive_loss" not in model.logger.name_to_value
+    assert model.encoder_gradients == "critic" and model.replay_buffer.reward_fn == "cosine_sqrt_dense"
     assert -1.0 <= model.logger.name_to_value["train/encoder_reward_mean"] <= 0.0
 
 
@@ -113,7 +115,7 @@ def test_contrastive_loss_reaches_encoder(tiny_policy_kwargs):
     """The same update with and without the contrastive term moves the encoder differently."""
     deltas = []
     for coef in (0.0, 1.0):
-        model = make_model(bitflip_env(), tiny_policy_kwargs, contrastive_coef=coef)
+        model = make_model(bitflip_env(), tiny_policy_kwargs, contrastive_coef=coef, encoder_gradients="critic+contrastive")
         model.learn(30)
         th.manual_seed(1)
         np.random.seed(1)

@@ -152,8 +152,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     :param goal_selection_strategy: Strategy for sampling goals for replay: ``future``, ``final`` or ``episode``
     :param copy_info_dict: Whether to store infos (without ``terminal_observation``) and pass copies of them to
         ``compute_reward()`` for ``reward_fn="env"``
-    :param reward_fn: A name from :data:`sb3_pixgoal.common.rewards.REWARD_FNS`, ``"oracle"``, ``"env"``,
-        or a picklable callable ``(next_latents, goal_latents) -> rewards`` in ``[-1, 0]``
+    :param reward_fn: A name from :data:`sb3_pixgoal.common.rewards.REWARD_FNS` (default ``"cosine_sqrt_dense"``),
+        ``"oracle"``, ``"env"``, or a picklable callable ``(next_latents, goal_latents) -> rewards`` in ``[-1, 0]``
     :param reward_eps: Threshold of a sparse latent reward (None: its default); also sets the
         decision threshold of the agreement statistics (see ``reward_decision_threshold``)
     :param distance_threshold: True-state success radius for the oracle reward and the agreement statistics;
@@ -181,7 +181,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         goal_selection_strategy: GoalSelectionStrategy | str = "future",
         copy_info_dict: bool = False,
         *,
-        reward_fn: str | RewardFn = "cosine_sparse",
+        reward_fn: str | RewardFn = "cosine_sqrt_dense",
         reward_eps: float | None = None,
         distance_threshold: float | None = None,
     ):

@@ -86,7 +86,8 @@ class ContrastiveTD3(TD3):
     :param shared_translation: One random offset for a sample's current and goal frames in the actor and critic
         updates, instead of one each (see ``GoalImageEncoder``); the contrastive positives still get a new draw.
     :param encoder_gradients: Which losses train the encoder: one of ``ENCODER_GRADIENTS``.
-        Default "critic+contrastive" (CURL's routing: the actor reads detached latents).
+        Default "critic": the critic loss alone trains the encoder (and so, through its EMA, the reward); the actor
+        reads detached latents. "critic+contrastive" is CURL's routing (see docs/benchmarks.md, "Gradient routing").
     :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
         encoder saved by :meth:`save_encoder` / ``save_pixel_encoder``, frozen and used for rewards only.
     :param freeze_reward_encoder_at: None keeps the rewards online for the whole run. A number of gradient updates
@@ -152,7 +153,7 @@ class ContrastiveTD3(TD3):
         contrastive_coef: float = 1.0,
         augmentation_pad: int = 2,
         shared_translation: bool = False,
-        encoder_gradients: str = "critic+contrastive",
+        encoder_gradients: str = "critic",
         reward_encoder: str | None = None,
         precision: str = "float32",
         action_l2: float = 0.0,
