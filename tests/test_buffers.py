@@ -320,9 +320,9 @@ def test_pickle_round_trip(tmp_path, buffer_size):
         (spaces.Dict({"observation": spaces.Box(0, 255, SHAPE, np.uint8)}), "keys"),
         (
             spaces.Dict({**_obs_space().spaces, "desired_goal": spaces.Box(0, 255, (1, 8, 8), np.uint8)}),
-            "same image shape",
+            "same shape",
         ),
-        (spaces.Dict({key: spaces.Box(-1, 1, (4,), np.float32) for key in IMAGE_KEYS}), "uint8 image"),
+        (spaces.Dict({key: spaces.Box(-1, 1, (4,), np.float32) for key in IMAGE_KEYS}), "image Box"),
         (_obs_space((64, 64, 3)), "channel-first"),
     ],
 )

@@ -15,7 +15,6 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.buffers import BaseBuffer
-from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import KEY_TO_GOAL_STRATEGY, GoalSelectionStrategy
 
@@ -24,11 +23,12 @@ try:
 except ImportError:  # optional, as in SB3
     psutil = None
 
-from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
+from sb3_pixgoal.common.encoders import check_goal_image_space
+from sb3_pixgoal.common.observation_keys import GOAL_KEYS, PREVIOUS_FRAME_KEY
 from sb3_pixgoal.common.rewards import REWARD_FNS, RewardFn, get_reward_fn, reward_agreement, reward_decision_threshold
 
 #: The observation keys, all uint8 (C, H, W) frames.
-IMAGE_KEYS = ("observation", "achieved_goal", "desired_goal")
+IMAGE_KEYS = GOAL_KEYS
 #: Reward sources that do not use the encoder.
 NON_ENCODER_REWARDS = ("oracle", "env")
 
@@ -63,32 +63,6 @@ class EncoderHerSamples(NamedTuple):
     next_latents: th.Tensor | None = None
     goal_latents: th.Tensor | None = None
     discounts: th.Tensor | None = None
-
-
-def _check_observation_space(observation_space: spaces.Space) -> tuple[int, ...]:
-    """
-    :param observation_space: The env's observation space
-    :return: The common ``(C, H, W)`` frame shape of the image keys
-    """
-    keys = set(observation_space.spaces) if isinstance(observation_space, spaces.Dict) else set()
-    if keys not in (set(IMAGE_KEYS), {*IMAGE_KEYS, PREVIOUS_FRAME_KEY}):
-        raise ValueError(
-            f"EncoderHerReplayBuffer needs a Dict observation space with exactly the keys {list(IMAGE_KEYS)} "
-            f"(and optionally {PREVIOUS_FRAME_KEY!r}), got {observation_space}"
-        )
-    for key in sorted(keys):
-        space = observation_space[key]
-        if not is_image_space(space, check_channels=False):
-            raise ValueError(f"Observation key {key!r} must be a uint8 image Box(0, 255, shape=(C, H, W)), got {space}")
-        if not is_image_space_channels_first(space):  # type: ignore[arg-type]
-            raise ValueError(
-                f"Observation key {key!r} looks channel-last {space.shape}: emit channel-first (C, H, W) images, "
-                "e.g. transpose in the env or wrap it (VecTransposeImage)."
-            )
-    shapes = {observation_space[key].shape for key in keys}
-    if len(shapes) != 1:
-        raise ValueError(f"All image keys {sorted(keys)} must have the same image shape, got {shapes}")
-    return shapes.pop()  # type: ignore[return-value]
 
 
 def _lookup_distance_threshold(env: Any) -> float | None:
@@ -185,7 +159,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         reward_eps: float | None = None,
         distance_threshold: float | None = None,
     ):
-        self.frame_shape = _check_observation_space(observation_space)
+        self.frame_shape = check_goal_image_space(observation_space)
         self.previous_frame = PREVIOUS_FRAME_KEY in observation_space.spaces
         if optimize_memory_usage:
             raise ValueError("EncoderHerReplayBuffer already stores each frame once: use optimize_memory_usage=False")

@@ -10,14 +10,13 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from sb3_pixgoal.common.augmentations import center_translate, random_offsets, random_translate, translate_by
+from sb3_pixgoal.common.observation_keys import (
+    GOAL_KEYS,
+    POLICY_IMAGE_KEYS,
+    POLICY_IMAGE_KEYS_WITH_PREVIOUS,
+    PREVIOUS_FRAME_KEY,
+)
 
-GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
-#: The frame before ``observation``, in the observations of envs made with ``previous_frame=True``.
-PREVIOUS_FRAME_KEY = "previous_observation"
-# The policy sees the current frame and the goal frame; ``achieved_goal`` only feeds HER relabelling.
-POLICY_IMAGE_KEYS = ("observation", "desired_goal")
-# ... and, if the env provides it, the previous frame (velocities).
-POLICY_IMAGE_KEYS_WITH_PREVIOUS = ("observation", PREVIOUS_FRAME_KEY, "desired_goal")
 PRECISIONS = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 

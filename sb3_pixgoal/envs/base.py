@@ -14,12 +14,12 @@ from gymnasium.error import ResetNeeded
 farama_notifications.notifications.pop("gymnasium_robotics", None)
 from gymnasium_robotics.core import GoalEnv  # noqa: E402
 
+from sb3_pixgoal.common.observation_keys import GOAL_KEYS, PREVIOUS_FRAME_KEY  # noqa: E402
+
 #: Smallest image side SB3 treats as an image (``NatureCNN`` needs 36x36).
 MIN_IMAGE_SIZE = 36
 #: A pixel counts as changed when some channel differs by more than this many intensity levels (of 255).
 PIXEL_TOLERANCE = 25
-#: Observation key of the frame before the current one (only with ``previous_frame=True``).
-PREVIOUS_FRAME_KEY = "previous_observation"
 #: Keys accepted in ``reset(options=...)``.
 RESET_OPTIONS = ("goal_state", "start_state")
 
@@ -95,7 +95,7 @@ class PixelGoalEnv(GoalEnv):
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.dt))}
 
         image = spaces.Box(0, 255, (3, self.image_size, self.image_size), np.uint8)
-        keys = ["observation", "achieved_goal", "desired_goal"] + [PREVIOUS_FRAME_KEY] * self.previous_frame
+        keys = [*GOAL_KEYS] + [PREVIOUS_FRAME_KEY] * self.previous_frame
         self.observation_space = spaces.Dict({key: image for key in keys})
         self.action_space = spaces.Box(-1.0, 1.0, (self.act_dim,), np.float32)
 
