@@ -12,7 +12,7 @@ outermost phase it runs in: the reward labelling inside ``sample`` counts as sam
 (``torch.utils.flop_counter``) and the fraction of this machine's peak they reach, the peak being measured in the
 same run by a matmul and a convolution microbenchmark, and the CPU model with its ``amx`` / ``avx512_bf16`` flags.
 
-Usage: ``python benchmarks/bench_update.py [--updates 20] [--threads 2] [--rounds 3] [--env PixelGoalReacher-v0]``.
+Usage: ``python benchmarks/bench_update.py [--updates 20] [--threads 2] [--rounds R] [--env PixelGoalReacher-v0]``.
 Last line: one JSON object.
 """
 
