@@ -95,7 +95,6 @@ def new_run_settings(args: argparse.Namespace) -> dict[str, Any]:
             f"`sb3-pixgoal train --resume {args.output}`, or pass --overwrite to replace it."
         )
     check_env_id(args.env)
-    _policy_kwargs(args.policy_kwargs)
     settings = {key: value for key, value in vars(args).items() if key not in NOT_SAVED}
     settings["zoo_entry"] = {} if args.config == "none" else read_zoo_entry(args.env, args.config)
     zoo_length = int(float(settings["zoo_entry"].get("n_timesteps", DEFAULT_TIMESTEPS)))  # YAML may write 2e4

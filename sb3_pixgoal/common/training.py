@@ -40,20 +40,21 @@ def build_or_resume(
         resumed from, or a restart from step 0).
     """
     checkpoints = str(Path(output) / "checkpoints")
-    if not (resume and list_checkpoints(checkpoints)):
-        notices = [f"{output} has no complete checkpoint: training its run again from step 0"] if resume else []
-        return build(), False, notices
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught:  # a damaged checkpoint or manifest: one line, said once
         warnings.simplefilter("always", CheckpointWarning)
-        model = load_latest_checkpoint(checkpoints, env, algo_class=algo_class, run_id=run_id)
+        resumed = resume and bool(list_checkpoints(checkpoints))
+        model = load_latest_checkpoint(checkpoints, env, algo_class=algo_class, run_id=run_id) if resumed else build()
     notices = []
-    for warning in caught:  # a damaged checkpoint, as one line; other warnings as usual
+    for warning in caught:
         if issubclass(warning.category, CheckpointWarning):
             notices.append(str(warning.message))
         else:
             warnings.showwarning(warning.message, warning.category, warning.filename, warning.lineno)
-    notices.append(f"Resuming {output} from its checkpoint at {model.num_timesteps} steps")
-    return model, True, notices
+    if resumed:
+        notices.append(f"Resuming {output} from its checkpoint at {model.num_timesteps} steps")
+    elif resume:
+        notices.append(f"{output} has no complete checkpoint: training its run again from step 0")
+    return model, resumed, list(dict.fromkeys(notices))
 
 
 def set_run_logger(model: BaseAlgorithm, output: str | Path, formats: list[str], resumed: bool) -> None:
