@@ -35,14 +35,6 @@ def choose_actor(model: Any, actor: str) -> None:
     policy.predict_with_target_actor = actor == "target"
 
 
-#: The flags that size the set of each protocol, as they appear in the summary.
-SET_SIZES = {
-    "pairs": lambda args: dict(n_pairs=args.n_pairs),
-    "paper": lambda args: dict(n_starts=args.n_starts, n_goals=args.n_goals),
-    "benchmark": lambda args: dict(n_starts=args.n_starts),
-}
-
-
 def evaluate(args: argparse.Namespace) -> dict:
     """
     Evaluate a saved model (or a policy saved alone) on a seeded evaluation set, judged on the true state.
@@ -54,7 +46,13 @@ def evaluate(args: argparse.Namespace) -> dict:
     import gymnasium as gym
 
     from sb3_pixgoal.common.callbacks import evaluate_goal_success
-    from sb3_pixgoal.common.eval_sets import eval_set_seeds, make_eval_pairs, pairs_digest, success_standard_error
+    from sb3_pixgoal.common.eval_sets import (
+        eval_set_seeds,
+        make_eval_pairs,
+        pairs_digest,
+        set_sizes,
+        success_standard_error,
+    )
 
     if args.n_parallel < 1:
         raise ValueError(f"--n-parallel must be >= 1, got {args.n_parallel}.")
@@ -87,7 +85,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         env=args.env,
         eval_set=eval_set,
         protocol=args.protocol,
-        **SET_SIZES[args.protocol](args),
+        **set_sizes(args.protocol, **set_kwargs),
         eval_pairs=pairs_digest(pairs),
         **env_kwargs,
     )

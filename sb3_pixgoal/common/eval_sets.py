@@ -22,6 +22,22 @@ PAPER_STARTS_OFFSET = 100_000
 Pairs = list[tuple[np.ndarray, np.ndarray]]
 
 
+def set_sizes(protocol: str, n_pairs: int = 100, n_starts: int = 10, n_goals: int = 10) -> dict[str, int]:
+    """
+    :param protocol: One of :data:`PROTOCOLS`.
+    :param n_pairs: Pairs of the ``"pairs"`` protocol.
+    :param n_starts: Starts of the ``"paper"`` and ``"benchmark"`` protocols.
+    :param n_goals: Goals of the ``"paper"`` protocol.
+    :return: The counts that size a set of ``protocol``, by name (``n_pairs``; ``n_goals`` and ``n_starts``;
+        ``n_starts``).
+    """
+    return {
+        "pairs": dict(n_pairs=n_pairs),
+        "paper": dict(n_goals=n_goals, n_starts=n_starts),
+        "benchmark": dict(n_starts=n_starts),
+    }[protocol]
+
+
 def eval_set_seeds(
     eval_set: str | int = "dev", protocol: str = "pairs", n_pairs: int = 100, n_starts: int = 10, n_goals: int = 10
 ) -> list[range]:
@@ -39,8 +55,8 @@ def eval_set_seeds(
         raise ValueError(f"eval_set={eval_set!r}: choose one of {sorted(EVAL_SETS)} or give a seed (an integer).")
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol={protocol!r}: choose one of {PROTOCOLS}.")
-    counts = {"pairs": (n_pairs,), "paper": (n_goals, n_starts), "benchmark": (n_starts,)}[protocol]
-    if min(counts) < 1:
+    counts = set_sizes(protocol, n_pairs, n_starts, n_goals)
+    if min(counts.values()) < 1:
         raise ValueError(f"An evaluation set needs at least one pair, got {counts} for protocol={protocol!r}.")
     first = EVAL_SETS[eval_set] if isinstance(eval_set, str) else int(eval_set)
     if protocol == "pairs":
