@@ -122,7 +122,7 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         self._set_state_fn = set_state_fn or (self._set_joint_positions if state_fn is None else None)
         self._success_fn = success_fn
         minimum, maximum = (np.asarray(bound, np.float64) for bound in (env.action_spec().minimum, env.action_spec().maximum))
-        self._action_low, self._action_high = np.broadcast_to(minimum, env.action_spec().shape), maximum
+        self._action_low, self._action_high = (np.broadcast_to(bound, env.action_spec().shape) for bound in (minimum, maximum))
         self.act_dim = int(np.prod(env.action_spec().shape))
         self.state_dim = int(np.asarray(self._state_fn(self.physics)).size)
         self.default_distance_threshold = DEFAULT_DISTANCE_THRESHOLD
