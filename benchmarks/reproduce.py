@@ -5,7 +5,7 @@ Resumable: run the same command again after a crash and it continues from the la
 Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
 gradient updates); ``python benchmarks/reproduce.py --list`` shows the rows. Hyperparameters come from
 ``zoo_configs/contrastive_td3.yml`` (the shipped config), with the row's overrides on top; every seed uses the same
-values.
+values. The rows that need code outside the package run from ``experiments/reproduce.py``, with the same flags.
 """
 
 import argparse
@@ -13,6 +13,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,6 @@ from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoo
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
 from sb3_pixgoal.common.training import build_or_resume, learn_to, run_callbacks, set_run_logger
 from sb3_pixgoal.contrastive_td3.contrastive_td3 import DEFAULT_NOISE_STD
-from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper
 from sb3_pixgoal.zoo_config import (
     apply_zoo_action_noise,
     linear_schedule,
@@ -44,7 +44,8 @@ from sb3_pixgoal.zoo_config import (
 # Short name of each env in the row names -> registered env id.
 ENV_IDS = {"reacher": "PixelGoalReacher-v0", "point_mass": "PixelGoalPointMass-v0", "fetch_reach": "PixelGoalFetchReach-v0"}
 
-# Row name -> env id and overrides of the algorithm / buffer kwargs.
+# Row name -> env id and overrides of the algorithm / buffer kwargs. Besides those, a row may set env_kwargs (on top of
+# the entry's), curriculum, baseline ("sb3_her" or "inverse") and pretrained; experiments/reproduce.py runs more rows.
 ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in ENV_IDS.items()}
 for _short in ("reacher", "point_mass"):
     ROWS[f"oracle-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="oracle"))
@@ -77,13 +78,6 @@ ROWS["previous_frame-target_actor-point_mass"] = dict(
     shared_translation=True,
     predict_with_target_actor=True,
 )
-# HER's DDPG action penalty against the bang-bang policy that overshoots wall and corner goals.
-# HER's 1.0 held the actions to an RMS of 0.18 on point_mass: its Q scale is larger than this dense reward's.
-for _coef in (0.03, 0.1, 1.0):
-    for _short in ("reacher", "point_mass"):
-        ROWS[f"action_l2_{_coef}-{_short}"] = dict(env=ENV_IDS[_short], action_l2=_coef)
-# 0.1 fixed the corner goal but held the mass 6 mm outside another goal's radius: fade it out instead.
-ROWS["action_l2_0.1_until_15000-point_mass"] = dict(env="PixelGoalPointMass-v0", action_l2=0.1, action_l2_until=15000)
 # One translation offset for a sample's current and goal frames (the paper's are independent): their relative offset is
 # what the policy must resolve, and independent offsets blur it by up to 4 px, the size of the 0.03 m radius.
 # Point_mass ships it ("main-point_mass"); its row with independent offsets turns it off.
@@ -109,18 +103,12 @@ ROWS["action_repeat_5_gamma_0.975-point_mass"] = dict(
 # Two env steps per gradient update: the same 20k updates learn from 800 episodes instead of 400 (more goals, more
 # wall visits), at the cost of the extra env steps.
 ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
-# HER's exploration: 20% uniformly random actions (HER's paper, appendix). The wall misses rest pressed into the wall,
-# where the policy's saturated action plus its 0.1 noise never tries leaving it.
-ROWS["random_action_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", random_action_prob=0.2)
 # Half TD3's target policy smoothing (0.2, clip 0.5): the critic's target averages over the next action, which
 # flattens Q in the action where the last centimetres to a goal need a precise one.
 ROWS["target_noise_0.1-point_mass"] = dict(env="PixelGoalPointMass-v0", target_policy_noise=0.1, target_noise_clip=0.25)
 # Half the translation: the contrastive loss makes a frame's latent invariant to shifts of up to 2 * pad pixels
 # between anchor and positive, 4 px at pad 2, about the success radius and the misses' resting error.
 ROWS["augmentation_pad_1-point_mass"] = dict(env="PixelGoalPointMass-v0", augmentation_pad=1)
-# Half the training episodes aim at a goal 2 mm to 3 cm off a wall (18% of the arena): the models leave such goals for
-# the wall, and their own episodes, HER's future goals, visit that band 2-3x less than by area.
-ROWS["wall_goals_0.5-point_mass"] = dict(env="PixelGoalPointMass-v0", wall_goal_ratio=0.5)
 # Half the discount horizon (gamma 0.9, 10 steps of 0.2 s): near a goal a seed pins, the critic's value of resting
 # peaked 3-4 cm off it while the encoder reward peaks on it, and the dense reward already guides from afar.
 ROWS["gamma_0.9-point_mass"] = dict(env="PixelGoalPointMass-v0", gamma=0.9)
@@ -259,8 +247,25 @@ def steps_per_update(model: Any) -> float:
     return model.train_freq.frequency / gradient_steps
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(
+    argv: list[str] | None = None,
+    rows: Mapping[str, dict[str, Any]] = ROWS,
+    algo_class: type[ContrastiveTD3] = ContrastiveTD3,
+    env_wrappers: Mapping[str, Callable[[gym.Env, Any], gym.Env]] | None = None,
+    description: str | None = __doc__,
+) -> None:
+    """
+    Run the row named on the command line.
+
+    :param argv: Command-line arguments; None reads ``sys.argv``.
+    :param rows: Row name -> row, as in :data:`ROWS`.
+    :param algo_class: The class that builds and resumes the model of a row without a ``baseline``.
+    :param env_wrappers: Further row keys, each -> a function of (training env, the row's value) that returns the
+        wrapped env. They wrap it last, in this order, and config.json records them beside the hyperparameters.
+    :param description: The ``--help`` text.
+    """
+    env_wrappers = env_wrappers or {}
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("row", nargs="?")
     parser.add_argument("--list", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
@@ -289,16 +294,16 @@ def main() -> None:
         help="Also log the critic at rest on each goal and, for a target-actor model, its online actor's evaluation.",
     )
     parser.add_argument("--threads", type=int, default=None, help="Torch threads (1 per run when running two at once).")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.threads:
         th.set_num_threads(args.threads)
     if args.list or args.row is None:
-        print("\n".join(ROWS))
+        print("\n".join(rows))
         return
-    row = dict(ROWS[args.row])
+    row = dict(rows[args.row])
     env_id = row.pop("env")
     curriculum = row.pop("curriculum", False)
-    wall_goal_ratio = row.pop("wall_goal_ratio", None)
+    wrapping = {key: row.pop(key) for key in env_wrappers if key in row}
     baseline = row.pop("baseline", None)
     pretrained = row.pop("pretrained", False)
     hyperparams, env_kwargs = load_zoo_entry(env_id)
@@ -311,7 +316,7 @@ def main() -> None:
     if pretrained:
         hyperparams["reward_encoder"] = pretrain_reward_encoder(env_id, env_kwargs, args, out)
     # Only keys that are set, so that the config.json of earlier runs still matches on resume.
-    wrapper = {} if wall_goal_ratio is None else dict(wall_goal_ratio=wall_goal_ratio)
+    wrapper = dict(wrapping)
     if zoo_wrapper is not None:
         wrapper["env_wrapper"] = zoo_wrapper
     config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), indent=2, default=str)
@@ -338,17 +343,17 @@ def main() -> None:
     if curriculum:
         env = GoalPoolWrapper(env, pool_ratio=0.5)
         callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
-    if wall_goal_ratio is not None:
-        env = WallBandGoalWrapper(env, ratio=wall_goal_ratio)
+    for key, value in wrapping.items():
+        env = env_wrappers[key](env, value)
 
     def build() -> Any:
         if baseline == "sb3_her":
             return make_sb3_her_baseline(env, hyperparams, args.seed)
-        return ContrastiveTD3("MultiInputPolicy", env, seed=args.seed, **apply_zoo_action_noise(hyperparams, env.action_space))
+        return algo_class("MultiInputPolicy", env, seed=args.seed, **apply_zoo_action_noise(hyperparams, env.action_space))
 
     # A killed run continues from its last complete checkpoint (model + replay buffer).
-    algo_class = TD3 if baseline == "sb3_her" else ContrastiveTD3
-    model, resumed, notices = build_or_resume(out, env, build, resume=resumed, algo_class=algo_class)
+    model_class = TD3 if baseline == "sb3_her" else algo_class
+    model, resumed, notices = build_or_resume(out, env, build, resume=resumed, algo_class=model_class)
     for notice in notices:
         print(notice)
     set_run_logger(model, out, ["csv", "log"], resumed)

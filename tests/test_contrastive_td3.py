@@ -348,66 +348,6 @@ def test_normalize_images_must_stay_on(tiny_policy_kwargs):
         make_model(bitflip_env(), {**tiny_policy_kwargs, "normalize_images": False})
 
 
-def _mean_abs_action(model: ContrastiveTD3) -> float:
-    observations = model.replay_buffer.sample(64).observations  # type: ignore[union-attr]
-    with th.no_grad():
-        return model.actor(observations).abs().mean().item()
-
-
-def test_action_l2_shrinks_actions_and_is_logged(tiny_policy_kwargs):
-    plain = make_model(bitflip_env(), tiny_policy_kwargs, seed=1, policy_delay=1)
-    penalised = make_model(bitflip_env(), tiny_policy_kwargs, seed=1, policy_delay=1, action_l2=50.0)
-    plain.learn(120)
-    penalised.learn(120)
-    assert "train/action_l2_loss" not in plain.logger.name_to_value
-    assert 0.0 <= penalised.logger.name_to_value["train/action_l2_loss"] <= 1.0
-    assert _mean_abs_action(penalised) < 0.5 * _mean_abs_action(plain)
-
-
-def test_negative_action_l2_is_an_error(tiny_policy_kwargs):
-    with pytest.raises(ValueError, match=r"action_l2=-1\.0 is negative"):
-        make_model(bitflip_env(), tiny_policy_kwargs, action_l2=-1.0)
-
-
-def test_action_l2_until_fades_the_weight_to_zero(tiny_policy_kwargs):
-    model = make_model(bitflip_env(), tiny_policy_kwargs, seed=1, policy_delay=1, action_l2=0.5, action_l2_until=100)
-    model.learn(90)  # learning_starts of make_model leaves fewer than 100 updates: the weight is still positive
-    n_updates = model._n_updates
-    assert 0 < n_updates < 100
-    assert model._action_l2_weight() == pytest.approx(0.5 * (1 - n_updates / 100))
-    assert 0 < model.logger.name_to_value["train/action_l2_weight"] < 0.5
-    model.learn(200, reset_num_timesteps=False)
-    assert model._n_updates >= 100
-    assert model._action_l2_weight() == 0.0
-    assert "train/action_l2_loss" not in model.logger.name_to_value
-
-
-def test_action_l2_until_needs_a_penalty(tiny_policy_kwargs):
-    with pytest.raises(ValueError, match=r"action_l2_until=10 with action_l2=0\.0"):
-        make_model(bitflip_env(), tiny_policy_kwargs, action_l2_until=10)
-    with pytest.raises(ValueError, match=r"action_l2_until=0 with action_l2=0\.1"):
-        make_model(bitflip_env(), tiny_policy_kwargs, action_l2=0.1, action_l2_until=0)
-
-
-def test_random_action_prob_replaces_the_noisy_policy_action(tiny_policy_kwargs):
-    def buffer_actions(random_action_prob: float) -> np.ndarray:
-        model = make_model(bitflip_env(), tiny_policy_kwargs, random_action_prob=random_action_prob)
-        model.learn(60)  # past learning_starts (20), so the policy and its noise act
-        return np.stack([model._sample_action(model.learning_starts)[1] for _ in range(400)])
-
-    noisy, mixed, random = buffer_actions(0.0), buffer_actions(0.5), buffer_actions(1.0)
-    # Policy actions sit still up to the 0.1 noise; random ones cover [-1, 1] uniformly (std 0.577).
-    assert noisy.std(axis=0).max() < 0.2
-    assert random.std(axis=0).min() > 0.5 and np.abs(random).max() <= 1.0
-    moved = (np.abs(mixed - np.median(mixed, axis=0)) > 0.5).any(axis=-1).mean()
-    assert 0.25 < moved < 0.75
-
-
-def test_random_action_prob_must_be_a_probability(tiny_policy_kwargs):
-    with pytest.raises(ValueError, match=r"random_action_prob=1\.5 is not a probability"):
-        make_model(bitflip_env(), tiny_policy_kwargs, random_action_prob=1.5)
-
-
 def test_shared_translation_reaches_the_extractor(tiny_policy_kwargs, tmp_path):
     model = make_model(bitflip_env(), tiny_policy_kwargs, shared_translation=True)
     model.learn(40)

@@ -1,8 +1,7 @@
 """``sb3-pixgoal train``: hyperparameters from the shipped zoo entry, flags on top, evaluation and TensorBoard logs."""
 
+import csv
 import json
-
-import gymnasium as gym
 
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
@@ -100,24 +99,23 @@ def test_train_without_config_uses_algorithm_defaults(tmp_path, capsys):
 
 
 def test_train_wraps_the_training_env_with_the_entrys_env_wrapper(tmp_path, capsys, monkeypatch):
-    from sb3_pixgoal.envs.wall_goals import WallBandGoalWrapper, stop_lines, wall_distance
+    from gymnasium.wrappers import TimeLimit
 
-    goals = []
-    reset = WallBandGoalWrapper.reset
+    limits = []
+    init = TimeLimit.__init__
 
-    def recording_reset(self, **kwargs):
-        obs, info = reset(self, **kwargs)
-        goals.append(info["goal_state"])
-        return obs, info
+    def recording_init(self, env, max_episode_steps):
+        init(self, env, max_episode_steps)
+        limits.append(max_episode_steps)
 
-    monkeypatch.setattr(WallBandGoalWrapper, "reset", recording_reset)
+    monkeypatch.setattr(TimeLimit, "__init__", recording_init)
     config = tmp_path / "config.yml"
     config.write_text(
         "PixelGoalPointMass-v0:\n"
         "  gamma: 0.9\n"
         "  env_wrapper:\n"
-        "    - sb3_pixgoal.envs.wall_goals.WallBandGoalWrapper:\n"
-        "        ratio: 1.0\n"
+        "    - gymnasium.wrappers.TimeLimit:\n"
+        "        max_episode_steps: 2\n"
     )
     out = tmp_path / "run"
     main(
@@ -126,10 +124,11 @@ def test_train_wraps_the_training_env_with_the_entrys_env_wrapper(tmp_path, caps
          "--batch-size", "4", "--eval-freq", "0", "--eval-episodes", "1", "--policy-kwargs", TINY, "--log-formats", "csv"]
     )  # fmt: skip
     assert ContrastiveTD3.load(out / "model.zip", device="cpu").gamma == 0.9
-    # 12 steps of 4-step episodes: the first reset and one after each episode, each with a goal 2 mm to 3 cm off a wall.
-    assert len(goals) == 4
-    low, high = stop_lines(WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", image_size=36)))
-    assert all(0.002 <= wall_distance(goal, low, high) < 0.03 for goal in goals)
+    # The training env alone is wrapped, with the entry's kwargs: its 4-step episodes end after 2 steps.
+    assert limits == [2]
+    with open(out / "progress.csv") as file:
+        lengths = {float(row["rollout/ep_len_mean"]) for row in csv.DictReader(file) if row["rollout/ep_len_mean"]}
+    assert lengths == {2.0}
 
 
 def test_train_takes_its_length_from_the_zoo_entry(tmp_path, capsys):

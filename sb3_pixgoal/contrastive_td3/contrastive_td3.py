@@ -35,7 +35,7 @@ ENCODER_GRADIENTS = ("critic", "critic+contrastive", "critic+contrastive+actor",
 # Gaussian exploration noise when none is given, as in SB3's TD3 examples and rl-zoo3's TD3 configs.
 DEFAULT_NOISE_STD = 0.1
 # The losses logged under train/, and those that must stay finite, in the order in which an update computes them.
-LOGGED_LOSSES = ("critic_loss", "actor_loss", "contrastive_loss", "action_l2_loss")
+LOGGED_LOSSES = ("critic_loss", "actor_loss", "contrastive_loss")
 CHECKED_LOSSES = ("contrastive_loss", "critic_loss", "actor_loss")
 
 
@@ -95,17 +95,9 @@ class ContrastiveTD3(TD3):
         the online reward grows sharper as the contrastive loss keeps falling). The encoder goes on training.
     :param precision: ``"float32"`` or ``"bfloat16"`` convolutions in the encoder (see ``PixelEncoder``); the
         heads, latents, rewards and TD targets stay float32.
-    :param action_l2: Weight of the mean squared action (in ``[-1, 1]`` units) added to the actor loss, as in
-        HER's DDPG (``action_l2``); 0 is plain TD3. It keeps the policy from saturating where the Q gradient is flat.
-    :param action_l2_until: None keeps ``action_l2`` for the whole run. A number of gradient updates makes the weight
-        fall linearly from ``action_l2`` to 0 at that update, so that the policy learns to stop early and the critic
-        alone places its resting point later (a constant penalty holds it where the two gradients balance).
     :param predict_with_target_actor: ``predict`` (evaluation, deployment) acts with the Polyak-averaged actor
         (``tau``) and the momentum encoder instead of the online ones. SB3 collects rollouts through ``predict``, so
         exploration follows it too; the updates are unchanged. See ``ContrastiveTD3Policy``.
-    :param random_action_prob: Chance that an exploration step after ``learning_starts`` takes a uniformly random
-        action instead of the policy's noisy one, HER's exploration (``random_eps``). Gaussian noise cannot turn a
-        saturated action around, so without it a policy that presses into a wall never tries leaving it.
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used. The id of the
@@ -156,11 +148,8 @@ class ContrastiveTD3(TD3):
         encoder_gradients: str = "critic",
         reward_encoder: str | None = None,
         precision: str = "float32",
-        action_l2: float = 0.0,
-        action_l2_until: int | None = None,
         freeze_reward_encoder_at: int | None = None,
         predict_with_target_actor: bool = False,
-        random_action_prob: float = 0.0,
     ) -> None:
         if freeze_reward_encoder_at is not None and freeze_reward_encoder_at < 1:
             raise ValueError(
@@ -172,15 +161,6 @@ class ContrastiveTD3(TD3):
                 "freeze_reward_encoder_at freezes the online reward encoder, but reward_encoder= loads a frozen one "
                 "already: pass only one of them."
             )
-        if action_l2 < 0:
-            raise ValueError(f"action_l2={action_l2} is negative; it is a penalty weight, use 0 to disable it.")
-        if action_l2_until is not None and (action_l2_until < 1 or action_l2 == 0):
-            raise ValueError(
-                f"action_l2_until={action_l2_until} with action_l2={action_l2}: give a number of updates >= 1 and a "
-                "positive action_l2 to fade, or None for a constant penalty."
-            )
-        if not 0.0 <= random_action_prob <= 1.0:
-            raise ValueError(f"random_action_prob={random_action_prob} is not a probability: give a value in [0, 1].")
         if encoder_gradients not in ENCODER_GRADIENTS:
             raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
         self.env_id: str | None = None
@@ -210,10 +190,7 @@ class ContrastiveTD3(TD3):
         self.augmentation_pad = extractor_kwargs["augmentation_pad"]
         self.encoder_gradients = encoder_gradients
         self.reward_encoder = reward_encoder
-        self.action_l2 = action_l2
-        self.action_l2_until = action_l2_until
         self.freeze_reward_encoder_at = freeze_reward_encoder_at
-        self.random_action_prob = random_action_prob
         super().__init__(
             policy,
             env,
@@ -290,23 +267,6 @@ class ContrastiveTD3(TD3):
             self.policy.reward_encoder_frozen = self._n_updates >= self.freeze_reward_encoder_at
         self._attach_reward_encoder()
 
-    def _action_l2_weight(self) -> float:
-        if self.action_l2_until is None:
-            return self.action_l2
-        return self.action_l2 * max(0.0, 1.0 - self._n_updates / self.action_l2_until)
-
-    def _sample_action(
-        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
-        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
-        if self.random_action_prob > 0 and self.num_timesteps >= learning_starts:
-            # np.random, like SB3's action noise: seeded by set_random_seed.
-            random = np.random.rand(n_envs) < self.random_action_prob
-            if random.any():
-                buffer_action[random] = np.random.uniform(-1.0, 1.0, (int(random.sum()), *buffer_action.shape[1:]))
-                action[random] = self.policy.unscale_action(buffer_action[random])
-        return action, buffer_action
-
     def _attach_reward_encoder(self) -> None:
         # A closure over the model (not the policy object) survives set_parameters/load; the buffer never pickles it.
         if isinstance(self.replay_buffer, EncoderHerReplayBuffer):
@@ -375,7 +335,6 @@ class ContrastiveTD3(TD3):
         routes = set(self.encoder_gradients.split("+"))
         # Losses stay tensors until the end of the call (see _record_train_logs).
         logs: dict[str, list[tuple[int, th.Tensor]]] = {name: [] for name in LOGGED_LOSSES}
-        action_l2_weights: list[float] = []
 
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -384,7 +343,7 @@ class ContrastiveTD3(TD3):
             target_q = self._critic_target(data)
             features = self._update_critic_and_encoder(data, images, target_q, routes, logs)
             if self._n_updates % self.policy_delay == 0:
-                action_l2_weights += self._update_actor(images, features, routes, logs)
+                self._update_actor(images, features, routes, logs)
                 foreach_polyak_update(self._head_params, self._head_target_params, self.tau)
             foreach_polyak_update(self._encoder_params, self._encoder_target_params, self.encoder_tau)
             if self._n_updates == self.freeze_reward_encoder_at:
@@ -393,8 +352,6 @@ class ContrastiveTD3(TD3):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/reward_encoder_frozen", float(self.policy.reward_encoder_frozen))
         self._record_train_logs(logs)
-        if action_l2_weights:
-            self.logger.record("train/action_l2_weight", float(np.mean(action_l2_weights)))
         for key, value in getattr(self.replay_buffer, "last_reward_stats", {}).items():
             self.logger.record(f"train/{key}", value)
 
@@ -457,26 +414,15 @@ class ContrastiveTD3(TD3):
             optimizer.step()
         return features
 
-    def _update_actor(self, images: th.Tensor, features: th.Tensor, routes: set[str], logs: dict[str, list]) -> list[float]:
-        """
-        One step of the actor on the first critic; the encoder too only with the ``actor`` route.
-
-        :return: The action penalty's weight, if one was applied.
-        """
+    def _update_actor(self, images: th.Tensor, features: th.Tensor, routes: set[str], logs: dict[str, list]) -> None:
+        """One step of the actor on :meth:`_actor_loss`; the encoder too only with the ``actor`` route."""
         encoder = self.policy.encoder
         if "actor" in routes:
             # The encoder just stepped in place, so the actor needs a fresh pass to backpropagate into it.
             actor_features = self._encode_augmented(images)
         else:
             actor_features = features.detach()
-        actions = self.actor.mu(actor_features)
-        actor_q_input = th.cat([actor_features, actions], dim=1)
-        actor_loss = -self.critic.q_networks[0](actor_q_input).mean()
-        action_l2_weight = self._action_l2_weight()
-        if action_l2_weight > 0:
-            action_l2_loss = actions.pow(2).mean()
-            actor_loss = actor_loss + action_l2_weight * action_l2_loss
-            logs["action_l2_loss"].append((self._n_updates, action_l2_loss.detach()))
+        actor_loss = self._actor_loss(actor_features, self.actor.mu(actor_features))
         logs["actor_loss"].append((self._n_updates, actor_loss.detach()))
         self.actor.optimizer.zero_grad()
         encoder.optimizer.zero_grad()
@@ -484,7 +430,16 @@ class ContrastiveTD3(TD3):
         self.actor.optimizer.step()
         if "actor" in routes:
             encoder.optimizer.step()
-        return [action_l2_weight] if action_l2_weight > 0 else []
+
+    def _actor_loss(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        TD3's actor loss; a subclass may add terms to it.
+
+        :param features: The features the actor acted on.
+        :param actions: The actor's actions for them, in ``[-1, 1]``.
+        :return: Minus the first critic's mean value of those actions.
+        """
+        return -self.critic.q_networks[0](th.cat([features, actions], dim=1)).mean()
 
     def learn(
         self: SelfContrastiveTD3,

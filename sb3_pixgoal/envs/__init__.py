@@ -33,7 +33,6 @@ _LAZY = {
     "PixelGoalDMCEnv": "sb3_pixgoal.envs.wrapper",
     "PixelGoalWrapper": "sb3_pixgoal.envs.wrapper",
     "FastRenderer": "sb3_pixgoal.envs.render",
-    "WallBandGoalWrapper": "sb3_pixgoal.envs.wall_goals",
 }
 
 

@@ -5,7 +5,7 @@ How the latent rewards fall off with the distance to the goal, under a trained m
 For random goals and directions, the mass is placed at each offset from the goal, rendered, and every dense reward
 of :mod:`sb3_pixgoal.common.rewards` is computed between that frame and the goal frame.
 
-Usage: ``python benchmarks/reward_profile.py MODEL.zip [--n-goals 20]``. Last line: one JSON object.
+Usage: ``python experiments/reward_profile.py MODEL.zip [--n-goals 20]``. Last line: one JSON object.
 """
 
 import argparse

@@ -6,7 +6,7 @@ precision limit of the latents) or keep moving through the goal (it cannot see i
 With ``--start-at-goal`` every episode starts at rest on its goal instead (one episode per goal): a policy that
 knows where the goal is stays there, one that misplaces it leaves for its resting point.
 
-Usage: ``python benchmarks/final_step_diagnostics.py MODEL.zip ENV_ID [--n-eval 10] [--last 10] [--actor target]
+Usage: ``python experiments/final_step_diagnostics.py MODEL.zip ENV_ID [--n-eval 10] [--last 10] [--actor target]
 [--start-at-goal]``. Last line: one JSON object.
 """
 

@@ -7,7 +7,7 @@ reward encoder, ``policy.encode_target``, and its buffer's ``reward_fn``). A goa
 is one the reward barely tells apart from points outside the success radius. Goals are marked by their distance to
 the nearest stop line, so goals at a wall can be compared with interior ones.
 
-Usage: ``python benchmarks/reward_near_goals.py MODEL.zip [--env PixelGoalPointMass-v0] [--radius 0.04]``.
+Usage: ``python experiments/reward_near_goals.py MODEL.zip [--env PixelGoalPointMass-v0] [--radius 0.04]``.
 Last line: one JSON object.
 """
 
@@ -22,12 +22,14 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+# Beside this script: the distance to point_mass's walls.
+from wall_goals import stop_lines, wall_distance
+
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.eval_sets import make_eval_pairs
 from sb3_pixgoal.common.goal_selection import encode_frames
 from sb3_pixgoal.common.rewards import get_reward_fn
-from sb3_pixgoal.envs.wall_goals import stop_lines, wall_distance
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
 

@@ -1,11 +1,12 @@
 """
-Extra training goals just off point_mass's walls: the goals a bang-bang policy leaves for the wall itself.
+Extra training goals just off point_mass's walls (the ``wall_goals_0.5-point_mass`` row of docs/benchmarks.md), and
+the distance to the walls that the probe scripts beside this one class states by.
 
 HER's ``future`` goals are the agent's own achieved states, and a policy that saturates its actions spends 32-51% of
 its near-wall states pressed against a wall (7% by area) and visits the band a few centimetres off it 2-3x less than
-by area. This wrapper draws a share of the env's training goals uniformly from that band, so that resting just off
-a wall is rewarded more often. Evaluation envs stay unwrapped: their goals are the env's own. At ``ratio=0.5`` it
-measured no gain (docs/benchmarks.md, "Tried, no gain"), so the zoo config does not use it.
+by area. :class:`WallBandGoalWrapper` draws a share of the env's training goals uniformly from that band, so that
+resting just off a wall is rewarded more often. Wrap only the training env: the evaluation set comes from the env's
+own samplers. At ``ratio=0.5`` it measured no gain (docs/benchmarks.md, "Tried, no gain").
 """
 
 from typing import Any

@@ -12,7 +12,7 @@ critics (two for TD3) at the target actor's next action with its smoothing noise
 so Q of the resting frame also stands for the mass passing through; where Q and the backup from rest rank the actions
 differently, the critic's choice at rest is not the one its own target from rest supports.
 
-Usage: ``python benchmarks/value_landscape.py MODEL.zip --goal-x 0.251 --goal-y -0.277 [--half-width 0.05]
+Usage: ``python experiments/value_landscape.py MODEL.zip --goal-x 0.251 --goal-y -0.277 [--half-width 0.05]
 [--step 0.01] [--actor saved] [--lattice 21]``. Prints the grids (rows from high to low y); last line: one JSON object.
 """
 
@@ -27,15 +27,16 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-# Scripts beside this one: TD3's smoothed target, and the same model, reward and env set-up as reward_near_goals.py.
+# Scripts beside this one: TD3's smoothed target, the same model, reward and env set-up as reward_near_goals.py, and
+# point_mass's stop lines.
 from final_step_diagnostics import smoothed_target_q
 from reward_near_goals import load_point_mass_probe
+from wall_goals import stop_lines
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli.evaluate import ACTORS, choose_actor
 from sb3_pixgoal.common.goal_selection import encode_frames
-from sb3_pixgoal.envs.wall_goals import stop_lines
 
 
 def grid_axis(center: float, half_width: float, step: float, low: float, high: float) -> np.ndarray:

@@ -8,7 +8,7 @@ Roll ``--episodes`` env-sampled episodes out with the model's acting actor plus 
 under ``--contact`` metres is pressed against the wall, under ``--band`` is off the wall, the rest is inside. The
 same classes for states drawn uniformly between the stop lines give the share of each by area.
 
-Usage: ``python benchmarks/wall_occupancy.py MODEL.zip [--env PixelGoalPointMass-v0] [--episodes 50]``.
+Usage: ``python experiments/wall_occupancy.py MODEL.zip [--env PixelGoalPointMass-v0] [--episodes 50]``.
 Last line: one JSON object.
 """
 
@@ -21,10 +21,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym
 import numpy as np
 
+# Beside this script: the distance to point_mass's walls.
+from wall_goals import stop_lines, wall_distance
+
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
-from sb3_pixgoal.envs.wall_goals import stop_lines, wall_distance
 from sb3_pixgoal.zoo_config import load_zoo_entry
 
 

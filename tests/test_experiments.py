@@ -1,0 +1,183 @@
+"""experiments/: the options of ActionPenaltyTD3, the wall-band goals, and the rows and scripts that use them."""
+
+import importlib
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.envs import BitFlippingEnv
+
+import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal import ContrastiveTD3
+
+# experiments/ is not installed: import it from the repository root, as experiments/reproduce.py does.
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from experiments.knobs import ActionPenaltyTD3  # noqa: E402
+from experiments.wall_goals import WallBandGoalWrapper, stop_lines, wall_distance  # noqa: E402
+
+ENV_KWARGS = dict(image_size=36, episode_length=5)
+PROBES = ["final_step_diagnostics", "reward_near_goals", "reward_profile", "value_landscape", "wall_occupancy"]
+
+
+def bitflip_env() -> BitFlippingEnv:
+    return BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
+
+
+def make_model(policy_kwargs: dict, algo_class: type[ContrastiveTD3] = ActionPenaltyTD3, **kwargs) -> ContrastiveTD3:
+    defaults = dict(buffer_size=500, learning_starts=20, batch_size=16, seed=0, device="cpu")
+    return algo_class("MultiInputPolicy", bitflip_env(), policy_kwargs=policy_kwargs, **{**defaults, **kwargs})
+
+
+def _mean_abs_action(model: ContrastiveTD3) -> float:
+    observations = model.replay_buffer.sample(64).observations  # type: ignore[union-attr]
+    with th.no_grad():
+        return model.actor(observations).abs().mean().item()
+
+
+def test_with_its_options_off_it_trains_as_contrastive_td3(tiny_policy_kwargs):
+    # One after the other: the seed is global (torch, numpy), and each model reseeds it when it is built.
+    plain = make_model(tiny_policy_kwargs, ContrastiveTD3, policy_delay=1).learn(60)
+    off = make_model(tiny_policy_kwargs, policy_delay=1).learn(60)
+    for (name, expected), actual in zip(plain.policy.state_dict().items(), off.policy.state_dict().values(), strict=True):
+        assert th.equal(expected, actual), name
+    with pytest.raises(TypeError, match="action_l2"):  # the package itself has no such option
+        make_model(tiny_policy_kwargs, ContrastiveTD3, action_l2=0.1)
+
+
+def test_action_l2_shrinks_actions_and_is_logged(tiny_policy_kwargs, tmp_path):
+    plain = make_model(tiny_policy_kwargs, seed=1, policy_delay=1)
+    penalised = make_model(tiny_policy_kwargs, seed=1, policy_delay=1, action_l2=50.0)
+    plain.learn(120)
+    penalised.learn(120)
+    assert "train/action_l2_loss" not in plain.logger.name_to_value
+    assert 0.0 <= penalised.logger.name_to_value["train/action_l2_loss"] <= 1.0
+    assert penalised.logger.name_to_value["train/action_l2_weight"] == 50.0
+    assert _mean_abs_action(penalised) < 0.5 * _mean_abs_action(plain)
+    penalised.save(tmp_path / "model")
+    assert ActionPenaltyTD3.load(tmp_path / "model", device="cpu").action_l2 == 50.0
+
+
+def test_negative_action_l2_is_an_error(tiny_policy_kwargs):
+    with pytest.raises(ValueError, match=r"action_l2=-1\.0 is negative"):
+        make_model(tiny_policy_kwargs, action_l2=-1.0)
+
+
+def test_action_l2_until_fades_the_weight_to_zero(tiny_policy_kwargs):
+    model = make_model(tiny_policy_kwargs, seed=1, policy_delay=1, action_l2=0.5, action_l2_until=100)
+    model.learn(90)  # learning_starts of make_model leaves fewer than 100 updates: the weight is still positive
+    n_updates = model._n_updates
+    assert 0 < n_updates < 100
+    assert model._action_l2_weight() == pytest.approx(0.5 * (1 - n_updates / 100))
+    assert 0 < model.logger.name_to_value["train/action_l2_weight"] < 0.5
+    model.learn(200, reset_num_timesteps=False)
+    assert model._n_updates >= 100
+    assert model._action_l2_weight() == 0.0
+    assert "train/action_l2_loss" not in model.logger.name_to_value
+
+
+def test_action_l2_until_needs_a_penalty(tiny_policy_kwargs):
+    with pytest.raises(ValueError, match=r"action_l2_until=10 with action_l2=0\.0"):
+        make_model(tiny_policy_kwargs, action_l2_until=10)
+    with pytest.raises(ValueError, match=r"action_l2_until=0 with action_l2=0\.1"):
+        make_model(tiny_policy_kwargs, action_l2=0.1, action_l2_until=0)
+
+
+def test_random_action_prob_replaces_the_noisy_policy_action(tiny_policy_kwargs):
+    def buffer_actions(random_action_prob: float) -> np.ndarray:
+        model = make_model(tiny_policy_kwargs, random_action_prob=random_action_prob)
+        model.learn(60)  # past learning_starts (20), so the policy and its noise act
+        return np.stack([model._sample_action(model.learning_starts)[1] for _ in range(400)])
+
+    noisy, mixed, random = buffer_actions(0.0), buffer_actions(0.5), buffer_actions(1.0)
+    # Policy actions sit still up to the 0.1 noise; random ones cover [-1, 1] uniformly (std 0.577).
+    assert noisy.std(axis=0).max() < 0.2
+    assert random.std(axis=0).min() > 0.5 and np.abs(random).max() <= 1.0
+    moved = (np.abs(mixed - np.median(mixed, axis=0)) > 0.5).any(axis=-1).mean()
+    assert 0.25 < moved < 0.75
+
+
+def test_random_action_prob_must_be_a_probability(tiny_policy_kwargs):
+    with pytest.raises(ValueError, match=r"random_action_prob=1\.5 is not a probability"):
+        make_model(tiny_policy_kwargs, random_action_prob=1.5)
+
+
+def distance_to_wall(env: WallBandGoalWrapper, state: np.ndarray) -> float:
+    return float(np.minimum(state - env.low, env.high - state).min())
+
+
+def test_every_goal_lies_in_the_band_and_its_frame_shows_it():
+    env = WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), ratio=1.0, band=(0.002, 0.03))
+    obs, info = env.reset(seed=0)
+    goals = [info["goal_state"]]
+    for _ in range(30):
+        obs, info = env.reset()
+        goals.append(info["goal_state"])
+    distances = [distance_to_wall(env, goal) for goal in goals]
+    assert min(distances) >= 0.002 and max(distances) < 0.03
+    # All four walls get goals (30 draws, each side a quarter of the band).
+    sides = {int(np.argmin(np.concatenate([goal - env.low, env.high - goal]))) for goal in goals}
+    assert sides == {0, 1, 2, 3}
+    # The goal frame is a rendering of the goal state: starting there, the current frame equals it.
+    obs, _ = env.reset(options={"goal_state": info["goal_state"], "start_state": info["goal_state"]})
+    assert np.array_equal(obs["achieved_goal"], obs["desired_goal"])
+
+
+def test_seeded_and_mixed_with_the_envs_own_goals():
+    def goals(ratio: float, seed: int) -> np.ndarray:
+        env = WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), ratio=ratio)
+        first = env.reset(seed=seed)[1]["goal_state"]
+        return np.array([first] + [env.reset()[1]["goal_state"] for _ in range(39)])
+
+    assert np.array_equal(goals(0.5, 3), goals(0.5, 3))
+    # ratio 0 leaves the env's own goals untouched.
+    unwrapped = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
+    own = [unwrapped.reset(seed=3)[1]["goal_state"]] + [unwrapped.reset()[1]["goal_state"] for _ in range(39)]
+    assert np.array_equal(goals(0.0, 3), np.array(own))
+    # Half of 40 resets from the band, plus the env's own goals that land there (18% by area).
+    env = WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS))
+    in_band = np.mean([distance_to_wall(env, goal) < 0.03 for goal in goals(0.5, 3)])
+    assert 0.35 < in_band < 0.85
+
+
+def test_explicit_goal_wins_and_bad_arguments_are_refused():
+    env = WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), ratio=1.0)
+    _, info = env.reset(seed=0, options={"goal_state": np.array([0.05, -0.1])})
+    assert np.allclose(info["goal_state"], [0.05, -0.1])
+    with pytest.raises(ValueError, match="ratio"):
+        WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), ratio=1.5)
+    with pytest.raises(ValueError, match="band"):
+        WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), band=(0.03, 0.01))
+    with pytest.raises(TypeError, match="PixelGoalPointMass-v0"):
+        WallBandGoalWrapper(gym.make("PixelGoalReacher-v0", **ENV_KWARGS))
+
+
+def test_stop_lines_and_wall_distance():
+    low, high = stop_lines(WallBandGoalWrapper(gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)))
+    assert np.allclose(low, [-0.29, -0.29]) and np.allclose(high, [0.29, 0.29])  # point_mass.xml's joint ranges
+    states = np.array([[0.0, 0.0], [0.28, 0.1], [-0.1, -0.285], [0.29, 0.29]])
+    assert np.allclose(wall_distance(states, low, high), [0.29, 0.01, 0.005, 0.0])
+    assert np.isclose(wall_distance(states[1], low, high), 0.01)  # one state, no batch
+    with pytest.raises(TypeError, match="PixelGoalPointMass-v0"):
+        stop_lines(gym.make("PixelGoalReacher-v0", **ENV_KWARGS))
+
+
+def test_the_experiment_rows_are_their_own_and_listed(capsys):
+    from benchmarks.reproduce import ROWS as BENCHMARK_ROWS
+    from experiments.reproduce import ENV_WRAPPERS, ROWS, main
+
+    assert not set(ROWS) & set(BENCHMARK_ROWS)
+    options = {"env", "action_l2", "action_l2_until", "random_action_prob", *ENV_WRAPPERS}
+    assert all(set(row) <= options for row in ROWS.values())
+    main(["--list"])
+    assert capsys.readouterr().out.split() == list(ROWS)
+
+
+@pytest.mark.parametrize("name", PROBES)
+def test_the_probe_scripts_import(name, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))  # they import the scripts beside them
+    assert callable(importlib.import_module(name).main)
