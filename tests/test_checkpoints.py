@@ -49,7 +49,8 @@ CHILD_ENV = dict(os.environ, OMP_NUM_THREADS="1", MUJOCO_GL="egl")
 def train_flags(run, timesteps: int, seed: int = 0) -> list[str]:
     flags = ["--env", "PixelGoalPointMass-v0", "--output", str(run), "--timesteps", str(timesteps), "--seed", str(seed)]
     flags += ["--image-size", "36", "--episode-length", "5", "--buffer-size", "400", "--learning-starts", "10"]
-    flags += ["--batch-size", "16", "--checkpoint-freq", "20", "--eval-episodes", "0", "--policy-kwargs", TINY_CLI]
+    flags += ["--batch-size", "16", "--checkpoint-freq", "20", "--eval-episodes", "0", "--n-eval", "2"]
+    flags += ["--policy-kwargs", TINY_CLI]
     return [*flags, "--log-formats", "csv", "--no-progress"]
 
 

@@ -37,7 +37,8 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     run = root / "runs" / "pm"
     flags = ["--env", "PixelGoalPointMass-v0", "--output", str(run), "--timesteps", "20", "--image-size", "36"]
     flags += ["--episode-length", "5", "--learning-starts", "10", "--buffer-size", "100", "--batch-size", "8"]
-    flags += ["--checkpoint-freq", "10", "--eval-episodes", "0", "--log-formats", "csv", "--policy-kwargs", TINY]
+    flags += ["--checkpoint-freq", "10", "--eval-episodes", "0", "--n-eval", "2", "--log-formats", "csv"]
+    flags += ["--policy-kwargs", TINY]
     main(["train", *flags, "--no-progress"])
     (root / "runs" / "empty").mkdir()
     return root

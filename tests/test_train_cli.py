@@ -58,6 +58,9 @@ def test_train_reads_the_zoo_entry_and_writes_everything(tmp_path, capsys):
     evaluations = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
     assert [e["timesteps"] for e in evaluations] == [12, 24] and all(e["n_episodes"] == 2 for e in evaluations)
     assert not any("online_actor" in e or "critic_at_goal" in e for e in evaluations)
+    # The summary reports the final evaluation on the development set, not the rollout episodes
+    assert summary["success_rate"] == evaluations[-1]["success_rate"] and summary["eval_pairs"] == 2
+    assert summary["eval_set"] == "dev" and 0.0 <= summary["success_rate_se"] <= 0.5
     assert (out / "best_model.zip").exists() and (out / "rollouts.png").stat().st_size > 0
     assert list(out.glob("events.out.tfevents.*")), "no TensorBoard event file"
     assert "eval/success_rate" in (out / "progress.csv").read_text().splitlines()[0]
@@ -88,6 +91,8 @@ def test_train_without_config_uses_algorithm_defaults(tmp_path, capsys):
             "4",
             "--eval-episodes",
             "1",
+            "--n-eval",
+            "2",
             "--policy-kwargs",
             TINY,
             "--log-formats",
@@ -121,7 +126,8 @@ def test_train_wraps_the_training_env_with_the_entrys_env_wrapper(tmp_path, caps
     main(
         ["train", "--env", "PixelGoalPointMass-v0", "--config", str(config), "--timesteps", "12", "--output", str(out),
          "--image-size", "36", "--episode-length", "4", "--learning-starts", "6", "--buffer-size", "100",
-         "--batch-size", "4", "--eval-freq", "0", "--eval-episodes", "1", "--policy-kwargs", TINY, "--log-formats", "csv"]
+         "--batch-size", "4", "--eval-freq", "0", "--eval-episodes", "1", "--n-eval", "2", "--policy-kwargs", TINY,
+         "--log-formats", "csv"]
     )  # fmt: skip
     assert ContrastiveTD3.load(out / "model.zip", device="cpu").gamma == 0.9
     # The training env alone is wrapped, with the entry's kwargs: its 4-step episodes end after 2 steps.
@@ -137,7 +143,7 @@ def test_train_takes_its_length_from_the_zoo_entry(tmp_path, capsys):
     out = tmp_path / "run"
     main(
         ["train", "--env", "PixelGoalPointMass-v0", "--config", str(config), "--output", str(out), "--image-size", "36",
-         "--episode-length", "4", "--buffer-size", "100", "--eval-episodes", "0", "--policy-kwargs", TINY,
+         "--episode-length", "4", "--buffer-size", "100", "--eval-episodes", "0", "--n-eval", "2", "--policy-kwargs", TINY,
          "--log-formats", "csv", "--no-progress"]
     )  # fmt: skip
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -173,7 +173,8 @@ def _log_formats(text: str) -> list[str]:
 
 def train(args: argparse.Namespace) -> dict:
     """
-    Train ContrastiveTD3 on a pixel goal env, then roll out the deterministic policy on a few seeded goals.
+    Train ContrastiveTD3 on a pixel goal env, score the final model on the development set (``--n-eval`` pairs) and
+    draw a few of its episodes into ``rollouts.png``.
 
     The output folder belongs to one run: a new run refuses a folder that holds another (unless ``--overwrite``),
     and ``--resume`` continues the run with the settings saved in its ``args.json``, from its newest complete
@@ -188,6 +189,7 @@ def train(args: argparse.Namespace) -> dict:
     from sb3_pixgoal.cli.common import make_env
     from sb3_pixgoal.common.callbacks import rollout_episode
     from sb3_pixgoal.common.checkpoints import write_json_atomic
+    from sb3_pixgoal.common.eval_sets import success_standard_error
     from sb3_pixgoal.common.training import build_or_resume, learn_to, run_callbacks, set_run_logger
     from sb3_pixgoal.zoo_config import apply_zoo_action_noise, parse_env_wrapper
 
@@ -226,7 +228,7 @@ def train(args: argparse.Namespace) -> dict:
     write_json_atomic(str(output / "args.json"), {**settings, "timesteps": timesteps})
 
     set_run_logger(model, output, _log_formats(settings["log_formats"]), resumed=args.resume is not None)
-    callbacks, _ = run_callbacks(
+    callbacks, evaluation = run_callbacks(
         output,
         settings["checkpoint_freq"],
         settings["checkpoint_keep"],
@@ -239,13 +241,16 @@ def train(args: argparse.Namespace) -> dict:
     )
     learn_to(model, timesteps, callbacks, resumed, progress_bar=not args.no_progress)
     model.save(output / "model.zip")
+    assert evaluation is not None
+    # The summary's success is the default evaluation of the final model, not a handful of rollouts.
+    last = evaluation.evaluations[-1] if evaluation.evaluations else None
+    final = last if last is not None and last["timesteps"] == model.num_timesteps else evaluation.evaluate()
 
     eval_env = make_env(settings["env"], **env_kwargs)
-    successes, distances, strips = [], [], []
+    strips = []
     for episode in range(settings["eval_episodes"]):
-        observations, info = rollout_episode(model, eval_env, seed=10_000 + episode)
-        successes.append(bool(info["is_success"]))
-        distances.append(float(info["distance"]))
+        start, goal = evaluation.pairs[episode % len(evaluation.pairs)]
+        observations, _ = rollout_episode(model, eval_env, options={"start_state": start, "goal_state": goal})
         frames = [obs["observation"] for obs in observations]
         strips.append(_image_strip(frames[:: max(1, len(frames) // 8)], observations[-1]["desired_goal"]))
     if strips:
@@ -260,8 +265,11 @@ def train(args: argparse.Namespace) -> dict:
         n_updates=model._n_updates,
         resumed_from=resumed_from,
         replay_buffer_size_at_resume=buffer_size_at_resume,
-        success_rate=float(np.mean(successes)) if successes else None,
-        mean_final_distance=float(np.mean(distances)) if distances else None,
+        success_rate=final["success_rate"],
+        success_rate_se=success_standard_error(final["success_rate"], final["n_episodes"]),
+        final_distance=final["final_distance"],
+        eval_set=final["eval_set"],
+        eval_pairs=final["n_episodes"],
         output=str(output),
     )
     (output / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -324,13 +332,19 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     )
     p_train.add_argument("--batch-size", type=_positive_int, default=None, help="Minibatch size of each gradient step.")
     p_train.add_argument(
-        "--eval-freq", type=_non_negative_int, default=0, help="Success-rate evaluation every N steps (0: off)."
+        "--eval-freq",
+        type=_non_negative_int,
+        default=0,
+        help="Success-rate evaluation every N steps (0: only the final one, which the summary reports).",
     )
     p_train.add_argument(
-        "--n-eval", type=_positive_int, default=100, help="(Start, goal) pairs of that evaluation, from the development set."
+        "--n-eval", type=_positive_int, default=100, help="(Start, goal) pairs of each evaluation, from the development set."
     )
     p_train.add_argument(
-        "--eval-episodes", type=_non_negative_int, default=4, help="Seeded episodes of the final rollout image."
+        "--eval-episodes",
+        type=_non_negative_int,
+        default=4,
+        help="Episodes drawn in rollouts.png (the first pairs of the evaluation).",
     )
     p_train.add_argument("--log-formats", default="stdout,csv,tensorboard", help="SB3 logger formats, comma-separated.")
     p_train.add_argument(

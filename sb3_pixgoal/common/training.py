@@ -83,8 +83,8 @@ def run_callbacks(
     :param checkpoint_freq: Env steps between checkpoints (0: none).
     :param checkpoint_keep: Complete checkpoints kept.
     :param run_id: The run's identity, stored with each checkpoint.
-    :param eval_env: The env id evaluations run on (None: no evaluation).
-    :param eval_freq: Env steps between evaluations (0: none).
+    :param eval_env: The env id evaluations run on (None: no evaluation callback).
+    :param eval_freq: Env steps between evaluations (0: only when ``evaluate()`` is called, as for a final score).
     :param eval_kwargs: Options of :class:`~sb3_pixgoal.common.callbacks.GoalSuccessEvalCallback`.
     :return: The callbacks, and the evaluation callback among them (or None).
     """
@@ -93,7 +93,7 @@ def run_callbacks(
         checkpoints = str(Path(output) / "checkpoints")
         callbacks.append(AtomicCheckpointCallback(checkpoint_freq, checkpoints, keep_last=checkpoint_keep, run_id=run_id))
     evaluation = None
-    if eval_env is not None and eval_freq:
+    if eval_env is not None:
         evaluation = GoalSuccessEvalCallback(
             eval_env, eval_freq=eval_freq, log_path=str(output), best_model_save_path=str(output), **eval_kwargs
         )
