@@ -7,6 +7,7 @@ Optuna sampler to ``HYPERPARAMS_SAMPLER``), fills in the flags this package alwa
 own ``train()`` / ``enjoy()``, so every zoo flag (``--optimize --storage --study-name``, ``-params``, ...) works.
 """
 
+import json
 import os
 import random
 import sys
@@ -15,13 +16,17 @@ from typing import Any
 
 import sb3_pixgoal  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
+from sb3_pixgoal.common.checkpoints import record_name
+from sb3_pixgoal.common.training import run_callbacks
 
 try:
     import rl_zoo3
     import rl_zoo3.train
     from rl_zoo3 import hyperparams_opt
     from rl_zoo3.exp_manager import ExperimentManager
+    from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecEnv
 except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("sb3_pixgoal.zoo needs rl-zoo3 and optuna: pip install 'sb3_pixgoal[zoo]'") from error
 
@@ -63,6 +68,31 @@ class PixGoalExperimentManager(ExperimentManager):
         if self._eval_env_kwargs_args is None:
             self.eval_env_kwargs = self.env_kwargs
         return processed
+
+    def create_callbacks(self) -> None:
+        """
+        rl-zoo3's callbacks, with its ``--save-freq`` checkpoint (the model alone) replaced by the package's
+        (:func:`~sb3_pixgoal.common.training.run_callbacks`): model and replay buffer, written atomically in
+        ``<run folder>/checkpoints``, so that ``--trained-agent`` on one of them resumes the run with its buffer.
+        """
+        save_freq, self.save_freq = self.save_freq, 0
+        super().create_callbacks()
+        self.save_freq = save_freq
+        if save_freq > 0:
+            checkpoints, _ = run_callbacks(self.save_path, max(save_freq // self.n_envs, 1))
+            self.callbacks += checkpoints
+
+    def _load_pretrained_agent(self, hyperparams: dict[str, Any], env: VecEnv) -> BaseAlgorithm:
+        # rl-zoo3 restores a replay_buffer.pkl beside the model; a package checkpoint names its own in its record.
+        model = super()._load_pretrained_agent(hyperparams, env)
+        record_path = os.path.join(os.path.dirname(self.trained_agent), record_name(os.path.basename(self.trained_agent)))
+        if os.path.isfile(record_path):
+            with open(record_path) as file:
+                replay_buffer = json.load(file).get("replay_buffer")
+            if replay_buffer is not None:
+                print(f"Loading the replay buffer of the checkpoint ({replay_buffer})")
+                model.load_replay_buffer(os.path.join(os.path.dirname(self.trained_agent), replay_buffer))
+        return model
 
     def hyperparameters_optimization(self) -> None:
         """Run rl-zoo3's optimisation; a missing pandas only skips its final report, as the trials are stored."""

@@ -138,7 +138,7 @@ def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("zoo")
     result = run_zoo(
         "train", "--env", ENV_ID, "-n", "300", "-f", str(folder / "logs"), "--seed", "0", "--num-threads", "1",
-        "-params", *TINY_PARAMS, cwd=folder,
+        "--save-freq", "150", "-params", *TINY_PARAMS, cwd=folder,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return folder / "logs"
@@ -155,6 +155,22 @@ def test_train_from_shipped_yaml(trained_run: Path) -> None:
     data, _, _ = load_from_zip_file(run_dir / f"{ENV_ID}.zip")
     assert data["observation_space"]["observation"].shape == (3, 36, 36)
     assert data["num_timesteps"] == 300 and data["learning_starts"] == 50 and data["batch_size"] == 128
+
+
+def test_checkpoints_resume_with_their_replay_buffer(trained_run: Path) -> None:
+    # --save-freq writes the package's checkpoints (model and replay buffer); --trained-agent restores both
+    checkpoints = trained_run / ALGO_NAME / f"{ENV_ID}_1" / "checkpoints"
+    assert {"rl_model_300_steps.zip", "rl_model_replay_buffer_300_steps.pkl", "rl_model_300_steps.json"} <= {
+        path.name for path in checkpoints.iterdir()
+    }
+    resumed = trained_run.parent / "resumed"
+    result = run_zoo(
+        "train", "--env", ENV_ID, "-n", "20", "-f", str(resumed), "--seed", "1", "--num-threads", "1",
+        "--trained-agent", str(checkpoints / "rl_model_300_steps.zip"), "-params", *TINY_PARAMS, cwd=trained_run.parent,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "Loading the replay buffer of the checkpoint (rl_model_replay_buffer_300_steps.pkl)" in result.stdout
+    assert (resumed / ALGO_NAME / f"{ENV_ID}_1" / f"{ENV_ID}.zip").is_file()
 
 
 def test_enjoy(trained_run: Path) -> None:

@@ -1,5 +1,7 @@
 """The one training path of ``sb3-pixgoal train`` and ``benchmarks/reproduce.py``: build the model or resume it from
-its newest complete checkpoint, log, checkpoint, evaluate, and train to a total number of env steps."""
+its newest complete checkpoint, log, checkpoint, evaluate, and train to a total number of env steps. The zoo launcher
+(:mod:`sb3_pixgoal.zoo`) keeps rl-zoo3's own model building and logger, so that every zoo flag works, and takes its
+checkpoints from here."""
 
 import warnings
 from collections.abc import Callable
