@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
-# Install into .venv, then a short ContrastiveTD3 run on reacher that writes a model, CSV logs and an image strip.
+# Install into .venv, then train ContrastiveTD3 on FetchReach from pixels for 3,000 gradient updates: model, logs,
+# a success curve on the development set (success.png) and the goal frame beside the agent's frames (rollouts.png).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/pip install -q torch==2.13.0
 .venv/bin/pip install -q -e .
-.venv/bin/sb3-pixgoal train --env PixelGoalReacher-v0 --timesteps 2000 --learning-starts 500 --eval-freq 1000 --n-eval 4 --output runs/demo --overwrite "$@"
+.venv/bin/sb3-pixgoal train --env PixelGoalFetchReach-v0 --timesteps 4000 --eval-freq 1000 --log-formats csv \
+    --output runs/demo --overwrite "$@"
+.venv/bin/sb3-pixgoal plot runs/demo --title demo --output runs/demo/success.png
