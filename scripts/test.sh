@@ -1,12 +1,25 @@
 #!/usr/bin/env bash
-# Install into .venv (CPU torch pinned: an unpinned torch pulls a multi-GB CUDA build), then lint, test, build docs.
+# Install into .venv (CPU torch pinned: an unpinned torch pulls a multi-GB CUDA build), then lint, test, build docs;
+# then the tests again in .venv-lowest, made afresh, on the lowest versions of setup.cfg's tested range.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
+versions() {
+    "$1" -c 'from importlib.metadata import version as v
+print("testing with", *(f"{p} {v(p)}" for p in ("mujoco", "dm-control", "gymnasium-robotics")))'
+}
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/pip install -q torch==2.13.0
 .venv/bin/pip install -q -e ".[tests,docs]"
 .venv/bin/ruff check sb3_pixgoal tests benchmarks experiments
 .venv/bin/ruff format --check sb3_pixgoal tests benchmarks experiments
+versions .venv/bin/python
 .venv/bin/python -m pytest -n 2 -q --durations=10 tests
 .venv/bin/sphinx-build -W -q -b html docs docs/_build/html
+
+rm -rf .venv-lowest
+python3 -m venv .venv-lowest
+.venv-lowest/bin/pip install -q torch==2.13.0
+.venv-lowest/bin/pip install -q -c scripts/lowest-constraints.txt -e ".[tests]"
+versions .venv-lowest/bin/python
+.venv-lowest/bin/python -m pytest -n 2 -q --durations=10 tests

@@ -115,6 +115,34 @@ def test_fetch_target_is_hidden() -> None:
     env.close()
 
 
+def test_fetch_joint_helpers_match_gymnasium_robotics() -> None:
+    # fetch.py replaces two gymnasium-robotics joint helpers that fail on mujoco >= 3.12; where the originals still
+    # work, the replacements read and write exactly what they do.
+    from gymnasium_robotics.utils import mujoco_utils
+
+    from sb3_pixgoal.envs import fetch
+
+    env = make("PixelGoalFetchReach-v0")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    model, data = env.unwrapped.model, env.unwrapped.data
+    with pytest.raises(ValueError, match="not a hinge or slide joint"):
+        fetch._set_joint_qpos(model, data, "no_such_joint", 0.0)
+    if tuple(int(part) for part in mujoco.__version__.split(".")[:2]) >= (3, 12):
+        pytest.skip("gymnasium-robotics' own joint helpers fail on this mujoco")
+    names = env.unwrapped._fetch._model_names.joint_names
+    ours, theirs = fetch._robot_get_obs(model, data, names), mujoco_utils.robot_get_obs(model, data, names)
+    for a, b in zip(ours, theirs, strict=True):  # qpos, qvel
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    qpos = data.qpos.copy()
+    fetch._set_joint_qpos(model, data, "robot0:slide0", 0.3)
+    ours = data.qpos.copy()
+    data.qpos[:] = qpos
+    mujoco_utils.set_joint_qpos(model, data, "robot0:slide0", 0.3)
+    assert np.array_equal(ours, data.qpos) and not np.array_equal(ours, qpos)
+    env.close()
+
+
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_compute_reward_vectorized_and_matches_step(env_id: str) -> None:
     env = make(env_id)

@@ -1,11 +1,46 @@
 """FetchReach from pixels: gymnasium-robotics ``FetchReach-v4`` dynamics, a fixed oblique camera, a rendered goal."""
 
+from types import SimpleNamespace
 from typing import ClassVar
 
 import numpy as np
 
 from sb3_pixgoal.envs.base import PixelGoalEnv
 from sb3_pixgoal.envs.render import FastRenderer, hide_geom, hide_site, mujoco, set_geom_rgba  # mujoco via render.py
+
+# After render.py (imported by the two above), which picks MUJOCO_GL before gymnasium_robotics imports mujoco.
+from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv  # isort: skip
+from gymnasium_robotics.utils import mujoco_utils  # isort: skip
+
+
+# Why: each joint getter and setter of gymnasium-robotics 1.4.2 asserts ``model.jnt_type[j] in (mjJNT_HINGE,
+# mjJNT_SLIDE)``, and from mujoco 3.12 on an enum no longer equals a numpy int, so the assert fails for every hinge and
+# slide joint: FetchReach fails while it is built. FetchReach's joints are all hinges and slides (one qpos and one qvel
+# entry each), so its two callers, set_joint_qpos and robot_get_obs, are replaced by the same reads and writes.
+def _one_dof_joint(model: mujoco.MjModel, name: str) -> int:
+    joint_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+    if joint_id == -1 or int(model.jnt_type[joint_id]) not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+        raise ValueError(f"{name!r} is not a hinge or slide joint of the model")
+    return joint_id
+
+
+def _set_joint_qpos(model: mujoco.MjModel, data: mujoco.MjData, name: str, value: float) -> None:
+    data.qpos[model.jnt_qposadr[_one_dof_joint(model, name)]] = value
+
+
+def _robot_get_obs(model: mujoco.MjModel, data: mujoco.MjData, joint_names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    ids = [_one_dof_joint(model, name) for name in joint_names if name.startswith("robot")]
+    return data.qpos[model.jnt_qposadr[ids]], data.qvel[model.jnt_dofadr[ids]]
+
+
+class _FetchReach(MujocoFetchReachEnv):
+    """``MujocoFetchReachEnv`` with the joint helpers above, so it builds and steps on every mujoco of the range."""
+
+    def _initialize_simulation(self) -> None:
+        # Runs inside __init__, after MujocoRobotEnv set self._utils and before its first use.
+        helpers = {"set_joint_qpos": _set_joint_qpos, "robot_get_obs": _robot_get_obs}
+        self._utils = SimpleNamespace(**{**vars(mujoco_utils), **helpers})
+        super()._initialize_simulation()
 
 
 class PixelGoalFetchReachEnv(PixelGoalEnv):
@@ -49,9 +84,7 @@ class PixelGoalFetchReachEnv(PixelGoalEnv):
         render_mode: str | None = None,
         previous_frame: bool = False,
     ) -> None:
-        from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
-
-        self._fetch = MujocoFetchReachEnv()
+        self._fetch = _FetchReach()
         self.model: mujoco.MjModel = self._fetch.model
         self.data: mujoco.MjData = self._fetch.data
         self.dt = action_repeat * self._fetch.n_substeps * float(self.model.opt.timestep)
