@@ -7,6 +7,6 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}"
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/pip install -q torch==2.13.0
 .venv/bin/pip install -q -e .
-.venv/bin/sb3-pixgoal train --env PixelGoalFetchReach-v0 --timesteps 4000 --eval-freq 1000 --log-formats csv \
+.venv/bin/sb3-pixgoal train --env PixelGoalFetchReach-v0 --timesteps 4000 --eval-freq 1500 --log-formats csv \
     --output runs/demo --overwrite "$@"
 .venv/bin/sb3-pixgoal plot runs/demo --title demo --output runs/demo/success.png
