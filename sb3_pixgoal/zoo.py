@@ -7,7 +7,6 @@ Optuna sampler to ``HYPERPARAMS_SAMPLER``), fills in the flags this package alwa
 own ``train()`` / ``enjoy()``, so every zoo flag (``--optimize --storage --study-name``, ``-params``, ...) works.
 """
 
-import json
 import os
 import random
 import sys
@@ -16,7 +15,7 @@ from typing import Any
 
 import sb3_pixgoal  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
-from sb3_pixgoal.common.checkpoints import record_name
+from sb3_pixgoal.common.checkpoints import _existing, _read_json, record_name
 from sb3_pixgoal.common.training import run_callbacks
 
 try:
@@ -44,8 +43,7 @@ COMMANDS = ("train", "enjoy")
 class PixGoalExperimentManager(ExperimentManager):
     """
     rl-zoo3's ``ExperimentManager``, with ``lin_`` schedules for every learning rate of ContrastiveTD3, the YAML's
-    ``env_kwargs`` (and ``-params env_kwargs:...``) reaching the evaluation env too, and an optimisation
-    worker that does not fail at its end for want of pandas.
+    ``env_kwargs`` (and ``-params env_kwargs:...``) reaching the evaluation env too, and the package's checkpoints.
 
     rl-zoo3 2.9 gives its eval env only ``--env-kwargs`` / ``--eval-env-kwargs`` from the command line, so a config
     with ``image_size: 36`` would be trained at 36 px and evaluated (and Optuna trials scored) at the default 64 px,
@@ -85,24 +83,15 @@ class PixGoalExperimentManager(ExperimentManager):
     def _load_pretrained_agent(self, hyperparams: dict[str, Any], env: VecEnv) -> BaseAlgorithm:
         # rl-zoo3 restores a replay_buffer.pkl beside the model; a package checkpoint names its own in its record.
         model = super()._load_pretrained_agent(hyperparams, env)
-        record_path = os.path.join(os.path.dirname(self.trained_agent), record_name(os.path.basename(self.trained_agent)))
+        folder = os.path.dirname(self.trained_agent)
+        record_path = os.path.join(folder, record_name(os.path.basename(self.trained_agent)))
         if os.path.isfile(record_path):
-            with open(record_path) as file:
-                replay_buffer = json.load(file).get("replay_buffer")
+            # The checkpoint module's readers: a corrupt record or a missing buffer is named as such.
+            replay_buffer = _read_json(record_path).get("replay_buffer")
             if replay_buffer is not None:
                 print(f"Loading the replay buffer of the checkpoint ({replay_buffer})")
-                model.load_replay_buffer(os.path.join(os.path.dirname(self.trained_agent), replay_buffer))
+                model.load_replay_buffer(_existing(folder, replay_buffer))
         return model
-
-    def hyperparameters_optimization(self) -> None:
-        """Run rl-zoo3's optimisation; a missing pandas only skips its final report, as the trials are stored."""
-        try:
-            super().hyperparameters_optimization()
-        except ImportError as error:
-            # rl-zoo3 writes report_*.csv/.pkl with study.trials_dataframe(), which needs pandas (an rl-zoo3 extra)
-            if "pandas" not in str(error):
-                raise
-            print(f"Optimisation report not written ({error}); the trials are in the study. pip install pandas")
 
 
 def register_zoo() -> None:
