@@ -246,11 +246,11 @@ def train(args: argparse.Namespace) -> dict:
     last = evaluation.evaluations[-1] if evaluation.evaluations else None
     final = last if last is not None and last["timesteps"] == model.num_timesteps else evaluation.evaluate()
 
-    eval_env = make_env(settings["env"], **env_kwargs)
     strips = []
     for episode in range(settings["eval_episodes"]):
         start, goal = evaluation.pairs[episode % len(evaluation.pairs)]
-        observations, _ = rollout_episode(model, eval_env, options={"start_state": start, "goal_state": goal})
+        options = {"start_state": start, "goal_state": goal}
+        observations, _ = rollout_episode(model, evaluation.envs[0], options=options)
         frames = [obs["observation"] for obs in observations]
         strips.append(_image_strip(frames[:: max(1, len(frames) // 8)], observations[-1]["desired_goal"]))
     if strips:
