@@ -13,7 +13,7 @@ from stable_baselines3 import TD3, HerReplayBuffer
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.monitor import Monitor
 
-import sb3_pixgoal  # noqa: F401  (registers the ids)
+import sb3_pixgoal  # registers the ids
 from sb3_pixgoal.envs.render import FastRenderer
 
 ENV_IDS = ["PixelGoalReacher-v0", "PixelGoalPointMass-v0", "PixelGoalFetchReach-v0"]
@@ -80,6 +80,33 @@ def test_seeding_and_reset_options(env_id: str) -> None:
     obs, info = env.reset(options={"goal_state": goal_state})
     assert env.unwrapped.changed_pixel_fraction(obs["desired_goal"], obs_a["desired_goal"]) < 0.01
     assert env.unwrapped.compute_reward(obs["desired_goal"], obs_a["desired_goal"], info) == 0.0
+    env.close()
+
+
+#: (goal_state, start state) after reset(seed) of the hand-written reacher and point_mass classes these envs replace.
+REFERENCE_STATES = {
+    ("PixelGoalReacher-v0", 0): (
+        [0.187556806486, 0.041484471285, 0.07824195163, 0.090984597626],
+        [-0.02417287505, 0.046644384232, -0.116045262782, -0.030553182909],
+    ),
+    ("PixelGoalReacher-v0", 7): (
+        [-0.034071517624, 0.10130828026, 0.084801900846, 0.084903696108],
+        [0.098385766446, 0.141981167411, -0.019282593163, 0.118440624791],
+    ),
+    ("PixelGoalPointMass-v0", 0): ([0.079437778646, -0.133523706017], [-0.266235356117, -0.280413971393]),
+    ("PixelGoalPointMass-v0", 7): ([0.072555370631, 0.230384004562], [0.159897700342, -0.159379829805]),
+}
+
+
+@pytest.mark.parametrize(("env_id", "seed"), REFERENCE_STATES)
+def test_dmc_envs_keep_their_goals_and_starts(env_id: str, seed: int) -> None:
+    # Both envs are PixelGoalDMCEnv configurations; a seed's goal and start must stay what it was.
+    env = make(env_id)
+    _, info = env.reset(seed=seed)
+    goal_state, start_state = REFERENCE_STATES[env_id, seed]
+    assert isinstance(env.unwrapped, sb3_pixgoal.envs.PixelGoalDMCEnv)
+    assert np.allclose(info["goal_state"], goal_state, rtol=0, atol=1e-11)
+    assert np.allclose(info["state"], start_state, rtol=0, atol=1e-11)
     env.close()
 
 

@@ -1,18 +1,45 @@
-"""dm_control reacher and point_mass as goal-reaching-from-pixels envs (real suite physics, fast renderer)."""
+"""dm_control reacher and point_mass as goal-reaching-from-pixels envs: :class:`PixelGoalDMCEnv` configurations."""
 
+from abc import abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
 
-from sb3_pixgoal.envs.base import PixelGoalEnv
-from sb3_pixgoal.envs.render import FastRenderer, gl_error, hide_geom, mujoco  # mujoco via render.py: it checks the GL backend
+from sb3_pixgoal.envs.render import mujoco
+from sb3_pixgoal.envs.wrapper import PixelGoalDMCEnv, _dm_control_env
+
+#: Visual-only geom styles: name -> (radius, rgba).
+GeomStyle = dict[str, tuple[float, tuple[float, float, float, float]]]
 
 
-class DMCPixelGoalEnv(PixelGoalEnv):
+def top_down_camera(model: "mujoco.MjModel", half_width: float) -> dict[str, Any]:
     """
-    A dm_control suite task whose goal is a rendered random state (its target marker is hidden).
+    :param model: A MuJoCo model (its vertical field of view sets the distance).
+    :param half_width: Half-width (m) of the ground square around the origin that the frame shows.
+    :return: Free-camera fields looking straight down at the origin.
+    """
+    distance = half_width / np.tan(np.deg2rad(model.vis.global_.fovy) / 2)
+    return {"lookat": (0.0, 0.0, 0.0), "distance": distance, "azimuth": 90.0, "elevation": -90.0}
 
-    The physics is the suite's own (``dm_control.suite.load(domain, task)``); states are drawn with the task's
+
+def randomize_joints(physics: Any, random: np.random.Generator) -> None:
+    """
+    The suite's own initial-state draw of reacher and point_mass, taken from the env's generator.
+
+    :param physics: The task's physics.
+    :param random: The generator.
+    """
+    from dm_control.suite.utils import randomizers
+
+    randomizers.randomize_limited_and_rotational_joints(physics, random)
+
+
+class DMCPixelGoalEnv(PixelGoalDMCEnv):
+    """
+    A dm_control suite task (its ``easy`` level) whose goal is a rendered random state, seen from above with its
+    target marker hidden.
+
+    The physics is the suite's own (``dm_control.suite.load(domain, "easy")``); states are drawn with the task's
     initial-state sampler (``randomize_limited_and_rotational_joints``) from ``self.np_random``. Geom sizes and
     colours are enlarged for the camera only: contacts are disabled in these models and inertia is fixed at
     compile time, so the dynamics are unchanged.
@@ -27,11 +54,9 @@ class DMCPixelGoalEnv(PixelGoalEnv):
     """
 
     domain: ClassVar[str]
-    task: ClassVar[str] = "easy"
     #: Half-width (m) of the ground square the top-down camera shows.
     view_half_width: ClassVar[float]
-    #: Visual-only geom radii and colours: name -> (radius, rgba).
-    geom_style: ClassVar[dict[str, tuple[float, tuple[float, float, float, float]]]]
+    geom_style: ClassVar[GeomStyle]
     default_distance_threshold = 0.03
 
     def __init__(
@@ -44,51 +69,31 @@ class DMCPixelGoalEnv(PixelGoalEnv):
         render_mode: str | None = None,
         previous_frame: bool = False,
     ) -> None:
-        try:  # dm_control also loads a GL backend at import
-            from dm_control import suite
-        except ImportError as error:
-            raise gl_error("import dm_control", error) from error
-
-        self._dm_env = suite.load(self.domain, self.task)
-        self.physics = self._dm_env.physics
-        self.model: mujoco.MjModel = self.physics.model.ptr
-        self.data: mujoco.MjData = self.physics.data.ptr
-        self.dt = action_repeat * float(self.model.opt.timestep)
+        env = _dm_control_env((self.domain, "easy"))
         super().__init__(
-            image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode, previous_frame
+            env,
+            camera=top_down_camera(env.physics.model.ptr, self.view_half_width),
+            image_size=image_size,
+            action_repeat=action_repeat,
+            episode_length=episode_length,
+            state_fn=self._state,
+            set_state_fn=self._set,
+            sample_state_fn=randomize_joints,
+            distance_threshold=distance_threshold,
+            hide_geoms=("target",),
+            geom_style=dict(self.geom_style),
+            pixel_threshold=pixel_threshold,
+            render_mode=render_mode,
+            previous_frame=previous_frame,
         )
 
-        hide_geom(self.model, "target")
-        for name, (radius, rgba) in self.geom_style.items():
-            geom_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, name)
-            self.model.geom_size[geom_id, 0] = radius
-            self.model.geom_matid[geom_id] = -1
-            self.model.geom_rgba[geom_id] = rgba
-        # Top-down free camera zoomed to the reachable area: distance so that view_half_width fills the frame.
-        fovy = np.deg2rad(self.model.vis.global_.fovy)
-        distance = self.view_half_width / np.tan(fovy / 2)
-        camera = {"lookat": (0.0, 0.0, 0.0), "distance": distance, "azimuth": 90.0, "elevation": -90.0}
-        self._renderer = FastRenderer(self.model, self.image_size, camera)
+    @abstractmethod
+    def _state(self, physics: Any) -> np.ndarray:
+        """The true state (``state_fn``), measured on ``physics``."""
 
-    def _sample_state(self) -> np.ndarray:
-        from dm_control.suite.utils import randomizers
-
-        self.physics.data.qvel[:] = 0.0
-        randomizers.randomize_limited_and_rotational_joints(self.physics, self.np_random)
-        mujoco.mj_forward(self.model, self.data)
-        return self._get_state()
-
-    def _simulate(self, action: np.ndarray) -> None:
-        self.data.ctrl[:] = action
-        mujoco.mj_step(self.model, self.data, nstep=self.action_repeat)
-        mujoco.mj_forward(self.model, self.data)  # positions of the last substep, for the state and the frame
-
-    def _render_frame(self) -> np.ndarray:
-        return self._renderer.render(self.data)
-
-    def close(self) -> None:
-        """Free the renderer."""
-        self._renderer.close()
+    @abstractmethod
+    def _set(self, physics: Any, state: np.ndarray) -> None:
+        """Set the joint positions of ``state`` (``set_state_fn``); the env then zeroes velocities and runs forward."""
 
 
 class PixelGoalPointMassEnv(DMCPixelGoalEnv):
@@ -100,22 +105,16 @@ class PixelGoalPointMassEnv(DMCPixelGoalEnv):
     """
 
     domain = "point_mass"
-    act_dim = 2
-    state_dim = 2
     view_half_width = 0.33
-    geom_style: ClassVar[dict[str, tuple[float, tuple[float, float, float, float]]]] = {
-        "pointmass": (0.04, (1.0, 0.85, 0.1, 1.0)),
-    }
+    geom_style: ClassVar[GeomStyle] = {"pointmass": (0.04, (1.0, 0.85, 0.1, 1.0))}
     default_pixel_threshold = 0.016
 
-    def _get_state(self) -> np.ndarray:
-        return self.data.qpos[:2].copy()
+    def _state(self, physics: Any) -> np.ndarray:
+        return physics.data.qpos[:2].copy()
 
-    def _set_state(self, state: np.ndarray) -> None:
-        low, high = self.model.jnt_range[:2].T
-        self.data.qpos[:2] = np.clip(state, low, high)
-        self.data.qvel[:] = 0.0
-        mujoco.mj_forward(self.model, self.data)
+    def _set(self, physics: Any, state: np.ndarray) -> None:
+        low, high = physics.model.jnt_range[:2].T
+        physics.data.qpos[:2] = np.clip(state, low, high)
 
 
 class PixelGoalReacherEnv(DMCPixelGoalEnv):
@@ -127,10 +126,8 @@ class PixelGoalReacherEnv(DMCPixelGoalEnv):
     """
 
     domain = "reacher"
-    act_dim = 2
-    state_dim = 4
     view_half_width = 0.28
-    geom_style: ClassVar[dict[str, tuple[float, tuple[float, float, float, float]]]] = {
+    geom_style: ClassVar[GeomStyle] = {
         "root": (0.03, (0.6, 0.6, 0.6, 1.0)),
         "arm": (0.027, (1.0, 0.85, 0.1, 1.0)),
         "hand": (0.027, (0.2, 0.9, 0.3, 1.0)),
@@ -138,23 +135,13 @@ class PixelGoalReacherEnv(DMCPixelGoalEnv):
     }
     default_pixel_threshold = 0.042
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self._hand_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "hand")
-        self._finger_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "finger")
-        # Link lengths from the model: shoulder->elbow and elbow->finger.
-        self._upper = float(np.linalg.norm(self.model.body_pos[self._hand_id][:2]))
-        self._wrist_range = self.model.jnt_range[1].copy()
+    def _state(self, physics: Any) -> np.ndarray:
+        return np.concatenate([physics.named.data.xpos["finger", :2], physics.named.data.xpos["hand", :2]])
 
-    def _get_state(self) -> np.ndarray:
-        return np.concatenate([self.data.xpos[self._finger_id][:2], self.data.xpos[self._hand_id][:2]])
-
-    def _set_state(self, state: np.ndarray) -> None:
+    def _set(self, physics: Any, state: np.ndarray) -> None:
         # Inverse kinematics: the elbow fixes the shoulder angle, the finger (relative to the elbow) the wrist.
         finger, elbow = state[:2], state[2:]
         shoulder = np.arctan2(elbow[1], elbow[0])
         wrist = np.arctan2(finger[1] - elbow[1], finger[0] - elbow[0]) - shoulder
-        wrist = np.clip((wrist + np.pi) % (2 * np.pi) - np.pi, *self._wrist_range)
-        self.data.qpos[:2] = shoulder, wrist
-        self.data.qvel[:] = 0.0
-        mujoco.mj_forward(self.model, self.data)
+        wrist = np.clip((wrist + np.pi) % (2 * np.pi) - np.pi, *physics.model.jnt_range[1])
+        physics.data.qpos[:2] = shoulder, wrist

@@ -14,6 +14,8 @@ StateFn = Callable[[Any], np.ndarray]
 SetStateFn = Callable[[Any, np.ndarray], None]
 #: ``success_fn(state, goal_state) -> bool``.
 SuccessFn = Callable[[np.ndarray, np.ndarray], bool]
+#: ``sample_state_fn(physics, random)``: draw a random state into ``physics`` with the generator ``random``.
+SampleStateFn = Callable[[Any, np.random.Generator], None]
 #: Success radius on the default state (joint positions, radians and metres) when neither it nor a success_fn is given.
 DEFAULT_DISTANCE_THRESHOLD = 0.1
 #: Changed-pixel fraction of the env's own sparse pixel reward (the encoder labels the rewards ContrastiveTD3 uses).
@@ -62,9 +64,9 @@ class PixelGoalDMCEnv(PixelGoalEnv):
     A dm_control task as a goal-reaching-from-pixels env (see :class:`~sb3_pixgoal.envs.base.PixelGoalEnv`). It owns
     the dm_control env: ``env.unwrapped`` is this env, and SB3's HER finds :meth:`compute_reward` on it.
 
-    Goals and starts are states drawn by the task's own ``initialize_episode`` inside ``physics.reset_context()``,
-    with a generator seeded from ``self.np_random`` (so ``reset(seed=...)`` is deterministic), then put at rest; or
-    goals from ``goal_states``. The task's reward and termination are not used: episodes truncate after
+    Goals and starts are states drawn inside ``physics.reset_context()`` by the task's own ``initialize_episode``, with
+    a generator seeded from ``self.np_random`` (so ``reset(seed=...)`` is deterministic), or by ``sample_state_fn``,
+    then put at rest; or goals from ``goal_states``. The task's reward and termination are not used: episodes truncate after
     ``episode_length`` agent steps.
 
     :param env: The dm_control env (``dm_control.rl.control.Environment``).
@@ -79,6 +81,8 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         ``goal_states`` and the ``reset`` options (the default state has its own).
     :param success_fn: ``success_fn(state, goal_state) -> bool``; default: the distance below ``distance_threshold``.
     :param distance_threshold: Success radius on the L2 distance of the states (default 0.1).
+    :param sample_state_fn: ``sample_state_fn(physics, random)`` draws a state into ``physics`` with ``random``
+        (``self.np_random``); default: the task's ``initialize_episode``.
     :param goal_states: A fixed list of goal states (of ``state_fn``'s units), drawn from uniformly; None draws goals as
         starts are drawn.
     :param hide_geoms: Geoms not drawn (the task's target markers, which would give the goal away).
@@ -89,6 +93,9 @@ class PixelGoalDMCEnv(PixelGoalEnv):
     :param goal_settle_steps: Control steps with a zero action between setting a goal state and rendering it (the
         goal state stays the one set), so that a pose held by contacts looks as it will when reached.
     """
+
+    default_distance_threshold = DEFAULT_DISTANCE_THRESHOLD
+    default_pixel_threshold = DEFAULT_PIXEL_THRESHOLD
 
     def __init__(
         self,
@@ -101,6 +108,7 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         set_state_fn: SetStateFn | None = None,
         success_fn: SuccessFn | None = None,
         distance_threshold: float | None = None,
+        sample_state_fn: SampleStateFn | None = None,
         goal_states: Sequence[np.ndarray] | None = None,
         hide_geoms: Sequence[str] = (),
         geom_style: dict[str, tuple[float | None, tuple[float, float, float, float]]] | None = None,
@@ -121,12 +129,11 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         self._state_fn: StateFn = state_fn or self._joint_positions
         self._set_state_fn = set_state_fn or (self._set_joint_positions if state_fn is None else None)
         self._success_fn = success_fn
+        self._sample_state_fn = sample_state_fn
         minimum, maximum = (np.asarray(bound, np.float64) for bound in (env.action_spec().minimum, env.action_spec().maximum))
         self._action_low, self._action_high = (np.broadcast_to(bound, env.action_spec().shape) for bound in (minimum, maximum))
         self.act_dim = int(np.prod(env.action_spec().shape))
         self.state_dim = int(np.asarray(self._state_fn(self.physics)).size)
-        self.default_distance_threshold = DEFAULT_DISTANCE_THRESHOLD
-        self.default_pixel_threshold = DEFAULT_PIXEL_THRESHOLD
         self._n_sub_steps = round(env.control_timestep() / self.physics.timestep())
         self.dt = action_repeat * env.control_timestep()
         super().__init__(
@@ -178,10 +185,12 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         return self.goal_states[int(self.np_random.integers(len(self.goal_states)))]
 
     def _sample_state(self) -> np.ndarray:
-        # The task draws from its own generator: seed it from the env's, so that reset(seed) fixes the draw.
-        self.task._random = np.random.RandomState(int(self.np_random.integers(2**31)))
         with self.physics.reset_context():
-            self.task.initialize_episode(self.physics)
+            if self._sample_state_fn is not None:
+                self._sample_state_fn(self.physics, self.np_random)
+            else:  # the task draws from its own generator: seed it from the env's, so that reset(seed) fixes the draw
+                self.task._random = np.random.RandomState(int(self.np_random.integers(2**31)))
+                self.task.initialize_episode(self.physics)
         self._drawn = self._get_state()
         return self._drawn
 
