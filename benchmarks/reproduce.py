@@ -43,10 +43,12 @@ from sb3_pixgoal.zoo_config import (
 
 # Short name of each env in the row names -> registered env id.
 ENV_IDS = {"reacher": "PixelGoalReacher-v0", "point_mass": "PixelGoalPointMass-v0", "fetch_reach": "PixelGoalFetchReach-v0"}
+# The pose-copying envs (RoboYoga), evaluated on their 12 benchmark goals (--eval-protocol benchmark).
+POSE_ENV_IDS = {"walker_pose": "PixelGoalWalkerPose-v0", "quadruped_pose": "PixelGoalQuadrupedPose-v0"}
 
 # Row name -> env id and overrides of the algorithm / buffer kwargs. Besides those, a row may set env_kwargs (on top of
 # the entry's), curriculum, baseline ("sb3_her" or "inverse") and pretrained; experiments/reproduce.py runs more rows.
-ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in ENV_IDS.items()}
+ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in {**ENV_IDS, **POSE_ENV_IDS}.items()}
 for _short in ("reacher", "point_mass"):
     ROWS[f"oracle-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="oracle"))
 for _eps in (0.95, 0.97, 0.99):
@@ -226,10 +228,15 @@ def make_sb3_her_baseline(env: gym.Env, hyperparams: dict[str, Any], seed: int) 
 
 
 def eval_set_kwargs(args: argparse.Namespace) -> dict[str, Any]:
-    """The evaluation set of ``--eval-protocol``: the development pairs, or the paper protocol on seed 1234."""
+    """
+    The evaluation set of ``--eval-protocol``: the development pairs, the paper protocol on seed 1234, or the env's
+    benchmark goals from ``--n-eval`` (default 2) development starts each.
+    """
     if args.eval_protocol == "paper":
         n = args.n_eval or 10
         return dict(eval_set=1234, protocol="paper", n_starts=n, n_goals=n)
+    if args.eval_protocol == "benchmark":
+        return dict(eval_set="dev", protocol="benchmark", n_starts=args.n_eval or 2)
     return dict(eval_set="dev", protocol="pairs", n_pairs=args.n_eval or 100)
 
 
@@ -274,14 +281,17 @@ def main(
     )
     parser.add_argument("--eval-freq", type=int, default=2000, help="Gradient updates between evaluations.")
     parser.add_argument(
-        "--n-eval", type=int, default=None, help="Pairs of the evaluation (default 100; n x n, default 10, for paper)."
+        "--n-eval",
+        type=int,
+        default=None,
+        help="Pairs of the evaluation (default 100; n x n, default 10, for paper; starts per goal, default 2, for benchmark).",
     )
     parser.add_argument(
         "--eval-protocol",
         default="pairs",
-        choices=["pairs", "paper"],
+        choices=["pairs", "paper", "benchmark"],
         help="pairs: each pair with its own goal, on the development set; paper: the 10 x 10 protocol on the seed-1234 "
-        "set that the earlier development figures used.",
+        "set that the earlier development figures used; benchmark: the env's benchmark goals (the pose envs).",
     )
     parser.add_argument("--output", default="runs")
     parser.add_argument("--checkpoint-freq", type=int, default=2000, help="Gradient updates between resumable checkpoints.")
