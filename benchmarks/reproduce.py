@@ -240,6 +240,23 @@ def eval_set_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return dict(eval_set="dev", protocol="pairs", n_pairs=args.n_eval or 100)
 
 
+def eval_protocol_of(parser: argparse.ArgumentParser, args: argparse.Namespace, env_id: str) -> str:
+    """
+    :param parser: The command line's parser, which reports a misfit.
+    :param args: The parsed command line.
+    :param env_id: The row's env.
+    :return: ``--eval-protocol``, by default ``"benchmark"`` for a pose env and ``"pairs"`` for the others; the
+        benchmark protocol is refused for the others, and the rest for a pose env.
+    """
+    is_pose = env_id in POSE_ENV_IDS.values()
+    protocol = args.eval_protocol or ("benchmark" if is_pose else "pairs")
+    if is_pose and protocol != "benchmark":
+        parser.error(f"{args.row!r} is scored on its env's benchmark goals: drop --eval-protocol or pass benchmark.")
+    if protocol == "benchmark" and not is_pose:
+        parser.error(f"--eval-protocol benchmark needs an env with benchmark goals ({', '.join(POSE_ENV_IDS.values())}).")
+    return protocol
+
+
 def steps_per_update(model: Any) -> float:
     """
     Env steps per gradient update, so that ``--updates``, ``--eval-freq`` and ``--checkpoint-freq`` count updates
@@ -288,10 +305,11 @@ def main(
     )
     parser.add_argument(
         "--eval-protocol",
-        default="pairs",
+        default=None,
         choices=["pairs", "paper", "benchmark"],
-        help="pairs: each pair with its own goal, on the development set; paper: the 10 x 10 protocol on the seed-1234 "
-        "set that the earlier development figures used; benchmark: the env's benchmark goals (the pose envs).",
+        help="pairs (default): each pair with its own goal, on the development set; paper: the 10 x 10 protocol on the "
+        "seed-1234 set that the earlier development figures used; benchmark (default of the pose rows, and only "
+        "there): the env's benchmark goals.",
     )
     parser.add_argument("--output", default="runs")
     parser.add_argument("--checkpoint-freq", type=int, default=2000, help="Gradient updates between resumable checkpoints.")
@@ -312,6 +330,7 @@ def main(
         return
     row = dict(rows[args.row])
     env_id = row.pop("env")
+    args.eval_protocol = eval_protocol_of(parser, args, env_id)
     curriculum = row.pop("curriculum", False)
     wrapping = {key: row.pop(key) for key in env_wrappers if key in row}
     baseline = row.pop("baseline", None)

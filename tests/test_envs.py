@@ -107,7 +107,19 @@ def test_dmc_envs_keep_their_goals_and_starts(env_id: str, seed: int) -> None:
     assert isinstance(env.unwrapped, sb3_pixgoal.envs.PixelGoalDMCEnv)
     assert np.allclose(info["goal_state"], goal_state, rtol=0, atol=1e-11)
     assert np.allclose(info["state"], start_state, rtol=0, atol=1e-11)
+    # PixelGoalDMCEnv's own options pass through.
+    _, info = make(env_id, goal_states=[start_state]).reset(seed=seed)
+    assert np.allclose(info["goal_state"], start_state, rtol=0, atol=1e-11)
     env.close()
+
+
+def test_randomize_joints_refuses_ball_and_free_joints() -> None:
+    from dm_control import suite
+
+    from sb3_pixgoal.envs.dmc import randomize_joints
+
+    with pytest.raises(ValueError, match="leave sample_state_fn unset"):
+        randomize_joints(suite.load("quadruped", "walk").physics, np.random.default_rng(0))
 
 
 @pytest.mark.parametrize("env_id", DMC_IDS)

@@ -140,10 +140,11 @@ class GoalSuccessEvalCallback(BaseCallback):
     :param eval_freq: Evaluate every this many calls of the callback (env steps per env).
     :param eval_set: ``"dev"`` (default: the set for training curves and config choices), ``"test"`` (held out for
         published figures) or the first seed of a custom set.
-    :param protocol: ``"pairs"`` (``n_pairs`` pairs, each with its own goal) or ``"paper"`` (``n_goals`` goals
-        crossed with ``n_starts`` starts).
+    :param protocol: ``"pairs"`` (``n_pairs`` pairs, each with its own goal), ``"paper"`` (``n_goals`` goals
+        crossed with ``n_starts`` starts) or ``"benchmark"`` (the env's ``benchmark_goals``, each from ``n_starts``
+        starts).
     :param n_pairs: Pairs of the ``"pairs"`` protocol.
-    :param n_starts: Starts of the ``"paper"`` protocol (paper: 10).
+    :param n_starts: Starts of the ``"paper"`` (paper: 10) and ``"benchmark"`` protocols.
     :param n_goals: Goals of the ``"paper"`` protocol (paper: 10).
     :param env_kwargs: Keyword arguments of ``gym.make`` when ``eval_env`` is an id.
     :param n_parallel: Episodes run in lockstep (batched policy calls).

@@ -1,6 +1,6 @@
-"""dm_control reacher and point_mass as goal-reaching-from-pixels envs: :class:`PixelGoalDMCEnv` configurations."""
+"""dm_control reacher and point_mass as goal-reaching-from-pixels envs, configurations of
+:class:`~sb3_pixgoal.envs.wrapper.PixelGoalDMCEnv`."""
 
-from abc import abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
@@ -24,22 +24,29 @@ def top_down_camera(model: "mujoco.MjModel", half_width: float) -> dict[str, Any
 
 def randomize_joints(physics: Any, random: np.random.Generator) -> None:
     """
-    The suite's own initial-state draw of reacher and point_mass, taken from the env's generator.
+    The suite's own initial-state draw of reacher and point_mass (``randomize_limited_and_rotational_joints``), taken
+    from the env's generator: each hinge and slide joint uniform over its range, or over the circle if unlimited.
 
-    :param physics: The task's physics.
-    :param random: The generator.
+    :param physics: The task's physics; hinge and slide joints only.
+    :param random: The env's generator.
+    :raises ValueError: For a model with ball or free joints, which that draw takes from a ``RandomState``.
     """
     from dm_control.suite.utils import randomizers
 
+    model = physics.model.ptr
+    if np.isin(model.jnt_type, (mujoco.mjtJoint.mjJNT_BALL, mujoco.mjtJoint.mjJNT_FREE)).any():
+        raise ValueError(
+            "randomize_joints draws hinge and slide joints only; for a model with ball or free joints leave "
+            "sample_state_fn unset (the task's initialize_episode draws the state)."
+        )
     randomizers.randomize_limited_and_rotational_joints(physics, random)
 
 
 class DMCPixelGoalEnv(PixelGoalDMCEnv):
     """
-    A dm_control suite task (its ``easy`` level) whose goal is a rendered random state, seen from above with its
-    target marker hidden.
+    A dm_control suite task whose goal is a rendered random state, seen from above with its target marker hidden.
 
-    The physics is the suite's own (``dm_control.suite.load(domain, "easy")``); states are drawn with the task's
+    The physics is the suite's own (``dm_control.suite.load(domain, task_name)``); states are drawn with the task's
     initial-state sampler (``randomize_limited_and_rotational_joints``) from ``self.np_random``. Geom sizes and
     colours are enlarged for the camera only: contacts are disabled in these models and inertia is fixed at
     compile time, so the dynamics are unchanged.
@@ -50,10 +57,13 @@ class DMCPixelGoalEnv(PixelGoalDMCEnv):
     :param distance_threshold: Success radius on the true state (default 0.03).
     :param pixel_threshold: Changed-pixel fraction threshold of :meth:`compute_reward` (None: calibrated default).
     :param render_mode: None or ``"rgb_array"``.
-    :param previous_frame: Add the previous frame as ``previous_observation`` (see :class:`PixelGoalEnv`).
+    :param previous_frame: Add the previous frame as ``previous_observation`` (see
+        :class:`~sb3_pixgoal.envs.base.PixelGoalEnv`).
+    :param kwargs: Further options of :class:`~sb3_pixgoal.envs.wrapper.PixelGoalDMCEnv`, over this env's own.
     """
 
     domain: ClassVar[str]
+    task_name: ClassVar[str] = "easy"
     #: Half-width (m) of the ground square the top-down camera shows.
     view_half_width: ClassVar[float]
     geom_style: ClassVar[GeomStyle]
@@ -68,32 +78,47 @@ class DMCPixelGoalEnv(PixelGoalDMCEnv):
         pixel_threshold: float | None = None,
         render_mode: str | None = None,
         previous_frame: bool = False,
+        **kwargs: Any,
     ) -> None:
-        env = _dm_control_env((self.domain, "easy"))
+        env = _dm_control_env((self.domain, self.task_name))
+        options: dict[str, Any] = dict(
+            camera=top_down_camera(env.physics.model.ptr, self.view_half_width),
+            # Static methods, not bound ones: the env would otherwise hold a reference cycle to itself.
+            state_fn=type(self).state_fn,
+            set_state_fn=type(self).set_state_fn,
+            sample_state_fn=randomize_joints,
+            hide_geoms=("target",),
+            geom_style=dict(self.geom_style),
+        )
         super().__init__(
             env,
-            camera=top_down_camera(env.physics.model.ptr, self.view_half_width),
             image_size=image_size,
             action_repeat=action_repeat,
             episode_length=episode_length,
-            state_fn=self._state,
-            set_state_fn=self._set,
-            sample_state_fn=randomize_joints,
             distance_threshold=distance_threshold,
-            hide_geoms=("target",),
-            geom_style=dict(self.geom_style),
             pixel_threshold=pixel_threshold,
             render_mode=render_mode,
             previous_frame=previous_frame,
+            **{**options, **kwargs},
         )
 
-    @abstractmethod
-    def _state(self, physics: Any) -> np.ndarray:
-        """The true state (``state_fn``), measured on ``physics``."""
+    @staticmethod
+    def state_fn(physics: Any) -> np.ndarray:
+        """
+        :param physics: The task's physics.
+        :return: The true state, as ``info["state"]`` reports it.
+        """
+        raise NotImplementedError
 
-    @abstractmethod
-    def _set(self, physics: Any, state: np.ndarray) -> None:
-        """Set the joint positions of ``state`` (``set_state_fn``); the env then zeroes velocities and runs forward."""
+    @staticmethod
+    def set_state_fn(physics: Any, state: np.ndarray) -> None:
+        """
+        Set the joint positions of ``state``; the env then zeroes the velocities and runs forward.
+
+        :param physics: The task's physics.
+        :param state: A state of :meth:`state_fn`'s units.
+        """
+        raise NotImplementedError
 
 
 class PixelGoalPointMassEnv(DMCPixelGoalEnv):
@@ -109,10 +134,12 @@ class PixelGoalPointMassEnv(DMCPixelGoalEnv):
     geom_style: ClassVar[GeomStyle] = {"pointmass": (0.04, (1.0, 0.85, 0.1, 1.0))}
     default_pixel_threshold = 0.016
 
-    def _state(self, physics: Any) -> np.ndarray:
+    @staticmethod
+    def state_fn(physics: Any) -> np.ndarray:
         return physics.data.qpos[:2].copy()
 
-    def _set(self, physics: Any, state: np.ndarray) -> None:
+    @staticmethod
+    def set_state_fn(physics: Any, state: np.ndarray) -> None:
         low, high = physics.model.jnt_range[:2].T
         physics.data.qpos[:2] = np.clip(state, low, high)
 
@@ -135,10 +162,12 @@ class PixelGoalReacherEnv(DMCPixelGoalEnv):
     }
     default_pixel_threshold = 0.042
 
-    def _state(self, physics: Any) -> np.ndarray:
+    @staticmethod
+    def state_fn(physics: Any) -> np.ndarray:
         return np.concatenate([physics.named.data.xpos["finger", :2], physics.named.data.xpos["hand", :2]])
 
-    def _set(self, physics: Any, state: np.ndarray) -> None:
+    @staticmethod
+    def set_state_fn(physics: Any, state: np.ndarray) -> None:
         # Inverse kinematics: the elbow fixes the shoulder angle, the finger (relative to the elbow) the wrist.
         finger, elbow = state[:2], state[2:]
         shoulder = np.arctan2(elbow[1], elbow[0])

@@ -14,7 +14,7 @@ StateFn = Callable[[Any], np.ndarray]
 SetStateFn = Callable[[Any, np.ndarray], None]
 #: ``success_fn(state, goal_state) -> bool``.
 SuccessFn = Callable[[np.ndarray, np.ndarray], bool]
-#: ``sample_state_fn(physics, random)``: draw a random state into ``physics`` with the generator ``random``.
+#: ``sample_state_fn(physics, random)``: draw a random state into ``physics`` with the ``np.random.Generator`` ``random``.
 SampleStateFn = Callable[[Any, np.random.Generator], None]
 #: Success radius on the default state (joint positions, radians and metres) when neither it nor a success_fn is given.
 DEFAULT_DISTANCE_THRESHOLD = 0.1
@@ -81,8 +81,6 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         ``goal_states`` and the ``reset`` options (the default state has its own).
     :param success_fn: ``success_fn(state, goal_state) -> bool``; default: the distance below ``distance_threshold``.
     :param distance_threshold: Success radius on the L2 distance of the states (default 0.1).
-    :param sample_state_fn: ``sample_state_fn(physics, random)`` draws a state into ``physics`` with ``random``
-        (``self.np_random``); default: the task's ``initialize_episode``.
     :param goal_states: A fixed list of goal states (of ``state_fn``'s units), drawn from uniformly; None draws goals as
         starts are drawn.
     :param hide_geoms: Geoms not drawn (the task's target markers, which would give the goal away).
@@ -92,6 +90,9 @@ class PixelGoalDMCEnv(PixelGoalEnv):
     :param previous_frame: Add the previous frame as ``previous_observation``.
     :param goal_settle_steps: Control steps with a zero action between setting a goal state and rendering it (the
         goal state stays the one set), so that a pose held by contacts looks as it will when reached.
+    :param sample_state_fn: ``sample_state_fn(physics, random)`` draws a state into ``physics`` with ``random``, the
+        env's ``np.random.Generator`` (``self.np_random``); default: the task's ``initialize_episode``, which draws
+        from a ``RandomState`` seeded from that generator.
     """
 
     default_distance_threshold = DEFAULT_DISTANCE_THRESHOLD
@@ -108,7 +109,6 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         set_state_fn: SetStateFn | None = None,
         success_fn: SuccessFn | None = None,
         distance_threshold: float | None = None,
-        sample_state_fn: SampleStateFn | None = None,
         goal_states: Sequence[np.ndarray] | None = None,
         hide_geoms: Sequence[str] = (),
         geom_style: dict[str, tuple[float | None, tuple[float, float, float, float]]] | None = None,
@@ -116,6 +116,7 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         render_mode: str | None = None,
         previous_frame: bool = False,
         goal_settle_steps: int = 0,
+        sample_state_fn: SampleStateFn | None = None,
     ) -> None:
         if goal_settle_steps < 0:
             raise ValueError(f"goal_settle_steps={goal_settle_steps} must be >= 0.")
