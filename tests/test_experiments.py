@@ -181,3 +181,16 @@ def test_the_experiment_rows_are_their_own_and_listed(capsys):
 def test_the_probe_scripts_import(name, monkeypatch):
     monkeypatch.syspath_prepend(str(ROOT / "experiments"))  # they import the scripts beside them
     assert callable(importlib.import_module(name).main)
+
+
+def test_the_pose_rows_take_the_benchmark_protocol_and_only_they(capsys, tmp_path):
+    from benchmarks.reproduce import main
+
+    for argv, message in (
+        (["main-reacher", "--eval-protocol", "benchmark"], "needs an env with benchmark goals"),
+        (["main-walker_pose", "--eval-protocol", "pairs"], "drop --eval-protocol or pass benchmark"),
+    ):
+        with pytest.raises(SystemExit):
+            main([*argv, "--output", str(tmp_path)])
+        assert message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # refused before the run folder is made
