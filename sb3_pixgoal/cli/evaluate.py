@@ -131,7 +131,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "env's fixed goals (RoboYoga's 12 poses) x --n-starts starts, with the success of each goal.",
     )
     parser.add_argument("--n-pairs", type=int, default=100, help="Pairs of the pairs protocol.")
-    parser.add_argument("--n-starts", type=int, default=10, help="Start states of the paper (paper: 10) and benchmark protocols.")
+    parser.add_argument("--n-starts", type=int, default=10, help="Starts of the paper (paper: 10) and benchmark protocols.")
     parser.add_argument("--n-goals", type=int, default=10, help="Goal states of the paper protocol (paper: 10).")
     parser.add_argument("--image-size", type=int, default=None, help="Frame side (default: the model's).")
     parser.add_argument("--episode-length", type=int, default=None, help="Agent steps per episode (default: the env's).")
