@@ -136,6 +136,15 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
     assert [e["timesteps"] for e in resumed.evaluations] == [6, 12, 18]
     assert resumed.best_success_rate == 1.0
     assert (tmp_path / "best_model.zip").read_bytes() == best
+    # resumed on another evaluation set: refused before training, the history left as it was
+    before = (tmp_path / "evaluations.jsonl").read_text()
+    other_set = GoalSuccessEvalCallback(
+        "PixelGoalPointMass-v0", eval_freq=6, eval_set="test", n_pairs=2, env_kwargs=ENV_KWARGS,
+        log_path=str(tmp_path), verbose=0,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match=r"eval_set='dev', protocol='pairs'.*resume with the evaluation the run started"):
+        model.learn(6, callback=other_set, reset_num_timesteps=False)
+    assert (tmp_path / "evaluations.jsonl").read_text() == before
 
 
 def test_callback_evaluates_the_online_actor_of_a_target_actor_model(tmp_path, tiny_policy_kwargs):

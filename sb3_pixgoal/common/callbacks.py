@@ -128,7 +128,8 @@ class GoalSuccessEvalCallback(BaseCallback):
     :func:`~sb3_pixgoal.common.eval_sets.make_eval_pairs`) and log ``eval/success_rate`` (final step, true state),
     ``eval/success_any``, ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. When
     training resumes (the model already has timesteps), the evaluations in ``log_path`` up to that step are read
-    back, so the best model is judged against the whole run.
+    back, so the best model is judged against the whole run; they must come from the same evaluation set (a
+    ``ValueError`` otherwise).
 
     Two diagnostics are opt-in: ``critic_probes`` scores a TD3-family model's critic at rest on each goal
     (:func:`critic_at_goals`; ``eval/q_rest_at_goal`` and ``eval/q_act_at_goal``, the means, and ``critic_at_goal``
@@ -202,6 +203,16 @@ class GoalSuccessEvalCallback(BaseCallback):
         resumed_at = self.model.num_timesteps
         if resumed_at > 0 and path is not None and os.path.exists(path):
             self.evaluations = [e for e in read_evaluations(path) if e["timesteps"] <= resumed_at]
+            # One run's curve is scored on one set: a curve that changes set mid-way compares nothing.
+            digest = self.set_info["eval_pairs"]
+            earlier = next((e for e in self.evaluations if e.get("eval_pairs", digest) != digest), None)
+            if earlier is not None:
+                raise ValueError(
+                    f"{path} was scored on eval_set={earlier['eval_set']!r}, protocol={earlier['protocol']!r} (pairs "
+                    f"{earlier['eval_pairs']}), not on eval_set={self.set_info['eval_set']!r}, "
+                    f"protocol={self.set_info['protocol']!r} (pairs {digest}): resume with the evaluation the run "
+                    "started with, or train into a new folder."
+                )
             self.best_success_rate = max((e["success_rate"] for e in self.evaluations), default=-np.inf)
 
     def _on_step(self) -> bool:
