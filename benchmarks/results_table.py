@@ -1,7 +1,9 @@
 """
 Markdown table of every run under ``runs/`` (one row per ``runs/<row>/``): seeds, gradient updates at the last
 evaluation, final, last-3-evaluation mean and best eval success rate (mean over seeds), updates to first reach 90%
-and wall-clock time (summed over resumed segments).
+and wall-clock time (summed over resumed segments); the JSON also gives, per seed, the updates and wall-clock
+seconds until the mean of the last three evaluations first reaches 0.9 (``last_3_updates_to_90``,
+``last_3_wall_clock_to_90_s``).
 
 With ``--curves ROW [ROW ...]``, instead: each seed's success rate at every evaluation (gradient updates rounded
 to the thousand; the closing evaluation one update after a periodic one is dropped), and per row the mean and
@@ -50,13 +52,27 @@ def run_summary(folder: Path) -> dict | None:
     if not evaluations:
         return None
     reached = [e["n_updates"] for e in evaluations if e["success_rate"] >= 0.9]
-    wall_clock = wall_clock_seconds(folder) if (folder / "progress.csv").exists() else None
+    # The first evaluation at which the mean of the last three reaches 0.9, and the time it took to get there.
+    last_3_at_90 = next(
+        (
+            e
+            for i, e in enumerate(evaluations)
+            if i >= 2 and np.mean([x["success_rate"] for x in evaluations[i - 2 : i + 1]]) >= 0.9
+        ),
+        None,
+    )
+    has_progress = (folder / "progress.csv").exists()
+    wall_clock = wall_clock_seconds(folder) if has_progress else None
     return dict(
         updates=evaluations[-1]["n_updates"],
         final=evaluations[-1]["success_rate"],
         last_3=float(np.mean([e["success_rate"] for e in evaluations[-3:]])),
         best=max(e["success_rate"] for e in evaluations),
         updates_to_90=min(reached) if reached else None,
+        last_3_updates_to_90=last_3_at_90 and last_3_at_90["n_updates"],
+        last_3_wall_clock_to_90_s=wall_clock_seconds(folder, last_3_at_90["timesteps"])
+        if last_3_at_90 and has_progress
+        else None,
         episodes=evaluations[-1]["n_episodes"],
         wall_clock_s=wall_clock,
     )
@@ -157,7 +173,13 @@ def main() -> None:
         mean = {key: float(np.mean([s[key] for s in seeds])) for key in ("updates", "final", "last_3", "best")}
         to_90 = [s["updates_to_90"] for s in seeds]
         clocks = [s["wall_clock_s"] for s in seeds if s["wall_clock_s"] is not None]
-        table[row.name] = dict(seeds=len(seeds), **mean, updates_to_90=to_90, wall_clock_s=clocks)
+        table[row.name] = dict(
+            seeds=len(seeds),
+            **mean,
+            updates_to_90=to_90,
+            wall_clock_s=clocks,
+            **{key: [s[key] for s in seeds] for key in ("last_3_updates_to_90", "last_3_wall_clock_to_90_s")},
+        )
         print(
             f"| {row.name} | {len(seeds)} | {mean['updates']:.0f} | {seeds[0]['episodes']} | {mean['final']:.2f} | "
             f"{mean['last_3']:.2f} | "

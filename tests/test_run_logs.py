@@ -19,9 +19,12 @@ def test_a_resumed_run_replaces_the_evaluations_it_repeats(tmp_path):
 
 
 def test_wall_clock_adds_up_resumed_segments(tmp_path):
-    rows = ["time/time_elapsed,train/n_updates", "10,1", "20,2", "5,3", "7,4", ",5"]
+    rows = ["time/time_elapsed,time/total_timesteps", "10,1", "20,2", "5,3", "7,4", ",5"]
     (tmp_path / "progress.csv").write_text("\n".join(rows) + "\n")
     assert wall_clock_seconds(tmp_path) == pytest.approx(27.0)
+    assert wall_clock_seconds(tmp_path, until_timesteps=3) == pytest.approx(25.0)
+    assert wall_clock_seconds(tmp_path, until_timesteps=2) == pytest.approx(20.0)
+    assert wall_clock_seconds(tmp_path, until_timesteps=0) is None
     (tmp_path / "progress.csv").write_text("train/n_updates\n1\n")
     assert wall_clock_seconds(tmp_path / "progress.csv") is None
 

@@ -83,17 +83,23 @@ def read_evaluations(path: str | Path) -> list[dict]:
     return evaluations
 
 
-def wall_clock_seconds(path: str | Path) -> float | None:
+def wall_clock_seconds(path: str | Path, until_timesteps: int | None = None) -> float | None:
     """
     Wall-clock time a run has spent, summed over its resumed segments (SB3's ``time/time_elapsed`` restarts at
     every resume).
 
     :param path: ``progress.csv``, or the run folder holding it.
-    :return: Seconds, or None if the file has no ``time/time_elapsed``.
+    :param until_timesteps: Count only the rows logged at or before this many env steps (None: every row).
+    :return: Seconds, or None if the file has no ``time/time_elapsed`` (up to ``until_timesteps``).
     """
     path = _run_file(path, "progress.csv")
     with open(path) as file_handler:
-        times = [float(row["time/time_elapsed"]) for row in csv.DictReader(file_handler) if row.get("time/time_elapsed")]
+        times = [
+            float(row["time/time_elapsed"])
+            for row in csv.DictReader(file_handler)
+            if row.get("time/time_elapsed")
+            and (until_timesteps is None or float(row.get("time/total_timesteps") or 0) <= until_timesteps)
+        ]
     if not times:
         return None
     return sum(previous for previous, current in pairwise(times) if current < previous) + times[-1]
