@@ -12,12 +12,17 @@ outermost phase it runs in: the reward labelling inside ``sample`` counts as sam
 (``torch.utils.flop_counter``) and the fraction of this machine's peak they reach, the peak being measured in the
 same run by a matmul and a convolution microbenchmark, and the CPU model with its ``amx`` / ``avx512_bf16`` flags.
 
-Usage: ``python benchmarks/bench_update.py [--updates 20] [--threads 2] [--rounds R] [--env PixelGoalReacher-v0]``.
+With ``--compile MODE`` it also times (a)'s encoder, one forward and backward pass over a batch's current and goal
+frames, eager and under ``torch.compile(mode=MODE)``.
+
+Usage: ``python benchmarks/bench_update.py [--updates 20] [--threads 2] [--rounds R] [--env PixelGoalReacher-v0]
+[--compile max-autotune-no-cudagraphs]``.
 Last line: one JSON object.
 """
 
 import argparse
 import contextlib
+import copy
 import json
 import os
 import time
@@ -139,6 +144,41 @@ def patched(obj: Any, name: str, value: Any) -> Iterator[None]:
             delattr(obj, name)
 
 
+def encoder_pass_ms(encoder: th.nn.Module, batch_size: int, rounds: int, compile_mode: str) -> dict[str, float]:
+    """
+    Milliseconds of one forward and backward pass of the pixel encoder over ``2 * batch_size`` canvases (the current
+    and goal frames of a batch), eager and under ``torch.compile``, interleaved rounds, best of each.
+    """
+    encoder = copy.deepcopy(encoder)
+    pad = encoder.augmentation_pad
+    channels, height, width = encoder.image_shape
+    shape = (2 * batch_size, channels, height + 2 * pad, width + 2 * pad)
+    canvases = th.randint(0, 256, shape, dtype=th.uint8).contiguous(memory_format=th.channels_last)
+    compiled = th.compile(encoder, mode=compile_mode)
+
+    def step(module: th.nn.Module) -> None:
+        module(canvases).sum().backward()
+
+    start = time.perf_counter()
+    step(compiled)
+    compile_seconds = time.perf_counter() - start
+    timings: dict[str, list[float]] = {"eager": [], "compiled": []}
+    for _ in range(rounds):
+        for name, module in (("eager", encoder), ("compiled", compiled)):
+            step(module)
+            start = time.perf_counter()
+            for _ in range(5):
+                step(module)
+            timings[name].append(1000 * (time.perf_counter() - start) / 5)
+    eager, fast = min(timings["eager"]), min(timings["compiled"])
+    return {
+        "ms_encoder_pass_eager": round(eager, 1),
+        "ms_encoder_pass_compiled": round(fast, 1),
+        "ratio_encoder_pass_compiled_vs_eager": round(fast / eager, 3),
+        "compile_seconds": round(compile_seconds, 1),
+    }
+
+
 def phase_breakdown(model: ContrastiveTD3, updates: int, batch_size: int) -> dict[str, float]:
     """Milliseconds per update spent in each phase of ContrastiveTD3.train, by wrapping the calls it makes."""
     timer = PhaseTimer()
@@ -177,6 +217,12 @@ def main() -> None:
     parser.add_argument("--buffer-size", type=int, default=20_000)
     parser.add_argument("--threads", type=int, default=th.get_num_threads())
     parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds; each figure is the best")
+    parser.add_argument(
+        "--compile",
+        default=None,
+        metavar="MODE",
+        help="also time (a)'s encoder pass eager and under torch.compile(mode=MODE), e.g. max-autotune-no-cudagraphs",
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -248,6 +294,9 @@ def main() -> None:
         result["ms_per_update_ours_fastest"] / result["ms_per_update_sb3_same_encoder"], 3
     )
     result["ratio_memory_sb3_vs_ours"] = round(result["bytes_per_transition_sb3"] / result["bytes_per_transition_ours"], 2)
+    if args.compile is not None:
+        result["compile_mode"] = args.compile
+        result.update(encoder_pass_ms(ours.policy.encoder.pixel_encoder, args.batch_size, args.rounds, args.compile))
     print(json.dumps(result))
 
 
