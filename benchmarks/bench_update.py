@@ -12,11 +12,12 @@ outermost phase it runs in: the reward labelling inside ``sample`` counts as sam
 (``torch.utils.flop_counter``) and the fraction of this machine's peak they reach, the peak being measured in the
 same run by a matmul and a convolution microbenchmark, and the CPU model with its ``amx`` / ``avx512_bf16`` flags.
 
-With ``--compile MODE`` it also times (a)'s encoder, one forward and backward pass over a batch's current and goal
-frames, eager and under ``torch.compile(mode=MODE)``.
+Each model's wall ms and CPU ms (user + system) per update; ``--allocator`` picks whether freed memory is reused (as
+in training) or returned to the kernel (glibc's default). With ``--compile MODE`` it also times (a)'s encoder, one
+forward and backward pass over a batch's current and goal frames, eager and under ``torch.compile(mode=MODE)``.
 
 Usage: ``python benchmarks/bench_update.py [--updates 20] [--threads 2] [--rounds R] [--env PixelGoalReacher-v0]
-[--compile max-autotune-no-cudagraphs]``.
+[--allocator reuse|glibc-default] [--compile max-autotune-no-cudagraphs]``.
 Last line: one JSON object.
 """
 
@@ -25,6 +26,7 @@ import contextlib
 import copy
 import json
 import os
+import resource
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
@@ -42,6 +44,7 @@ from torch.utils.flop_counter import FlopCounterMode
 import sb3_pixgoal  # noqa: F401
 import sb3_pixgoal.contrastive_td3.contrastive_td3 as contrastive_td3_module
 from sb3_pixgoal import ContrastiveTD3, GoalImageEncoder
+from sb3_pixgoal.common.allocator import reuse_freed_memory
 
 
 def her_bytes_per_transition(buffer: HerReplayBuffer) -> float:
@@ -51,11 +54,22 @@ def her_bytes_per_transition(buffer: HerReplayBuffer) -> float:
     return sum(a.nbytes for a in arrays) / (buffer.buffer_size * buffer.n_envs)
 
 
-def time_updates(model: TD3, updates: int, batch_size: int) -> float:
-    """Time ``updates`` gradient steps of a model whose buffer is filled; returns ms per update."""
-    start = time.perf_counter()
+def time_updates(model: TD3, updates: int, batch_size: int) -> tuple[float, float]:
+    """
+    Time ``updates`` gradient steps of a model whose buffer is filled.
+
+    :return: Wall ms and CPU ms (user + system, all threads) per update; CPU time is what other jobs on the machine
+        do not inflate.
+    """
+    start, cpu_start = time.perf_counter(), process_cpu_seconds()
     model.train(gradient_steps=updates, batch_size=batch_size)
-    return 1000 * (time.perf_counter() - start) / updates
+    return 1000 * (time.perf_counter() - start) / updates, 1000 * (process_cpu_seconds() - cpu_start) / updates
+
+
+def process_cpu_seconds() -> float:
+    """User + system CPU seconds of this process; the system part is mostly page faults of fresh memory."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def cpu_info() -> dict[str, Any]:
@@ -223,8 +237,16 @@ def main() -> None:
         metavar="MODE",
         help="also time (a)'s encoder pass eager and under torch.compile(mode=MODE), e.g. max-autotune-no-cudagraphs",
     )
+    parser.add_argument(
+        "--allocator",
+        choices=["reuse", "glibc-default"],
+        default="reuse",
+        help="reuse: freed memory stays in the heap, as in training (sb3_pixgoal.common.allocator); glibc-default: "
+        "blocks above glibc's mmap threshold are unmapped when freed and fault in again. Applies to every model.",
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    reused = reuse_freed_memory() if args.allocator == "reuse" else False
 
     def env(**kwargs: bool) -> gym.Env:
         return gym.make(args.env, image_size=64, **kwargs)
@@ -245,6 +267,7 @@ def main() -> None:
     result: dict[str, Any] = {"env": args.env, "batch_size": args.batch_size, "threads": th.get_num_threads()}
     result.update(cpu_info())
     result["torch"] = th.__version__
+    result["allocator"] = "reuse" if reused else "glibc-default"
     # (a) and (c) back to back in each round, so that the load of other jobs on the machine hits both alike.
     models = dict(
         ours=ours,
@@ -259,14 +282,18 @@ def main() -> None:
     # Interleaved rounds, best of each (peaks and phases too): other jobs on the machine slow some rounds down
     # several-fold, and the first model timed on a cold machine ran 2x slow in one trial.
     timings: dict[str, list[float]] = {name: [] for name in models}
+    cpu_timings: dict[str, list[float]] = {name: [] for name in models}
     breakdowns, peaks = [], []
     for _ in range(args.rounds):
         for name, model in models.items():
-            timings[name].append(time_updates(model, args.updates, args.batch_size))
+            wall_ms, cpu_ms = time_updates(model, args.updates, args.batch_size)
+            timings[name].append(wall_ms)
+            cpu_timings[name].append(cpu_ms)
         breakdowns.append(phase_breakdown(ours, args.updates, args.batch_size))
         peaks.append(peak_gflops())
     for name, values in timings.items():
         result[f"ms_per_update_{name}"] = round(min(values), 1)
+        result[f"cpu_ms_per_update_{name}"] = round(min(cpu_timings[name]), 1)
         print(name, [round(v, 1) for v in values], "ms/update", flush=True)
     precisions = {"float32": result["ms_per_update_ours"], "bfloat16": result["ms_per_update_ours_bfloat16"]}
     result["fastest_precision"] = min(precisions, key=precisions.__getitem__)

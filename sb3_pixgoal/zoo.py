@@ -14,6 +14,7 @@ import time
 from typing import Any
 
 import sb3_pixgoal  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
+from sb3_pixgoal.common.allocator import reuse_freed_memory
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
 from sb3_pixgoal.common.checkpoints import _existing, _read_json, record_name
 from sb3_pixgoal.common.training import run_callbacks
@@ -273,6 +274,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(2)
     command, zoo_argv = argv[0], with_defaults(argv[0], argv[1:])
     register_zoo()
+    reuse_freed_memory()
     storage, study_name = _option_value(zoo_argv, "--storage"), _option_value(zoo_argv, "--study-name")
     optimize = _has_option(zoo_argv, ("-optimize",), "--optimize-hyperparameters")
     if command == "train" and optimize and storage is not None and study_name is not None:

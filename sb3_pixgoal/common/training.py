@@ -13,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_pixgoal.common.allocator import reuse_freed_memory
 from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
 from sb3_pixgoal.common.checkpoints import (
     AtomicCheckpointCallback,
@@ -107,7 +108,8 @@ def learn_to(
     model: BaseAlgorithm, total_timesteps: int, callbacks: list[BaseCallback], resumed: bool, progress_bar: bool = False
 ) -> None:
     """
-    Train until ``model.num_timesteps`` reaches ``total_timesteps`` (nothing if it has).
+    Train until ``model.num_timesteps`` reaches ``total_timesteps`` (nothing if it has), with freed memory kept for
+    reuse (:func:`~sb3_pixgoal.common.allocator.reuse_freed_memory`).
 
     :param model: The model, new or resumed.
     :param total_timesteps: The run's length in env steps.
@@ -117,4 +119,5 @@ def learn_to(
     """
     remaining = total_timesteps - model.num_timesteps
     if remaining > 0:
+        reuse_freed_memory()
         model.learn(remaining, callback=callbacks or None, reset_num_timesteps=not resumed, progress_bar=progress_bar)
