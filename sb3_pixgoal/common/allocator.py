@@ -9,6 +9,7 @@ the blocks in the heap instead; a process's resident memory then stays at its hi
 
 import ctypes
 import ctypes.util
+import platform
 
 # mallopt(3) parameter numbers, from glibc's malloc.h; its values are C ints.
 M_TRIM_THRESHOLD = -1
@@ -29,11 +30,8 @@ def reuse_freed_memory(mmap_threshold: int = 2**30) -> bool:
     """
     if not 0 < mmap_threshold <= INT_MAX:
         raise ValueError(f"mmap_threshold={mmap_threshold}: mallopt takes 1 to {INT_MAX} bytes (a C int).")
-    name = ctypes.util.find_library("c")
-    if name is None:
+    if platform.libc_ver()[0] != "glibc":
         return False
-    libc = ctypes.CDLL(name)
-    if not hasattr(libc, "mallopt") or not hasattr(libc, "gnu_get_libc_version"):
-        return False
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
     # A trim threshold of INT_MAX (2 GiB of free heap top) means never trim in practice.
     return bool(libc.mallopt(M_MMAP_THRESHOLD, mmap_threshold)) and bool(libc.mallopt(M_TRIM_THRESHOLD, INT_MAX))
