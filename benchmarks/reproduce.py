@@ -308,7 +308,7 @@ def main(
         default=None,
         choices=["pairs", "paper", "benchmark"],
         help="pairs (default): each pair with its own goal, on the development set; paper: the 10 x 10 protocol on the "
-        "seed-1234 set that the earlier development figures used; benchmark (default of the pose rows, and only "
+        "seed-1234 set of the paper-protocol tables; benchmark (default of the pose rows, and only "
         "there): the env's benchmark goals.",
     )
     parser.add_argument("--output", default="runs")
