@@ -1,6 +1,7 @@
 """
 ContrastiveTD3 with the options of the ``action_l2_*`` and ``random_action_0.2-point_mass`` rows of docs/benchmarks.md
-("Tried, no gain"): the action penalty of HER's DDPG, faded out or not, and HER's uniformly random exploration actions.
+("Changes without a measured gain"): the action penalty of HER's DDPG, faded out or not, and HER's uniformly random
+exploration actions.
 Their defaults are off, and then :class:`ActionPenaltyTD3` trains exactly as :class:`~sb3_pixgoal.ContrastiveTD3`.
 """
 
