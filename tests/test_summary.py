@@ -10,10 +10,13 @@ from sb3_pixgoal.cli import main
 from sb3_pixgoal.common.statistics import aggregate_with_intervals, final_score, mean_curve_interval
 
 
-def write_run(folder: Path, success: list[float]) -> None:
+def write_run(folder: Path, success: list[float], by_goal: list[list[float]] | None = None) -> None:
+    """Evaluations of the pairs protocol, or of the benchmark protocol with each one's ``by_goal``."""
     folder.mkdir(parents=True)
     lines = [dict(success_rate=s, success_any=s, final_distance=1 - s, timesteps=200 * (i + 1), n_updates=100 * (i + 1))
              for i, s in enumerate(success)]  # fmt: skip
+    for line, goals in zip(lines, by_goal or [], strict=False):
+        line.update(protocol="benchmark", success_by_goal=goals)
     (folder / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
 
 
@@ -49,6 +52,20 @@ def test_mean_and_iqm_with_intervals(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert tested["groups"]["main"]["mean_ci"] == pytest.approx([0.9, 0.9])
     with pytest.raises(FileNotFoundError, match=r"test\.json"):
         summary(capsys, str(tmp_path / "main"), "--eval-file", "test.json")
+
+
+def test_success_by_goal_of_the_benchmark_protocol(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # Two seeds on three fixed goals; seed 1 learns goal 2 only in its last evaluation.
+    by_goal = {0: [[1, 0, 0], [1, 0.5, 0], [1, 0.5, 0], [1, 1, 0]], 1: [[0, 0, 0], [0, 0, 0], [1, 0, 0], [1, 0, 1]]}
+    for seed, evaluations in by_goal.items():
+        write_run(tmp_path / "pose" / f"seed{seed}", [float(np.mean(goals)) for goals in evaluations], evaluations)
+    group = summary(capsys, str(tmp_path / "pose"), "--reps", "1000")["groups"]["pose"]
+    # Seed 0's last three: [1, 2/3, 0]; seed 1's: [2/3, 0, 1/3].
+    assert group["success_by_goal"] == pytest.approx([5 / 6, 1 / 3, 1 / 6])
+    assert group["mean"] == pytest.approx(np.mean([5 / 6, 1 / 3, 1 / 6]))
+    # The pairs protocol has no fixed goals, so no success per goal.
+    write_run(tmp_path / "pairs" / "seed0", [0.1, 0.2, 0.3])
+    assert "success_by_goal" not in summary(capsys, str(tmp_path / "pairs"))["groups"]["pairs"]
 
 
 def test_interval_of_the_mean_matches_the_normal_approximation() -> None:
