@@ -136,6 +136,13 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
     assert [e["timesteps"] for e in resumed.evaluations] == [6, 12, 18]
     assert resumed.best_success_rate == 1.0
     assert (tmp_path / "best_model.zip").read_bytes() == best
+    # resumed between two evaluations (at 22 steps, to 28): the next one comes at 24, as in an uninterrupted run
+    model.learn(4, reset_num_timesteps=False)
+    between = GoalSuccessEvalCallback(
+        "PixelGoalPointMass-v0", eval_freq=6, n_pairs=2, env_kwargs=ENV_KWARGS, log_path=str(tmp_path), verbose=0
+    )
+    model.learn(6, callback=between, reset_num_timesteps=False)
+    assert [e["timesteps"] for e in between.evaluations] == [6, 12, 18, 24]
     # resumed on another evaluation set: refused before training, the history left as it was
     before = (tmp_path / "evaluations.jsonl").read_text()
     other_set = GoalSuccessEvalCallback(

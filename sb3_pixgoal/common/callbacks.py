@@ -138,7 +138,8 @@ class GoalSuccessEvalCallback(BaseCallback):
     ``evaluations.jsonl``), at twice the cost.
 
     :param eval_env: Env id or env; ``n_parallel`` copies are made from its spec when it is an id.
-    :param eval_freq: Evaluate every this many calls of the callback (env steps per env).
+    :param eval_freq: Evaluate every this many env steps per env of the run (``num_timesteps / n_envs``), resumed
+        segments included.
     :param eval_set: ``"dev"`` (default: the set for training curves and config choices), ``"test"`` (held out for
         published figures) or the first seed of a custom set.
     :param protocol: ``"pairs"`` (``n_pairs`` pairs, each with its own goal), ``"paper"`` (``n_goals`` goals
@@ -216,7 +217,9 @@ class GoalSuccessEvalCallback(BaseCallback):
             self.best_success_rate = max((e["success_rate"] for e in self.evaluations), default=-np.inf)
 
     def _on_step(self) -> bool:
-        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+        # Counted from the model's steps, not from this callback's calls, so that a resumed run evaluates where the
+        # uninterrupted run would have.
+        if self.eval_freq > 0 and (self.num_timesteps // self.model.n_envs) % self.eval_freq == 0:
             self.evaluate()
         return True
 
