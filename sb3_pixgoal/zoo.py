@@ -192,12 +192,13 @@ class GoalSuccessZooCallback(BaseCallback):
     shorter than ``eval_freq`` build nothing). ``evaluations.jsonl`` and ``best_success_model.zip`` go to the run's
     log folder (the folder of its monitor file), if it has one.
 
-    :param eval_freq: Evaluate every this many calls of the callback (env steps per env)
+    :param eval_freq: Evaluate every this many env steps per env of the run (``num_timesteps / n_envs``)
     :param eval_set: ``"dev"`` (default), ``"test"`` or the first seed of a custom set (see
         :func:`~sb3_pixgoal.common.eval_sets.make_eval_pairs`)
-    :param protocol: ``"pairs"`` (``n_pairs`` pairs, each with its own goal) or ``"paper"`` (``n_goals x n_starts``)
+    :param protocol: ``"pairs"`` (``n_pairs`` pairs, each with its own goal), ``"paper"`` (``n_goals x n_starts``)
+        or ``"benchmark"`` (the env's ``benchmark_goals``, each from ``n_starts`` starts)
     :param n_pairs: Pairs of the ``"pairs"`` protocol
-    :param n_starts: Starts of the ``"paper"`` protocol
+    :param n_starts: Starts of the ``"paper"`` and ``"benchmark"`` protocols
     :param n_goals: Goals of the ``"paper"`` protocol
     :param n_parallel: Episodes run in lockstep
     :param deterministic: Deterministic actions
@@ -254,7 +255,8 @@ class GoalSuccessZooCallback(BaseCallback):
         return evaluator
 
     def _on_step(self) -> bool:
-        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+        # The model's steps, not this callback's calls: a resumed run evaluates where the uninterrupted one would.
+        if self.eval_freq > 0 and (self.num_timesteps // self.model.n_envs) % self.eval_freq == 0:
             if self.evaluator is None:
                 self.evaluator = self._make_evaluator()
             self.evaluator.num_timesteps = self.num_timesteps

@@ -9,6 +9,7 @@ from pathlib import Path
 import gymnasium as gym
 import optuna
 import pytest
+import yaml
 from optuna.trial import TrialState
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_zip_file
@@ -130,6 +131,21 @@ def test_goal_success_zoo_callback(tmp_path: Path, tiny_policy_kwargs: dict) -> 
     assert [json.loads(line)["timesteps"] for line in lines] == [10, 20]
     assert all(json.loads(line)["n_episodes"] == 2 for line in lines)
     assert (tmp_path / "best_success_model" / "best_model.zip").is_file()
+
+
+def test_pose_entries_are_scored_on_the_benchmark_goals(tmp_path: Path, tiny_policy_kwargs: dict) -> None:
+    entries = yaml.safe_load((REPO_ROOT / "zoo_configs" / "contrastive_td3.yml").read_text())
+    kwargs = [entries[env_id]["callback"][0]["sb3_pixgoal.zoo.GoalSuccessZooCallback"]
+              for env_id in ("PixelGoalWalkerPose-v0", "PixelGoalQuadrupedPose-v0")]  # fmt: skip
+    assert kwargs[0] == kwargs[1] and kwargs[0]["protocol"] == "benchmark"
+    env = make_vec_env("PixelGoalWalkerPose-v0", env_kwargs=dict(image_size=36, episode_length=2), monitor_dir=str(tmp_path))
+    model = ContrastiveTD3(
+        "MultiInputPolicy", env, buffer_size=100, learning_starts=4, batch_size=4, policy_kwargs=tiny_policy_kwargs
+    )
+    model.learn(4, callback=GoalSuccessZooCallback(**dict(kwargs[0], eval_freq=4, n_starts=1), verbose=0))
+    (evaluation,) = [json.loads(line) for line in (tmp_path / "evaluations.jsonl").read_text().splitlines()]
+    assert evaluation["protocol"] == "benchmark" and evaluation["n_episodes"] == 12
+    assert len(evaluation["success_by_goal"]) == 12
 
 
 @pytest.fixture(scope="module")

@@ -67,19 +67,21 @@ PixelGoalFetchReach-v0:
     action_repeat: 1
 
 # RoboYoga pose copying (docs/envs.md, "Pose copying"): reacher's config on the benchmark's frames, action repeat and
-# 500-step episodes, for at most 100k updates. Not measured on these envs yet.
-PixelGoalWalkerPose-v0:
+# 500-step episodes, for at most 100k updates, scored on the benchmark's 12 held-out goals from two development-set
+# starts each (eval/success_rate; success_by_goal in evaluations.jsonl).
+PixelGoalWalkerPose-v0: &pose-defaults
   <<: *pixgoal-defaults
   n_timesteps: 101000
   env_kwargs:
     image_size: 64
     episode_length: 500
     action_repeat: 2
+  callback:
+    - sb3_pixgoal.zoo.GoalSuccessZooCallback:
+        eval_freq: 5000
+        eval_set: dev
+        protocol: benchmark
+        n_starts: 2
 
 PixelGoalQuadrupedPose-v0:
-  <<: *pixgoal-defaults
-  n_timesteps: 101000
-  env_kwargs:
-    image_size: 64
-    episode_length: 500
-    action_repeat: 2
+  <<: *pose-defaults
