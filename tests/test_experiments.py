@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from experiments.knobs import ActionPenaltyTD3  # noqa: E402
+from experiments.reference_policies import reference_scores  # noqa: E402
 from experiments.wall_goals import WallBandGoalWrapper, stop_lines, wall_distance  # noqa: E402
 
 ENV_KWARGS = dict(image_size=36, episode_length=5)
@@ -181,6 +182,14 @@ def test_the_experiment_rows_are_their_own_and_listed(capsys):
 def test_the_probe_scripts_import(name, monkeypatch):
     monkeypatch.syspath_prepend(str(ROOT / "experiments"))  # they import the scripts beside them
     assert callable(importlib.import_module(name).main)
+
+
+def test_reference_policies_on_the_eval_pairs():
+    result = reference_scores("PixelGoalPointMass-v0", "dev", "pairs", 1, 3, 3, env_kwargs=ENV_KWARGS)
+    assert result["zero"]["n_episodes"] == result["random"]["n_episodes"] == 3
+    # A point mass at rest that is never pushed stays where it starts; random pushes move it.
+    assert result["zero"]["final_distance"] == pytest.approx(result["start_distance"], abs=1e-6)
+    assert abs(result["random"]["final_distance"] - result["start_distance"]) > 1e-3
 
 
 def test_the_pose_rows_take_the_benchmark_protocol_and_only_they(capsys, tmp_path):
