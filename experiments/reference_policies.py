@@ -4,7 +4,7 @@ uniformly random one, rolled out on the same pairs as ``sb3-pixgoal eval``, give
 clear; ``start_distance`` is the true-state distance of the pairs before the first step.
 
 Usage: ``python experiments/reference_policies.py ENV_ID [--protocol benchmark] [--eval-set test] [--n-starts 10]
-[--output FILE]``. Last line: one JSON object.
+[--n-goals 10] [--output FILE]``. Last line: one JSON object.
 """
 
 import argparse
@@ -70,21 +70,23 @@ def reference_scores(
     n_starts: int,
     n_pairs: int,
     n_parallel: int,
+    n_goals: int = 10,
     env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """
     :param env_id: Registered pixel goal env.
     :param eval_set: ``dev``, ``test`` or the seed of a custom set.
     :param protocol: ``pairs``, ``paper`` or ``benchmark``.
-    :param n_starts: Starts of the paper and benchmark protocols (and goals of the paper protocol).
+    :param n_starts: Starts of the paper and benchmark protocols.
     :param n_pairs: Pairs of the pairs protocol.
     :param n_parallel: Episodes run in lockstep.
+    :param n_goals: Goals of the paper protocol.
     :param env_kwargs: Keyword arguments of ``gym.make`` (the env's defaults if None).
     :return: The set (``eval_pairs``: the hash that ``eval`` records), ``start_distance`` and, for ``zero`` and
         ``random``, the metrics of :func:`evaluate_goal_success`.
     """
     envs = [gym.make(env_id, **(env_kwargs or {})) for _ in range(n_parallel)]
-    pairs = make_eval_pairs(envs[0], eval_set, protocol, n_pairs, n_starts, n_starts)
+    pairs = make_eval_pairs(envs[0], eval_set, protocol, n_pairs, n_starts, n_goals)
     starts = [envs[0].reset(options={"start_state": start, "goal_state": goal})[1]["distance"] for start, goal in pairs]
     space = envs[0].action_space
     policies = {"zero": ConstantPolicy(np.zeros(space.shape, space.dtype)), "random": UniformPolicy(space)}
@@ -92,6 +94,8 @@ def reference_scores(
     result["start_distance"] = float(np.mean(starts))
     for name, policy in policies.items():
         result[name] = evaluate_goal_success(policy, envs, pairs)
+    for env in envs:
+        env.close()
     return result
 
 
@@ -101,12 +105,13 @@ def main() -> None:
     parser.add_argument("--protocol", default="benchmark", choices=("pairs", "paper", "benchmark"))
     parser.add_argument("--eval-set", default="test", help="dev, test or the first seed of a custom set.")
     parser.add_argument("--n-starts", type=int, default=10, help="Starts of the paper and benchmark protocols.")
+    parser.add_argument("--n-goals", type=int, default=10, help="Goals of the paper protocol.")
     parser.add_argument("--n-pairs", type=int, default=300, help="Pairs of the pairs protocol.")
     parser.add_argument("--n-parallel", type=int, default=10, help="Episodes run in lockstep.")
     parser.add_argument("--output", default="", help="Also write the JSON to this file.")
     args = parser.parse_args()
     eval_set = int(args.eval_set) if args.eval_set.isdigit() else args.eval_set
-    result = reference_scores(args.env, eval_set, args.protocol, args.n_starts, args.n_pairs, args.n_parallel)
+    result = reference_scores(args.env, eval_set, args.protocol, args.n_starts, args.n_pairs, args.n_parallel, args.n_goals)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         Path(args.output).write_text(json.dumps(result, indent=2))

@@ -255,7 +255,7 @@ class GoalSuccessZooCallback(BaseCallback):
         return evaluator
 
     def _on_step(self) -> bool:
-        # The model's steps, not this callback's calls: a resumed run evaluates where the uninterrupted one would.
+        # The model's steps per env, as GoalSuccessEvalCallback counts them.
         if self.eval_freq > 0 and (self.num_timesteps // self.model.n_envs) % self.eval_freq == 0:
             if self.evaluator is None:
                 self.evaluator = self._make_evaluator()

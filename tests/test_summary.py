@@ -10,13 +10,13 @@ from sb3_pixgoal.cli import main
 from sb3_pixgoal.common.statistics import aggregate_with_intervals, final_score, mean_curve_interval
 
 
-def write_run(folder: Path, success: list[float], by_goal: list[list[float]] | None = None) -> None:
-    """Evaluations of the pairs protocol, or of the benchmark protocol with each one's ``by_goal``."""
+def write_run(folder: Path, success: list[float], by_goal: list[list[float]] | None = None, pairs: str = "walker") -> None:
+    """Evaluations of the pairs protocol, or of the benchmark protocol (set ``pairs``) with each one's ``by_goal``."""
     folder.mkdir(parents=True)
     lines = [dict(success_rate=s, success_any=s, final_distance=1 - s, timesteps=200 * (i + 1), n_updates=100 * (i + 1))
              for i, s in enumerate(success)]  # fmt: skip
     for line, goals in zip(lines, by_goal or [], strict=False):
-        line.update(protocol="benchmark", success_by_goal=goals)
+        line.update(protocol="benchmark", success_by_goal=goals, eval_pairs=pairs)
     (folder / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
 
 
@@ -63,6 +63,10 @@ def test_success_by_goal_of_the_benchmark_protocol(tmp_path: Path, capsys: pytes
     # Seed 0's last three: [1, 2/3, 0]; seed 1's: [2/3, 0, 1/3].
     assert group["success_by_goal"] == pytest.approx([5 / 6, 1 / 3, 1 / 6])
     assert group["mean"] == pytest.approx(np.mean([5 / 6, 1 / 3, 1 / 6]))
+    # Goals of two sets (two envs) are not averaged.
+    write_run(tmp_path / "pose" / "seed2", [0.0, 0.0, 0.0], [[0, 0, 0]] * 3, pairs="quadruped")
+    with pytest.raises(ValueError, match="different evaluation sets"):
+        summary(capsys, str(tmp_path / "pose"))
     # The pairs protocol has no fixed goals, so no success per goal.
     write_run(tmp_path / "pairs" / "seed0", [0.1, 0.2, 0.3])
     assert "success_by_goal" not in summary(capsys, str(tmp_path / "pairs"))["groups"]["pairs"]

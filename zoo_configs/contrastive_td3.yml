@@ -69,8 +69,8 @@ PixelGoalFetchReach-v0:
 # RoboYoga pose copying (docs/envs.md, "Pose copying"): reacher's config on the benchmark's frames, action repeat and
 # 500-step episodes, scored on the benchmark's 12 held-out goals from two development-set starts each
 # (eval/success_rate; success_by_goal in evaluations.jsonl). At 25k updates: 0.03 [0.01, 0.06] on walker (3 seeds),
-# 0.00 on quadruped (1 seed), against LEXA's 0.73 and 0.56 (docs/benchmarks.md, "Pose copying"). n_timesteps is the
-# benchmark's budget of 100k updates.
+# 0.00 on quadruped (1 seed), against LEXA's 0.73 and 0.56 (docs/benchmarks.md, "Pose copying"). n_timesteps: 100k
+# updates after the 1000 warm-up steps.
 PixelGoalWalkerPose-v0: &pose-defaults
   <<: *pixgoal-defaults
   n_timesteps: 101000

@@ -25,12 +25,13 @@ def run_score(run: Path, args: argparse.Namespace) -> float:
     return evaluation_metric(json.loads(path.read_text()), args.metric)
 
 
-def run_success_by_goal(run: Path, args: argparse.Namespace) -> list[float] | None:
+def run_success_by_goal(run: Path, args: argparse.Namespace) -> tuple[str, list[float]] | None:
     """
     :param run: A run folder.
     :param args: Parsed arguments with ``last`` and ``eval_file``.
-    :return: The run's success per goal of the env's fixed goals (the ``benchmark`` protocol): the mean of its last
-        ``--last`` evaluations' ``success_by_goal``, or that of its ``--eval-file``; None for another protocol.
+    :return: The hash of the evaluation set (``eval_pairs``) and the run's success per goal of the env's fixed goals
+        (the ``benchmark`` protocol): the mean of its last ``--last`` evaluations' ``success_by_goal``, or that of its
+        ``--eval-file``; None for another protocol.
     """
     if args.eval_file is None:
         scored = read_evaluations(run)[-args.last :]
@@ -38,7 +39,7 @@ def run_success_by_goal(run: Path, args: argparse.Namespace) -> list[float] | No
         scored = [json.loads((run / args.eval_file).read_text())]
     if not all(evaluation.get("protocol") == "benchmark" for evaluation in scored):
         return None
-    return np.mean([evaluation["success_by_goal"] for evaluation in scored], axis=0).tolist()
+    return scored[-1]["eval_pairs"], np.mean([evaluation["success_by_goal"] for evaluation in scored], axis=0).tolist()
 
 
 def summary(args: argparse.Namespace) -> dict:
@@ -47,8 +48,9 @@ def summary(args: argparse.Namespace) -> dict:
     mean, each with its 95% stratified-bootstrap interval.
 
     :param args: Parsed command-line arguments.
-    :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``mean_ci``, ``iqm`` and ``iqm_ci``; and
-        for runs scored on a fixed goal list, ``success_by_goal``, the mean over runs of each goal's success.
+    :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``mean_ci``, ``iqm`` and ``iqm_ci``; and,
+        for ``success_rate`` of runs scored on an env's fixed goals, ``success_by_goal``, the mean over runs of each
+        goal's success.
     """
     if args.last < 1:
         raise ValueError(f"--last must be >= 1, got {args.last}.")
@@ -61,11 +63,15 @@ def summary(args: argparse.Namespace) -> dict:
             scores=scores,
             **aggregate_with_intervals(scores, reps=args.reps, seed=args.seed),
         )
-        by_goal = [run_success_by_goal(run, args) for run in runs]
-        if args.metric == "success_rate" and None not in by_goal:
-            if len({len(goals) for goals in by_goal}) > 1:
-                raise ValueError(f"The runs of group {label!r} were scored on different goal lists: group them by env.")
-            groups[label]["success_by_goal"] = np.mean(by_goal, axis=0).tolist()
+        scored = [run_success_by_goal(run, args) for run in runs] if args.metric == "success_rate" else []
+        per_goal = [entry for entry in scored if entry is not None]
+        if per_goal and len(per_goal) == len(runs):
+            if len({digest for digest, _ in per_goal}) > 1:
+                raise ValueError(
+                    f"The runs of group {label!r} were scored on different evaluation sets (eval_pairs): group the "
+                    "runs of one env and one set with --labels."
+                )
+            groups[label]["success_by_goal"] = np.mean([goals for _, goals in per_goal], axis=0).tolist()
     result = dict(metric=args.metric, score=source, groups=groups)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
