@@ -19,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal.cli.common import eval_set_argument
 from sb3_pixgoal.common.callbacks import evaluate_goal_success
 from sb3_pixgoal.common.eval_sets import make_eval_pairs, pairs_digest
 
@@ -103,15 +104,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].strip())
     parser.add_argument("env", help="Registered env id, e.g. PixelGoalWalkerPose-v0.")
     parser.add_argument("--protocol", default="benchmark", choices=("pairs", "paper", "benchmark"))
-    parser.add_argument("--eval-set", default="test", help="dev, test or the first seed of a custom set.")
+    parser.add_argument(
+        "--eval-set", default="test", type=eval_set_argument, help="dev, test or the first seed of a custom set."
+    )
     parser.add_argument("--n-starts", type=int, default=10, help="Starts of the paper and benchmark protocols.")
     parser.add_argument("--n-goals", type=int, default=10, help="Goals of the paper protocol.")
     parser.add_argument("--n-pairs", type=int, default=300, help="Pairs of the pairs protocol.")
     parser.add_argument("--n-parallel", type=int, default=10, help="Episodes run in lockstep.")
     parser.add_argument("--output", default="", help="Also write the JSON to this file.")
     args = parser.parse_args()
-    eval_set = int(args.eval_set) if args.eval_set.isdigit() else args.eval_set
-    result = reference_scores(args.env, eval_set, args.protocol, args.n_starts, args.n_pairs, args.n_parallel, args.n_goals)
+    result = reference_scores(
+        args.env, args.eval_set, args.protocol, args.n_starts, args.n_pairs, args.n_parallel, args.n_goals
+    )
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         Path(args.output).write_text(json.dumps(result, indent=2))

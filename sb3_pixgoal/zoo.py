@@ -15,7 +15,7 @@ from typing import Any
 
 import sb3_pixgoal  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
 from sb3_pixgoal.common.allocator import reuse_freed_memory
-from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
+from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, evaluation_due
 from sb3_pixgoal.common.checkpoints import _existing, _read_json, record_name
 from sb3_pixgoal.common.training import run_callbacks
 
@@ -255,8 +255,7 @@ class GoalSuccessZooCallback(BaseCallback):
         return evaluator
 
     def _on_step(self) -> bool:
-        # The model's steps per env, as GoalSuccessEvalCallback counts them.
-        if self.eval_freq > 0 and (self.num_timesteps // self.model.n_envs) % self.eval_freq == 0:
+        if evaluation_due(self, self.eval_freq):
             if self.evaluator is None:
                 self.evaluator = self._make_evaluator()
             self.evaluator.num_timesteps = self.num_timesteps

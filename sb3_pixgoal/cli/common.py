@@ -25,6 +25,16 @@ DATASET = "a dataset .npz that `sb3-pixgoal collect` wrote"
 PREDICT_ONLY: dict[str, Any] = dict(replay_buffer_class=None, replay_buffer_kwargs={}, buffer_size=1)
 
 
+def eval_set_argument(text: str) -> str | int:
+    """
+    ``type=`` of an ``--eval-set`` argument.
+
+    :param text: ``dev``, ``test`` or the first seed of a custom set.
+    :return: The set name, or the seed as an int.
+    """
+    return int(text) if text.lstrip("-").isdigit() else text
+
+
 def add_progress_argument(parser: argparse.ArgumentParser) -> None:
     """
     Add ``--no-progress``, the same on every subcommand that shows a progress bar.

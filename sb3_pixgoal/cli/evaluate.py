@@ -6,7 +6,15 @@ import math
 from pathlib import Path
 from typing import Any
 
-from sb3_pixgoal.cli.common import ALGOS, add_progress_argument, check_env_id, check_model_fits_env, image_size_of, load_model
+from sb3_pixgoal.cli.common import (
+    ALGOS,
+    add_progress_argument,
+    check_env_id,
+    check_model_fits_env,
+    eval_set_argument,
+    image_size_of,
+    load_model,
+)
 from sb3_pixgoal.common.eval_sets import PROTOCOLS
 
 #: ``--actor`` choices: the model's own ``predict_with_target_actor``, or an override (see :func:`choose_actor`).
@@ -57,8 +65,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     if args.n_parallel < 1:
         raise ValueError(f"--n-parallel must be >= 1, got {args.n_parallel}.")
     set_kwargs = dict(n_pairs=args.n_pairs, n_starts=args.n_starts, n_goals=args.n_goals)
-    eval_set = int(args.eval_set) if args.eval_set.lstrip("-").isdigit() else args.eval_set
-    seeds = eval_set_seeds(eval_set, args.protocol, **set_kwargs)  # a bad set fails before anything is loaded
+    seeds = eval_set_seeds(args.eval_set, args.protocol, **set_kwargs)  # a bad set fails before anything is loaded
     n_pairs = math.prod(len(seed_range) for seed_range in seeds)  # at least, for the benchmark's goals
     check_env_id(args.env)
     model = load_model(args.model, args.algo, args.device)
@@ -72,7 +79,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     envs = [gym.make(args.env, **env_kwargs)]
     check_model_fits_env(model, envs[0], args.env)
     envs += [gym.make(args.env, **env_kwargs) for _ in range(min(args.n_parallel, n_pairs) - 1)]
-    pairs = make_eval_pairs(envs[0], eval_set, args.protocol, **set_kwargs)
+    pairs = make_eval_pairs(envs[0], args.eval_set, args.protocol, **set_kwargs)
     summary: dict[str, Any] = evaluate_goal_success(
         model, envs, pairs, deterministic=not args.stochastic, progress_bar=not args.no_progress
     )
@@ -83,7 +90,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         algo=args.algo,
         actor=args.actor,
         env=args.env,
-        eval_set=eval_set,
+        eval_set=args.eval_set,
         protocol=args.protocol,
         **set_sizes(args.protocol, **set_kwargs),
         eval_pairs=pairs_digest(pairs),
@@ -120,6 +127,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument(
         "--eval-set",
         default="dev",
+        type=eval_set_argument,
         help="dev (development: curves and config choices), test (held out: published figures) or the first seed "
         "of a custom set.",
     )

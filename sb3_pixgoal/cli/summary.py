@@ -11,32 +11,41 @@ from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, f
 from sb3_pixgoal.common.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
 
 
-def run_score(run: Path, args: argparse.Namespace) -> float:
+def scored_evaluations(run: Path, args: argparse.Namespace) -> list[dict]:
     """
     :param run: A run folder.
+    :param args: Parsed arguments with ``eval_file``.
+    :return: What the run is scored on, read once: its evaluations (``evaluations.jsonl``), or the one in its
+        ``--eval-file``.
+    """
+    if args.eval_file is None:
+        return read_evaluations(run)
+    path = run / args.eval_file
+    if not path.is_file():
+        raise FileNotFoundError(f"No file {path}: write it with `sb3-pixgoal eval MODEL --output {path}`.")
+    return [json.loads(path.read_text())]
+
+
+def run_score(evaluations: list[dict], args: argparse.Namespace) -> float:
+    """
+    :param evaluations: The run's :func:`scored_evaluations`.
     :param args: Parsed arguments with ``metric``, ``last`` and ``eval_file``.
     :return: The run's score: the mean of its last ``--last`` evaluations, or the metric in its ``--eval-file``.
     """
     if args.eval_file is None:
-        return final_score(read_evaluations(run), args.metric, args.last)
-    path = run / args.eval_file
-    if not path.is_file():
-        raise FileNotFoundError(f"No file {path}: write it with `sb3-pixgoal eval MODEL --output {path}`.")
-    return evaluation_metric(json.loads(path.read_text()), args.metric)
+        return final_score(evaluations, args.metric, args.last)
+    return evaluation_metric(evaluations[0], args.metric)
 
 
-def run_success_by_goal(run: Path, args: argparse.Namespace) -> tuple[str, list[float]] | None:
+def run_success_by_goal(evaluations: list[dict], args: argparse.Namespace) -> tuple[str, list[float]] | None:
     """
-    :param run: A run folder.
+    :param evaluations: The run's :func:`scored_evaluations`.
     :param args: Parsed arguments with ``last`` and ``eval_file``.
     :return: The hash of the evaluation set (``eval_pairs``) and the run's success per goal of the env's fixed goals
         (the ``benchmark`` protocol): the mean of its last ``--last`` evaluations' ``success_by_goal``, or that of its
         ``--eval-file``; None for another protocol.
     """
-    if args.eval_file is None:
-        scored = read_evaluations(run)[-args.last :]
-    else:
-        scored = [json.loads((run / args.eval_file).read_text())]
+    scored = evaluations[-args.last :] if args.eval_file is None else evaluations
     if not all(evaluation.get("protocol") == "benchmark" for evaluation in scored):
         return None
     return scored[-1]["eval_pairs"], np.mean([evaluation["success_by_goal"] for evaluation in scored], axis=0).tolist()
@@ -57,13 +66,14 @@ def summary(args: argparse.Namespace) -> dict:
     source = f"{args.eval_file}" if args.eval_file else f"mean of the last {args.last} evaluations"
     groups = {}
     for label, runs in find_runs(args.runs, args.labels).items():
-        scores = [run_score(run, args) for run in runs]
+        evaluations = [scored_evaluations(run, args) for run in runs]
+        scores = [run_score(run_evaluations, args) for run_evaluations in evaluations]
         groups[label] = dict(
             runs=[str(run) for run in runs],
             scores=scores,
             **aggregate_with_intervals(scores, reps=args.reps, seed=args.seed),
         )
-        scored = [run_success_by_goal(run, args) for run in runs] if args.metric == "success_rate" else []
+        scored = [run_success_by_goal(e, args) for e in evaluations] if args.metric == "success_rate" else []
         per_goal = [entry for entry in scored if entry is not None]
         if per_goal and len(per_goal) == len(runs):
             if len({digest for digest, _ in per_goal}) > 1:

@@ -39,6 +39,16 @@ def rollout_episode(
     return observations, info
 
 
+def evaluation_due(callback: BaseCallback, eval_freq: int) -> bool:
+    """
+    :param callback: A callback in its ``_on_step``.
+    :param eval_freq: Env steps per env between evaluations (0: never).
+    :return: Whether this step is an evaluation step, counted from the model's steps rather than the callback's
+        calls, so that a resumed run evaluates where the uninterrupted run would have.
+    """
+    return eval_freq > 0 and (callback.num_timesteps // callback.model.n_envs) % eval_freq == 0
+
+
 def evaluate_goal_success(
     model: Any,
     envs: list[gym.Env],
@@ -217,9 +227,7 @@ class GoalSuccessEvalCallback(BaseCallback):
             self.best_success_rate = max((e["success_rate"] for e in self.evaluations), default=-np.inf)
 
     def _on_step(self) -> bool:
-        # Counted from the model's steps, not from this callback's calls, so that a resumed run evaluates where the
-        # uninterrupted run would have.
-        if self.eval_freq > 0 and (self.num_timesteps // self.model.n_envs) % self.eval_freq == 0:
+        if evaluation_due(self, self.eval_freq):
             self.evaluate()
         return True
 
