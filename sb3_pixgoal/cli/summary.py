@@ -2,12 +2,14 @@
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from sb3_pixgoal.cli.common import add_runs_arguments
 from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, find_runs, read_evaluations
+from sb3_pixgoal.common.saturation import COLLAPSE_DOCS, COLLAPSE_SATURATION
 from sb3_pixgoal.common.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
 
 
@@ -51,6 +53,18 @@ def run_success_by_goal(evaluations: list[dict], args: argparse.Namespace) -> tu
     return scored[-1]["eval_pairs"], np.mean([evaluation["success_by_goal"] for evaluation in scored], axis=0).tolist()
 
 
+def run_saturation(evaluations: list[dict], args: argparse.Namespace) -> float | None:
+    """
+    :param evaluations: The run's :func:`scored_evaluations`.
+    :param args: Parsed arguments with ``last`` and ``eval_file``.
+    :return: The mean ``action_saturation`` of the evaluations its score comes from, or None where they predate it.
+    """
+    scored = evaluations[-args.last :] if args.eval_file is None else evaluations
+    if not all("action_saturation" in evaluation for evaluation in scored):
+        return None
+    return float(np.mean([evaluation["action_saturation"] for evaluation in scored]))
+
+
 def summary(args: argparse.Namespace) -> dict:
     """
     Score each run, then aggregate each group over its runs (seeds) with rliable: the mean and the interquartile
@@ -59,7 +73,8 @@ def summary(args: argparse.Namespace) -> dict:
     :param args: Parsed command-line arguments.
     :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``mean_ci``, ``iqm`` and ``iqm_ci``; and,
         for ``success_rate`` of runs scored on an env's fixed goals, ``success_by_goal``, the mean over runs of each
-        goal's success.
+        goal's success. ``collapsed_runs`` lists the runs whose actor put at least ``COLLAPSE_SATURATION`` of its
+        action components at the bounds in those evaluations (a dead seed), each also named in a warning on stderr.
     """
     if args.last < 1:
         raise ValueError(f"--last must be >= 1, got {args.last}.")
@@ -68,10 +83,24 @@ def summary(args: argparse.Namespace) -> dict:
     for label, runs in find_runs(args.runs, args.labels).items():
         evaluations = [scored_evaluations(run, args) for run in runs]
         scores = [run_score(run_evaluations, args) for run_evaluations in evaluations]
+        saturations = [run_saturation(run_evaluations, args) for run_evaluations in evaluations]
+        collapsed = [
+            str(run)
+            for run, share in zip(runs, saturations, strict=True)
+            if share is not None and share >= COLLAPSE_SATURATION
+        ]
+        for run, share in zip(runs, saturations, strict=True):
+            if str(run) in collapsed:
+                print(
+                    f"sb3-pixgoal summary: warning: {run}: the actor put {share:.0%} of its action components at the "
+                    f"bounds ({source}): a collapsed actor, see {COLLAPSE_DOCS}.",
+                    file=sys.stderr,
+                )
         groups[label] = dict(
             runs=[str(run) for run in runs],
             scores=scores,
             **aggregate_with_intervals(scores, reps=args.reps, seed=args.seed),
+            collapsed_runs=collapsed,
         )
         scored = [run_success_by_goal(e, args) for e in evaluations] if args.metric == "success_rate" else []
         per_goal = [entry for entry in scored if entry is not None]

@@ -241,14 +241,15 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     @property
     def last_reward_stats(self) -> dict[str, float]:
         """
-        :return: Statistics of the rewards of the last sampled batch: ``reward_mean`` (and ``encoder_reward_mean``
-            for encoder rewards), plus, with true states, those of
+        :return: Statistics of the rewards of the last sampled batch: ``reward_mean``, ``reward_std`` (their spread
+            over the batch; a reward that no longer tells transitions apart has none), ``encoder_reward_mean`` (for
+            encoder rewards), plus, with true states, those of
             :func:`~sb3_pixgoal.common.rewards.reward_agreement`. Computed when read (on a GPU, one host sync).
         """
         if self._last_rewards is None:
             return {}
         rewards, success = self._last_rewards
-        stats = {"reward_mean": rewards.mean().item()}
+        stats = {"reward_mean": rewards.mean().item(), "reward_std": rewards.std().item()}
         if self.uses_encoder:
             stats["encoder_reward_mean"] = stats["reward_mean"]
         if success is not None:

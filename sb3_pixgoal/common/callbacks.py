@@ -12,6 +12,7 @@ from tqdm.auto import tqdm
 
 from sb3_pixgoal.common.eval_sets import Pairs, distinct_goals, make_eval_pairs, pairs_digest
 from sb3_pixgoal.common.run_logs import read_evaluations
+from sb3_pixgoal.common.saturation import action_saturation
 
 #: What ``evaluations.jsonl`` keeps of the online actor's evaluation when the model predicts with its target actor.
 ONLINE_ACTOR_KEYS = ("success_rate", "success_any", "final_distance", "success_by_goal")
@@ -68,9 +69,12 @@ def evaluate_goal_success(
     :return: ``success_rate`` (true-state success at the final step, the paper's figure), ``success_any``
         (at any step), ``final_distance`` (mean), ``n_episodes``, and ``success_by_goal``: the final-step success
         rate of each distinct goal, in the order the goals first appear in ``pairs``. A goal missed from every start
-        moves the success rate by ``1 / n_goals`` at once, so this says which goals make the difference.
+        moves the success rate by ``1 / n_goals`` at once, so this says which goals make the difference. Of the actions
+        taken: ``action_saturation``, the share of their components at the action bounds, and ``action_spread``,
+        their standard deviation over every step and episode as a share of the half-range, averaged over components:
+        about 0 for an actor that outputs one constant action whatever it sees.
     """
-    final, any_step, distances = [], [], []
+    final, any_step, distances, taken = [], [], [], []
     firsts = tqdm(range(0, len(pairs), len(envs)), desc="eval", unit=f"x{len(envs)} episodes", disable=not progress_bar)
     for first in firsts:
         chunk = pairs[first : first + len(envs)]
@@ -84,6 +88,7 @@ def evaluate_goal_success(
         while not done.all():
             batch = {key: np.stack([obs[key] for obs in observations]) for key in observations[0]}
             actions, _ = model.predict(batch, deterministic=deterministic)
+            taken.append(actions[: len(chunk)][~done])
             for i, env in enumerate(envs[: len(chunk)]):
                 if done[i]:
                     continue
@@ -96,12 +101,16 @@ def evaluate_goal_success(
     goals = distinct_goals(pairs)
     goal_index = [next(k for k, seen in enumerate(goals) if np.array_equal(seen, goal)) for _, goal in pairs]
     by_goal = [float(np.mean(np.array(final)[np.array(goal_index) == k])) for k in range(len(goals))]
+    action_space = envs[0].action_space
+    taken_actions = np.concatenate(taken)
     return dict(
         success_rate=float(np.mean(final)),
         success_any=float(np.mean(any_step)),
         final_distance=float(np.mean(distances)),
         n_episodes=len(pairs),
         success_by_goal=by_goal,
+        action_saturation=action_saturation(taken_actions, action_space.low, action_space.high),
+        action_spread=float(np.mean(taken_actions.std(axis=0) / ((action_space.high - action_space.low) / 2))),
     )
 
 
@@ -255,7 +264,7 @@ class GoalSuccessEvalCallback(BaseCallback):
                 self.logger.record(f"eval/q_{name}_at_goal", float(np.mean(values)))
         metrics.update(timesteps=self.num_timesteps, n_updates=getattr(self.model, "_n_updates", 0), **self.set_info)
         self.evaluations.append(metrics)
-        for key in ("success_rate", "success_any", "final_distance", "n_updates"):
+        for key in ("success_rate", "success_any", "final_distance", "action_saturation", "action_spread", "n_updates"):
             self.logger.record(f"eval/{key}", metrics[key])
         if self.verbose:
             print(

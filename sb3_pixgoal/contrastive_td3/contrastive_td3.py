@@ -26,6 +26,7 @@ from sb3_pixgoal.common.encoders import (
     load_pixel_encoder,
     save_pixel_encoder,
 )
+from sb3_pixgoal.common.saturation import SaturationMonitor, action_saturation
 from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy
 
 SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
@@ -37,6 +38,9 @@ DEFAULT_NOISE_STD = 0.1
 # The losses logged under train/, and those that must stay finite, in the order in which an update computes them.
 LOGGED_LOSSES = ("critic_loss", "actor_loss", "contrastive_loss")
 CHECKED_LOSSES = ("contrastive_loss", "critic_loss", "actor_loss")
+# The scales logged beside them under train/, to see a collapse coming: the critic's Q and its TD target, the latents'
+# spread over the batch, the actor's pre-tanh output and its saturation (the share of components at the bounds).
+LOGGED_STATS = ("q_mean", "target_q_mean", "latent_std", "actor_pre_tanh_abs", "actor_saturation")
 
 
 @th.no_grad()
@@ -191,6 +195,8 @@ class ContrastiveTD3(TD3):
         self.encoder_gradients = encoder_gradients
         self.reward_encoder = reward_encoder
         self.freeze_reward_encoder_at = freeze_reward_encoder_at
+        # Saved with the model (load() restores it over this one), so a resumed run warns at most once too.
+        self.saturation_monitor = SaturationMonitor()
         super().__init__(
             policy,
             env,
@@ -299,14 +305,16 @@ class ContrastiveTD3(TD3):
 
     def _record_train_logs(self, logs: dict[str, list[tuple[int, th.Tensor]]]) -> None:
         """
-        Record the mean of each logged loss, and raise if one was not finite.
+        Record the mean of each logged loss and statistic, watch the actor's saturation, and raise if a loss was not
+        finite.
 
         The losses stay tensors during :meth:`train`, so that a GPU update never waits on the host: this is its one
         host sync, once per call rather than once per update.
 
-        :param logs: Per loss name, ``(update number, loss)`` of each update that computed it, in update order.
+        :param logs: Per loss or statistic name, ``(update number, value)`` of each update that computed it, in update
+            order.
         """
-        names = [name for name in LOGGED_LOSSES if logs[name]]
+        names = [name for name in (*LOGGED_LOSSES, *LOGGED_STATS) if logs[name]]
         if not names:
             return
         flat = th.stack([loss for name in names for _, loss in logs[name]]).tolist()
@@ -314,6 +322,8 @@ class ContrastiveTD3(TD3):
         for name in names:
             values[name], flat = flat[: len(logs[name])], flat[len(logs[name]) :]
             self.logger.record(f"train/{name}", float(np.mean(values[name])))
+        for (update, _), saturation in zip(logs["actor_saturation"], values.get("actor_saturation", []), strict=True):
+            self.saturation_monitor.update(update, saturation)
         # The first non-finite loss, by update and then in the order of the update.
         failures = [
             (update, CHECKED_LOSSES.index(name), name, value)
@@ -334,7 +344,7 @@ class ContrastiveTD3(TD3):
         self._update_learning_rates()
         routes = set(self.encoder_gradients.split("+"))
         # Losses stay tensors until the end of the call (see _record_train_logs).
-        logs: dict[str, list[tuple[int, th.Tensor]]] = {name: [] for name in LOGGED_LOSSES}
+        logs: dict[str, list[tuple[int, th.Tensor]]] = {name: [] for name in (*LOGGED_LOSSES, *LOGGED_STATS)}
 
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -395,7 +405,8 @@ class ContrastiveTD3(TD3):
         latents = encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad))
         features = encoder.merge_latents(latents)
         q_input = th.cat([features, data.actions], dim=1)
-        critic_loss = sum(F.mse_loss(q_net(q_input), target_q) for q_net in self.critic.q_networks)
+        q_values = [q_net(q_input) for q_net in self.critic.q_networks]
+        critic_loss = sum(F.mse_loss(q, target_q) for q in q_values)
         assert isinstance(critic_loss, th.Tensor)
         loss = critic_loss
         if "contrastive" in routes:
@@ -405,6 +416,9 @@ class ContrastiveTD3(TD3):
             loss = loss + self.contrastive_coef * contrastive_loss
             logs["contrastive_loss"].append((self._n_updates, contrastive_loss.detach()))
         logs["critic_loss"].append((self._n_updates, critic_loss.detach()))
+        logs["q_mean"].append((self._n_updates, q_values[0].detach().mean()))
+        logs["target_q_mean"].append((self._n_updates, target_q.mean()))
+        logs["latent_std"].append((self._n_updates, latents.detach().std(dim=0).mean()))
 
         optimizers = [self.critic.optimizer, encoder.optimizer, self.policy.curl_head.optimizer]
         for optimizer in optimizers:
@@ -422,8 +436,13 @@ class ContrastiveTD3(TD3):
             actor_features = self._encode_augmented(images)
         else:
             actor_features = features.detach()
-        actor_loss = self._actor_loss(actor_features, self.actor.mu(actor_features))
+        # mu ends in tanh (SB3's squash_output): run it in two parts to see the pre-tanh output, the same arithmetic.
+        pre_tanh = self.actor.mu[:-1](actor_features)
+        actions = self.actor.mu[-1](pre_tanh)
+        actor_loss = self._actor_loss(actor_features, actions)
         logs["actor_loss"].append((self._n_updates, actor_loss.detach()))
+        logs["actor_pre_tanh_abs"].append((self._n_updates, pre_tanh.detach().abs().mean()))
+        logs["actor_saturation"].append((self._n_updates, action_saturation(actions.detach())))
         self.actor.optimizer.zero_grad()
         encoder.optimizer.zero_grad()
         actor_loss.backward()
