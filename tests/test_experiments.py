@@ -17,12 +17,20 @@ from sb3_pixgoal import ContrastiveTD3
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from experiments.collapse_probe import first_crossings, record_every_update  # noqa: E402
 from experiments.knobs import ActionPenaltyTD3  # noqa: E402
 from experiments.reference_policies import reference_scores  # noqa: E402
 from experiments.wall_goals import WallBandGoalWrapper, stop_lines, wall_distance  # noqa: E402
 
 ENV_KWARGS = dict(image_size=36, episode_length=5)
-PROBES = ["final_step_diagnostics", "reward_near_goals", "reward_profile", "value_landscape", "wall_occupancy"]
+PROBES = [
+    "collapse_probe",
+    "final_step_diagnostics",
+    "reward_near_goals",
+    "reward_profile",
+    "value_landscape",
+    "wall_occupancy",
+]
 
 
 def bitflip_env() -> BitFlippingEnv:
@@ -176,6 +184,33 @@ def test_the_experiment_rows_are_their_own_and_listed(capsys):
     assert all(set(row) <= options for row in ROWS.values())
     main(["--list"])
     assert capsys.readouterr().out.split() == list(ROWS)
+
+
+def test_the_collapse_probe_records_every_update_and_finds_the_first_crossings(tiny_policy_kwargs):
+    model = make_model(tiny_policy_kwargs, ContrastiveTD3, policy_delay=2)
+    rows: list[dict] = []
+    record_every_update(model, rows)
+    model.learn(model.learning_starts + 6)
+    updated = [row for row in rows if row["n_updates"] > 0]
+    assert [row["n_updates"] for row in updated] == [1, 2, 3, 4, 5, 6]
+    assert all(row["latent_std"] > 0 and np.isfinite(row["critic_loss"]) for row in updated)
+    # the actor steps every policy_delay updates, so its statistics are missing in between
+    assert np.isnan(updated[0]["actor_saturation"]) and 0 <= updated[1]["actor_saturation"] <= 1
+
+    row = dict(latent_std=1.0, reward_std=1.0, actor_pre_tanh_abs=0.5, actor_saturation=0.0)
+    synthetic = [
+        dict(row, n_updates=1),
+        dict(row, n_updates=2, latent_std=0.1),
+        dict(row, n_updates=3, latent_std=0.1, reward_std=0.1, actor_pre_tanh_abs=3.0),
+        dict(row, n_updates=4, latent_std=0.1, reward_std=0.1, actor_pre_tanh_abs=4.0, actor_saturation=1.0),
+    ]
+    assert first_crossings(synthetic) == {
+        "latent_std_below_fifth": 2,
+        "reward_std_below_fifth": 3,
+        "actor_pre_tanh_abs_above_2.65": 3,
+        "actor_saturated": 4,
+    }
+    assert first_crossings(synthetic[:1])["actor_saturated"] is None
 
 
 @pytest.mark.parametrize("name", PROBES)
