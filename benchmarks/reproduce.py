@@ -154,6 +154,9 @@ for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "cr
 # loss too.
 for _short in ("reacher", "fetch_reach"):
     ROWS[f"routing-critic+contrastive-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive")
+# A penalty on the actor's pre-tanh output, against the actor's collapse onto its bounds (docs/contrastive_td3.md,
+# "Dead seeds").
+ROWS["pre_tanh_0.001-reacher"] = dict(env="PixelGoalReacher-v0", pre_tanh_coef=1e-3)
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:

@@ -197,20 +197,21 @@ def test_the_collapse_probe_records_every_update_and_finds_the_first_crossings(t
     # the actor steps every policy_delay updates, so its statistics are missing in between
     assert np.isnan(updated[0]["actor_saturation"]) and 0 <= updated[1]["actor_saturation"] <= 1
 
-    row = dict(latent_std=1.0, reward_std=1.0, actor_pre_tanh_abs=0.5, actor_saturation=0.0)
+    row = dict(latent_std=1.0, reward_std=1.0, actor_pre_tanh_abs=0.5, actor_saturation=0.0, actor_spread=0.5)
     synthetic = [
         dict(row, n_updates=1),
         dict(row, n_updates=2, latent_std=0.1),
         dict(row, n_updates=3, latent_std=0.1, reward_std=0.1, actor_pre_tanh_abs=3.0),
-        dict(row, n_updates=4, latent_std=0.1, reward_std=0.1, actor_pre_tanh_abs=4.0, actor_saturation=1.0),
+        dict(row, n_updates=4, latent_std=0.1, reward_std=0.1, actor_pre_tanh_abs=4.0, actor_saturation=1.0, actor_spread=0.3),
+        dict(row, n_updates=5, latent_std=0.1, reward_std=0.1, actor_pre_tanh_abs=5.0, actor_saturation=1.0, actor_spread=0.0),
     ]
     assert first_crossings(synthetic) == {
         "latent_std_below_fifth": 2,
         "reward_std_below_fifth": 3,
         "actor_pre_tanh_abs_above_2.65": 3,
-        "actor_saturated": 4,
+        "actor_collapsed": 5,
     }
-    assert first_crossings(synthetic[:1])["actor_saturated"] is None
+    assert first_crossings(synthetic[:1])["actor_collapsed"] is None
 
 
 @pytest.mark.parametrize("name", PROBES)

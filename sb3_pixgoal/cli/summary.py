@@ -9,7 +9,7 @@ import numpy as np
 
 from sb3_pixgoal.cli.common import add_runs_arguments
 from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, find_runs, read_evaluations
-from sb3_pixgoal.common.saturation import COLLAPSE_DOCS, COLLAPSE_SATURATION
+from sb3_pixgoal.common.saturation import COLLAPSE_DOCS, is_collapsed
 from sb3_pixgoal.common.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
 
 
@@ -53,16 +53,19 @@ def run_success_by_goal(evaluations: list[dict], args: argparse.Namespace) -> tu
     return scored[-1]["eval_pairs"], np.mean([evaluation["success_by_goal"] for evaluation in scored], axis=0).tolist()
 
 
-def run_saturation(evaluations: list[dict], args: argparse.Namespace) -> float | None:
+def run_actions(evaluations: list[dict], args: argparse.Namespace) -> tuple[float, float] | None:
     """
     :param evaluations: The run's :func:`scored_evaluations`.
     :param args: Parsed arguments with ``last`` and ``eval_file``.
-    :return: The mean ``action_saturation`` of the evaluations its score comes from, or None where they predate it.
+    :return: The mean ``action_saturation`` and ``action_spread`` of the evaluations its score comes from, or None
+        where they predate them.
     """
     scored = evaluations[-args.last :] if args.eval_file is None else evaluations
-    if not all("action_saturation" in evaluation for evaluation in scored):
+    keys = ("action_saturation", "action_spread")
+    if not all(key in evaluation for evaluation in scored for key in keys):
         return None
-    return float(np.mean([evaluation["action_saturation"] for evaluation in scored]))
+    saturation, spread = (float(np.mean([evaluation[key] for evaluation in scored])) for key in keys)
+    return saturation, spread
 
 
 def summary(args: argparse.Namespace) -> dict:
@@ -73,8 +76,9 @@ def summary(args: argparse.Namespace) -> dict:
     :param args: Parsed command-line arguments.
     :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``mean_ci``, ``iqm`` and ``iqm_ci``; and,
         for ``success_rate`` of runs scored on an env's fixed goals, ``success_by_goal``, the mean over runs of each
-        goal's success. ``collapsed_runs`` lists the runs whose actor put at least ``COLLAPSE_SATURATION`` of its
-        action components at the bounds in those evaluations (a dead seed), each also named in a warning on stderr.
+        goal's success. ``collapsed_runs`` lists the runs whose actor gave one constant action at the bounds in those
+        evaluations (:func:`~sb3_pixgoal.common.saturation.is_collapsed`: a dead seed), each also named in a warning on
+        stderr.
     """
     if args.last < 1:
         raise ValueError(f"--last must be >= 1, got {args.last}.")
@@ -83,17 +87,15 @@ def summary(args: argparse.Namespace) -> dict:
     for label, runs in find_runs(args.runs, args.labels).items():
         evaluations = [scored_evaluations(run, args) for run in runs]
         scores = [run_score(run_evaluations, args) for run_evaluations in evaluations]
-        saturations = [run_saturation(run_evaluations, args) for run_evaluations in evaluations]
-        collapsed = [
-            str(run)
-            for run, share in zip(runs, saturations, strict=True)
-            if share is not None and share >= COLLAPSE_SATURATION
-        ]
-        for run, share in zip(runs, saturations, strict=True):
-            if str(run) in collapsed:
+        collapsed = []
+        for run, run_evaluations in zip(runs, evaluations, strict=True):
+            actions = run_actions(run_evaluations, args)
+            if actions is not None and is_collapsed(*actions):
+                collapsed.append(str(run))
                 print(
-                    f"sb3-pixgoal summary: warning: {run}: the actor put {share:.0%} of its action components at the "
-                    f"bounds ({source}): a collapsed actor, see {COLLAPSE_DOCS}.",
+                    f"sb3-pixgoal summary: warning: {run}: the actor gave one constant action (spread {actions[1]:.1%}) "
+                    f"with {actions[0]:.0%} of its components at the bounds ({source}): a collapsed actor, see "
+                    f"{COLLAPSE_DOCS}.",
                     file=sys.stderr,
                 )
         groups[label] = dict(

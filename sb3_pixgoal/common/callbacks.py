@@ -12,7 +12,7 @@ from tqdm.auto import tqdm
 
 from sb3_pixgoal.common.eval_sets import Pairs, distinct_goals, make_eval_pairs, pairs_digest
 from sb3_pixgoal.common.run_logs import read_evaluations
-from sb3_pixgoal.common.saturation import action_saturation
+from sb3_pixgoal.common.saturation import action_saturation, action_spread
 
 #: What ``evaluations.jsonl`` keeps of the online actor's evaluation when the model predicts with its target actor.
 ONLINE_ACTOR_KEYS = ("success_rate", "success_any", "final_distance", "success_by_goal")
@@ -110,7 +110,7 @@ def evaluate_goal_success(
         n_episodes=len(pairs),
         success_by_goal=by_goal,
         action_saturation=action_saturation(taken_actions, action_space.low, action_space.high),
-        action_spread=float(np.mean(taken_actions.std(axis=0) / ((action_space.high - action_space.low) / 2))),
+        action_spread=action_spread(taken_actions, action_space.low, action_space.high),
     )
 
 

@@ -26,7 +26,7 @@ from sb3_pixgoal.common.encoders import (
     load_pixel_encoder,
     save_pixel_encoder,
 )
-from sb3_pixgoal.common.saturation import SaturationMonitor, action_saturation
+from sb3_pixgoal.common.saturation import SaturationMonitor, action_saturation, action_spread
 from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy
 
 SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
@@ -39,8 +39,9 @@ DEFAULT_NOISE_STD = 0.1
 LOGGED_LOSSES = ("critic_loss", "actor_loss", "contrastive_loss")
 CHECKED_LOSSES = ("contrastive_loss", "critic_loss", "actor_loss")
 # The scales logged beside them under train/, to see a collapse coming: the critic's Q and its TD target, the latents'
-# spread over the batch, the actor's pre-tanh output and its saturation (the share of components at the bounds).
-LOGGED_STATS = ("q_mean", "target_q_mean", "latent_std", "actor_pre_tanh_abs", "actor_saturation")
+# spread over the batch, the actor's pre-tanh output, its saturation (the share of components at the bounds) and the
+# spread of its actions over the batch (0 for one constant action).
+LOGGED_STATS = ("q_mean", "target_q_mean", "latent_std", "actor_pre_tanh_abs", "actor_saturation", "actor_spread")
 
 
 @th.no_grad()
@@ -86,6 +87,9 @@ class ContrastiveTD3(TD3):
     :param encoder_learning_rate: Learning rate of the encoder (float or schedule); None uses ``learning_rate``.
     :param contrastive_learning_rate: Learning rate of the bilinear head ``W``.
     :param contrastive_coef: Weight of the contrastive loss in the encoder's gradient.
+    :param pre_tanh_coef: Weight of the mean squared pre-tanh output of the actor in its loss. Where the critic's
+        gradient is small (a flat critic, or tanh saturated), it pulls the actor back from its bounds, where Adam
+        would otherwise drive it on until tanh's gradient vanishes. 0 turns it off.
     :param augmentation_pad: Random translation margin in pixels (the encoder canvas is ``S + 2 * pad``).
     :param shared_translation: One random offset for a sample's current and goal frames in the actor and critic
         updates, instead of one each (see ``GoalImageEncoder``); the contrastive positives still get a new draw.
@@ -147,6 +151,7 @@ class ContrastiveTD3(TD3):
         encoder_learning_rate: float | Schedule | None = None,
         contrastive_learning_rate: float | Schedule = 1e-3,
         contrastive_coef: float = 1.0,
+        pre_tanh_coef: float = 0.0,
         augmentation_pad: int = 2,
         shared_translation: bool = False,
         encoder_gradients: str = "critic",
@@ -165,6 +170,8 @@ class ContrastiveTD3(TD3):
                 "freeze_reward_encoder_at freezes the online reward encoder, but reward_encoder= loads a frozen one "
                 "already: pass only one of them."
             )
+        if pre_tanh_coef < 0:
+            raise ValueError(f"pre_tanh_coef={pre_tanh_coef} must be >= 0 (0 turns the penalty off).")
         if encoder_gradients not in ENCODER_GRADIENTS:
             raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
         self.env_id: str | None = None
@@ -191,6 +198,7 @@ class ContrastiveTD3(TD3):
         self.encoder_learning_rate = encoder_learning_rate
         self.contrastive_learning_rate = contrastive_learning_rate
         self.contrastive_coef = contrastive_coef
+        self.pre_tanh_coef = pre_tanh_coef
         self.augmentation_pad = extractor_kwargs["augmentation_pad"]
         self.encoder_gradients = encoder_gradients
         self.reward_encoder = reward_encoder
@@ -322,8 +330,11 @@ class ContrastiveTD3(TD3):
         for name in names:
             values[name], flat = flat[: len(logs[name])], flat[len(logs[name]) :]
             self.logger.record(f"train/{name}", float(np.mean(values[name])))
-        for (update, _), saturation in zip(logs["actor_saturation"], values.get("actor_saturation", []), strict=True):
-            self.saturation_monitor.update(update, saturation)
+        actor_updates = [update for update, _ in logs["actor_saturation"]]
+        for update, saturation, spread in zip(
+            actor_updates, values.get("actor_saturation", []), values.get("actor_spread", []), strict=True
+        ):
+            self.saturation_monitor.update(update, saturation, spread)
         # The first non-finite loss, by update and then in the order of the update.
         failures = [
             (update, CHECKED_LOSSES.index(name), name, value)
@@ -440,9 +451,12 @@ class ContrastiveTD3(TD3):
         pre_tanh = self.actor.mu[:-1](actor_features)
         actions = self.actor.mu[-1](pre_tanh)
         actor_loss = self._actor_loss(actor_features, actions)
+        if self.pre_tanh_coef > 0:
+            actor_loss = actor_loss + self.pre_tanh_coef * pre_tanh.pow(2).mean()
         logs["actor_loss"].append((self._n_updates, actor_loss.detach()))
         logs["actor_pre_tanh_abs"].append((self._n_updates, pre_tanh.detach().abs().mean()))
         logs["actor_saturation"].append((self._n_updates, action_saturation(actions.detach())))
+        logs["actor_spread"].append((self._n_updates, action_spread(actions.detach())))
         self.actor.optimizer.zero_grad()
         encoder.optimizer.zero_grad()
         actor_loss.backward()
