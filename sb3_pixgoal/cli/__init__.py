@@ -5,12 +5,16 @@ import importlib
 import json
 import os
 import sys
-from typing import NoReturn
+import warnings
+from collections.abc import Callable
+from typing import Any, NoReturn
 
 #: Subcommand modules, in ``--help`` order.
 SUBCOMMANDS = ("train", "evaluate", "collect", "pretrain", "heatmap", "plot", "summary", "select_goals")
 #: Exit status of an error the user can fix (argparse's).
 USAGE_ERROR = 2
+#: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
+INTERRUPTED = 130
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -43,8 +47,22 @@ def user_errors() -> tuple[type[Exception], ...]:
     from gymnasium.error import Error as GymnasiumError
 
     from sb3_pixgoal.common.checkpoints import CheckpointError
+    from sb3_pixgoal.common.run_lock import RunLockedError
 
-    return (ValueError, TypeError, OSError, GymnasiumError, CheckpointError)
+    return (ValueError, TypeError, OSError, GymnasiumError, CheckpointError, RunLockedError)
+
+
+def one_line_warnings(command: str) -> Callable[..., None]:
+    """
+    :param command: The subcommand that runs.
+    :return: A ``warnings.showwarning`` that prints a warning as one line on stderr, ``sb3-pixgoal COMMAND: warning:
+        ...``, as errors are printed.
+    """
+
+    def show(message: Warning | str, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+        print(f"sb3-pixgoal {command}: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+    return show
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -57,13 +75,22 @@ def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        summary = args.func(args)
+        with warnings.catch_warnings():
+            if not args.debug:
+                warnings.showwarning = one_line_warnings(args.command)
+            summary = args.func(args)
     except user_errors() as error:
         if args.debug:
             raise
         message = " ".join(str(error).split()) or type(error).__name__
         print(f"sb3-pixgoal {args.command}: error: {message}", file=sys.stderr)
         sys.exit(USAGE_ERROR)
+    except KeyboardInterrupt as interrupt:
+        if args.debug:
+            raise
+        # A subcommand that leaves something to continue says how, in the interrupt's message.
+        print(f"sb3-pixgoal {args.command}: interrupted{': ' if str(interrupt) else ''}{interrupt}", file=sys.stderr)
+        sys.exit(INTERRUPTED)
     print(json.dumps(summary))
 
 

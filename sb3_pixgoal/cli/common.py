@@ -3,6 +3,7 @@
 import argparse
 import importlib
 import os
+import warnings
 import zipfile
 from collections.abc import Callable
 from typing import Any
@@ -66,6 +67,26 @@ def existing_file(path: str, what: str) -> str:
     return path
 
 
+def check_output_file(path: str, flag: str = "--output") -> None:
+    """
+    Check, before any work is done, that a file can be written at ``path``.
+
+    :param path: The file a subcommand writes its results to (its folders may be missing: they are made).
+    :param flag: The flag that gave it.
+    :raises ValueError: If ``path`` is a folder, or a file stands where one of its folders would go.
+    :raises PermissionError: If the folder it would go into cannot be written.
+    """
+    if os.path.isdir(path):
+        raise ValueError(f"{flag} {path} is a folder: give a file path, e.g. {os.path.join(path, 'eval.json')}.")
+    folder = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(folder):  # the nearest folder that exists is where the missing ones would be made
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise ValueError(f"{flag} {path}: {folder} is a file, not a folder: give another path.")
+    if not os.access(folder, os.W_OK):
+        raise PermissionError(f"{flag} {path}: {folder} is not writable: give another path.")
+
+
 def check_env_id(env_id: str) -> None:
     """
     :param env_id: A ``--env`` value.
@@ -96,7 +117,7 @@ def load_model(path: str, algo: str = "contrastive_td3", device: str = "cpu") ->
     :return: The loaded model (anything with SB3's ``predict``); an off-policy model comes without its replay buffer,
         and a file written by ``model.policy.save()`` loads as that policy.
     :raises FileNotFoundError: If ``path`` is not a file.
-    :raises ValueError: If it is not a saved model, or ``algo`` is unknown.
+    :raises ValueError: If it is not a saved model, does not load as ``algo``, or ``algo`` is unknown.
     """
     if algo not in ALGOS:
         raise ValueError(f"Unknown --algo {algo!r}; choose one of {sorted(ALGOS)}.")
@@ -109,12 +130,18 @@ def load_model(path: str, algo: str = "contrastive_td3", device: str = "cpu") ->
     algo_class = getattr(importlib.import_module(module_name), class_name)
     with zipfile.ZipFile(path) as archive:
         saved_alone = "data" not in archive.namelist()  # model.save() writes a "data" entry, policy.save() a torch file
-    if saved_alone and hasattr(algo_class, "policy_aliases"):
-        return algo_class.policy_aliases["MultiInputPolicy"].load(path, device=device)
-    if isinstance(algo_class, type) and issubclass(algo_class, OffPolicyAlgorithm):
-        # Only predict() is needed: a one-slot default buffer, since SB3 cannot rebuild a HER buffer without an env.
-        return algo_class.load(path, device=device, custom_objects=PREDICT_ONLY)
-    return algo_class.load(path, device=device)
+    try:
+        if saved_alone and hasattr(algo_class, "policy_aliases"):
+            return algo_class.policy_aliases["MultiInputPolicy"].load(path, device=device)
+        if isinstance(algo_class, type) and issubclass(algo_class, OffPolicyAlgorithm):
+            # Only predict() is needed: a one-slot default buffer, since SB3 cannot rebuild a HER buffer without an env.
+            return algo_class.load(path, device=device, custom_objects=PREDICT_ONLY)
+        return algo_class.load(path, device=device)
+    except Exception as error:  # whatever SB3 or torch raise on a file they cannot read names neither file nor fix
+        raise ValueError(
+            f"{path} does not load as --algo {algo} ({type(error).__name__}: {error}): give a file that model.save() "
+            f"or model.policy.save() wrote, with the --algo of the class that saved it ({', '.join(sorted(ALGOS))})."
+        ) from error
 
 
 def add_encoder_arguments(parser: argparse.ArgumentParser) -> None:
@@ -156,7 +183,8 @@ def image_size_of(model: Any, default: int) -> int:
 def check_model_fits_env(model: Any, env: gym.Env, env_id: str) -> None:
     """
     Check that a model can act in an env: the env it was trained on (where the model recorded it, as
-    ``ContrastiveTD3.env_id``), and the same observation and action spaces.
+    ``ContrastiveTD3.env_id`` and the ``env_id`` of its policy; a warning says when it did not), and the same
+    observation and action spaces.
 
     :param model: A loaded model.
     :param env: The env it will act in.
@@ -166,6 +194,12 @@ def check_model_fits_env(model: Any, env: gym.Env, env_id: str) -> None:
     trained_on = getattr(model, "env_id", None)
     if trained_on is not None and trained_on != env_id:
         raise ValueError(f"The model was trained on {trained_on}, not {env_id}: pass --env {trained_on}.")
+    if trained_on is None:
+        warnings.warn(
+            f"The model records no env id (saved before sb3-pixgoal recorded one, or by another library): {env_id} is "
+            "taken as given, and only the observation and action spaces are checked.",
+            stacklevel=2,
+        )
     model_space, env_space = getattr(model, "observation_space", None), env.observation_space
     if model_space is not None and model_space != env_space:
         model_shapes = {key: space.shape for key, space in getattr(model_space, "spaces", {"": model_space}).items()}

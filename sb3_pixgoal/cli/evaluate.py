@@ -1,7 +1,6 @@
 """``sb3-pixgoal eval``: success rate of a saved model on a seeded evaluation set, judged on the true state."""
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -11,6 +10,7 @@ from sb3_pixgoal.cli.common import (
     add_progress_argument,
     check_env_id,
     check_model_fits_env,
+    check_output_file,
     eval_set_argument,
     image_size_of,
     load_model,
@@ -54,6 +54,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     import gymnasium as gym
 
     from sb3_pixgoal.common.callbacks import evaluate_goal_success
+    from sb3_pixgoal.common.checkpoints import write_json_atomic
     from sb3_pixgoal.common.eval_sets import (
         eval_set_seeds,
         make_eval_pairs,
@@ -64,6 +65,8 @@ def evaluate(args: argparse.Namespace) -> dict:
 
     if args.n_parallel < 1:
         raise ValueError(f"--n-parallel must be >= 1, got {args.n_parallel}.")
+    if args.output:
+        check_output_file(args.output)  # before the evaluation, whose results would be lost
     set_kwargs = dict(n_pairs=args.n_pairs, n_starts=args.n_starts, n_goals=args.n_goals)
     seeds = eval_set_seeds(args.eval_set, args.protocol, **set_kwargs)  # a bad set fails before anything is loaded
     n_pairs = math.prod(len(seed_range) for seed_range in seeds)  # at least, for the benchmark's goals
@@ -98,7 +101,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     )
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.output).write_text(json.dumps(summary, indent=2))
+        write_json_atomic(args.output, summary)
         summary["output"] = str(args.output)
     return summary
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_pixgoal.cli.common import add_runs_arguments
+from sb3_pixgoal.cli.common import add_runs_arguments, check_output_file
 from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, find_runs, read_evaluations
 from sb3_pixgoal.common.saturation import COLLAPSE_DOCS, COLLAPSE_SATURATION
 from sb3_pixgoal.common.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
@@ -78,6 +78,8 @@ def summary(args: argparse.Namespace) -> dict:
     """
     if args.last < 1:
         raise ValueError(f"--last must be >= 1, got {args.last}.")
+    if args.output:
+        check_output_file(args.output)
     source = f"{args.eval_file}" if args.eval_file else f"mean of the last {args.last} evaluations"
     groups = {}
     for label, runs in find_runs(args.runs, args.labels).items():

@@ -2,12 +2,14 @@
 
 import argparse
 import ast
+import contextlib
 import datetime
 import hashlib
 import json
 import os
-import shutil
 import sys
+import warnings
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -18,14 +20,24 @@ from sb3_pixgoal.cli.common import add_progress_argument
 
 #: Env steps of a run without ``--timesteps`` whose zoo entry gives no ``n_timesteps``.
 DEFAULT_TIMESTEPS = 1500
-#: What a training run writes into its output folder; a folder that holds any of them holds a run.
+#: What a training run writes into its output folder (``checkpoints`` holds the files of
+#: :data:`CHECKPOINT_FILES` alone); the run lock, ``run.lock``, is not among them: it outlives every run.
 RUN_FILES = (
     "args.json", "checkpoints", "model.zip", "best_model.zip", "progress.csv", "evaluations.jsonl", "summary.json",
     "rollouts.png", "log.txt", "progress.json",
 )  # fmt: skip
 TENSORBOARD_PREFIX = "events.out.tfevents."
 #: Parsed arguments that are not settings of the run.
-NOT_SAVED = ("func", "defaults", "resume", "overwrite", "no_progress", "debug", "command")
+NOT_SAVED = ("func", "resume", "overwrite", "no_progress", "debug", "command")
+#: Defaults of the flags whose parser default is None, so that what was typed can be told from what was not.
+DEFAULTS: dict[str, Any] = dict(
+    env="PixelGoalReacher-v0", output="runs/train", seed=0, eval_freq=0, n_eval=100, eval_episodes=4,
+    log_formats="stdout,csv,tensorboard", policy_kwargs="{}", checkpoint_freq=0, checkpoint_keep=2,
+)  # fmt: skip
+#: The flags that ``--resume`` takes: any other would change the run.
+RESUME_FLAGS = ("resume", "timesteps", "no_progress")
+#: SB3's logger formats (``stable_baselines3.common.logger.make_output_format``).
+LOG_FORMATS = ("stdout", "csv", "log", "json", "tensorboard")
 
 
 def _image_strip(frames: list[np.ndarray], goal: np.ndarray, scale: int = 3) -> np.ndarray:
@@ -60,43 +72,103 @@ def run_identity(settings: dict[str, Any]) -> str:
 def run_files(folder: Path) -> list[str]:
     """
     :param folder: An output folder.
-    :return: The files in it that a training run writes (none: the folder holds no run).
+    :return: The names in it that a training run writes (none: the folder holds no run), files that a kill left half
+        written (``.tmp-*``) included.
     """
+    from sb3_pixgoal.common.checkpoints import TMP_PREFIX
+
     if not folder.is_dir():
         return []
-    return sorted(name for name in os.listdir(folder) if name in RUN_FILES or name.startswith(TENSORBOARD_PREFIX))
+    return sorted(
+        name for name in os.listdir(folder) if name in RUN_FILES or name.startswith((TENSORBOARD_PREFIX, TMP_PREFIX))
+    )
+
+
+def is_run_folder(folder: Path) -> bool:
+    """
+    :param folder: An output folder.
+    :return: Whether it holds a run of ``sb3-pixgoal train``: its ``args.json`` is a run record, with a ``run_id``.
+    """
+    try:
+        settings = json.loads((folder / "args.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(settings, dict) and isinstance(settings.get("run_id"), str)
+
+
+def check_output_folder(folder: Path, overwrite: bool) -> None:
+    """
+    :param folder: The ``--output`` of a new run.
+    :param overwrite: Whether ``--overwrite`` was given.
+    :raises FileExistsError: If the folder holds a run and ``overwrite`` is False, or holds names that a run writes
+        but no run (files that ``--overwrite`` must not delete).
+    """
+    found = run_files(folder)
+    if not found:
+        return
+    if not is_run_folder(folder):
+        raise FileExistsError(
+            f"{folder} holds {', '.join(found)} but no sb3-pixgoal run (no args.json with a run_id), so even "
+            "--overwrite leaves it alone: give another --output, or move those files away."
+        )
+    if not overwrite:
+        raise FileExistsError(
+            f"{folder} already holds a run ({', '.join(found)}): continue it with "
+            f"`sb3-pixgoal train --resume {folder}`, or pass --overwrite to replace it."
+        )
 
 
 def remove_run_files(folder: Path) -> None:
     """
-    :param folder: An output folder whose run ``--overwrite`` replaces.
+    Delete what a run wrote in its folder (``--overwrite``), and nothing else: in ``checkpoints/``, only the
+    checkpoints' files; a folder is deleted only once it is empty.
+
+    :param folder: A run folder (see :func:`is_run_folder`).
     """
+    from sb3_pixgoal.common.checkpoints import MANIFEST, TMP_PREFIX
+
     for name in run_files(folder):
-        if (folder / name).is_dir():
-            shutil.rmtree(folder / name)
-        else:
-            (folder / name).unlink()
+        path = folder / name
+        if name == "checkpoints" and path.is_dir():
+            for file in path.iterdir():
+                if file.is_file() and (file.name == MANIFEST or file.name.startswith(("rl_model_", TMP_PREFIX))):
+                    file.unlink()
+            with contextlib.suppress(OSError):  # not empty: it holds files no run wrote
+                path.rmdir()
+        elif not path.is_dir():
+            path.unlink()
+
+
+def typed_flags(args: argparse.Namespace) -> list[str]:
+    """
+    :param args: Parsed arguments of ``train``.
+    :return: The flags given on the command line (the parser's defaults are None, or False for switches).
+    """
+    return [
+        f"--{dest.replace('_', '-')}"
+        for dest, value in vars(args).items()
+        if dest not in ("func", "command", "debug") and value is not None and value is not False
+    ]
 
 
 def new_run_settings(args: argparse.Namespace) -> dict[str, Any]:
     """
     :param args: Parsed arguments of a new run.
-    :return: Its settings, to be saved as ``args.json``: the flags, the zoo entry as read now (a resume uses this
-        copy, whatever the YAML says by then), the start time and the resulting ``run_id``.
-    :raises FileExistsError: If ``--output`` holds another run and ``--overwrite`` is not given.
+    :return: Its settings, to be saved as ``args.json``: the flags (their defaults where not given), the zoo entry as
+        read now (a resume uses this copy, whatever the YAML says by then), the start time and the resulting
+        ``run_id``.
+    :raises FileExistsError: If ``--output`` holds another run and ``--overwrite`` is not given, or holds files of no
+        run.
     """
     from sb3_pixgoal.cli.common import check_env_id
     from sb3_pixgoal.zoo_config import read_zoo_entry
 
-    found = run_files(Path(args.output))
-    if found and not args.overwrite:
-        raise FileExistsError(
-            f"{args.output} already holds a run ({', '.join(found)}): continue it with "
-            f"`sb3-pixgoal train --resume {args.output}`, or pass --overwrite to replace it."
-        )
-    check_env_id(args.env)
-    settings = {key: value for key, value in vars(args).items() if key not in NOT_SAVED}
-    settings["zoo_entry"] = {} if args.config == "none" else read_zoo_entry(args.env, args.config)
+    settings = {
+        key: DEFAULTS.get(key) if value is None else value for key, value in vars(args).items() if key not in NOT_SAVED
+    }
+    check_output_folder(Path(settings["output"]), args.overwrite)
+    check_env_id(settings["env"])
+    settings["zoo_entry"] = {} if args.config == "none" else read_zoo_entry(settings["env"], args.config)
     zoo_length = int(float(settings["zoo_entry"].get("n_timesteps", DEFAULT_TIMESTEPS)))  # YAML may write 2e4
     settings["timesteps"] = zoo_length if args.timesteps is None else args.timesteps
     settings["started_at"] = datetime.datetime.now(datetime.timezone.utc).isoformat()
@@ -110,7 +182,7 @@ def resumed_run_settings(args: argparse.Namespace) -> dict[str, Any]:
     :return: The settings saved in ``DIR/args.json``, checked against the ``run_id`` they were saved with.
     :raises FileNotFoundError: If DIR holds no run.
     :raises ValueError: If ``args.json`` is damaged or edited, or a flag other than ``--timesteps`` and
-        ``--no-progress`` is given (the saved settings define the run).
+        ``--no-progress`` is given, whatever its value (the saved settings define the run).
     """
     folder = Path(args.resume)
     path = folder / "args.json"
@@ -127,8 +199,7 @@ def resumed_run_settings(args: argparse.Namespace) -> dict[str, Any]:
             f"{path} does not match the run it was written for (edited, or written by another version of sb3-pixgoal): "
             "restore it, or start a new run with --output."
         )
-    given = [f"--{dest.replace('_', '-')}" for dest, default in args.defaults.items() if getattr(args, dest) != default]
-    given = [flag for flag in given if flag not in ("--resume", "--timesteps", "--no-progress")]
+    given = [flag for flag in typed_flags(args) if flag[2:].replace("-", "_") not in RESUME_FLAGS]
     if given:
         raise ValueError(
             f"--resume continues {folder} with the settings it was started with, so {' '.join(given)} cannot apply: "
@@ -160,8 +231,13 @@ def _hyperparams(settings: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
 
 
 def _log_formats(text: str) -> list[str]:
-    """``--log-formats``, with tensorboard dropped (and said so) where the package is missing."""
+    """``--log-formats``, checked, with tensorboard dropped (and said so) where the package is missing."""
     formats = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in formats if name not in LOG_FORMATS]
+    if unknown:
+        raise ValueError(
+            f"Unknown --log-formats {', '.join(map(repr, unknown))}: give a comma-separated list of {', '.join(LOG_FORMATS)}."
+        )
     if "tensorboard" in formats:
         try:
             import tensorboard  # noqa: F401
@@ -171,30 +247,192 @@ def _log_formats(text: str) -> list[str]:
     return formats
 
 
+def final_outputs(settings: dict[str, Any]) -> list[str]:
+    """
+    :param settings: A run's settings.
+    :return: The files it writes once trained, each atomically, ``summary.json`` last.
+    """
+    return ["model.zip", "best_model.zip", *(["rollouts.png"] if settings["eval_episodes"] else []), "summary.json"]
+
+
+def missing_outputs(output: Path, settings: dict[str, Any], num_timesteps: int) -> list[str]:
+    """
+    :param output: A finished run's folder.
+    :param settings: Its settings.
+    :param num_timesteps: The env steps it was trained for.
+    :return: Its final outputs that are missing or unreadable; all of them but an existing ``best_model.zip`` if
+        ``summary.json`` (written last) is missing or describes another length (the outputs are then an earlier
+        length's, or were cut short).
+    """
+    try:
+        summary = json.loads((output / "summary.json").read_text())
+    except (OSError, ValueError):
+        summary = None
+    stale = not isinstance(summary, dict) or summary.get("num_timesteps") != num_timesteps
+    present = {
+        "model.zip": not stale and zipfile.is_zipfile(output / "model.zip"),
+        "best_model.zip": zipfile.is_zipfile(output / "best_model.zip"),
+        "rollouts.png": not stale and (output / "rollouts.png").is_file() and (output / "rollouts.png").stat().st_size > 0,
+        "summary.json": not stale,
+    }
+    return [name for name in final_outputs(settings) if not present[name]]
+
+
+def _write_rollouts(path: Path, model: Any, evaluation: Any, n_episodes: int) -> None:
+    """``rollouts.png``: ``n_episodes`` episodes of the evaluation's first pairs, each a strip of frames."""
+    import cv2
+
+    from sb3_pixgoal.common.callbacks import rollout_episode
+    from sb3_pixgoal.common.checkpoints import atomic_write
+
+    strips = []
+    for episode in range(n_episodes):
+        start, goal = evaluation.pairs[episode % len(evaluation.pairs)]
+        options = {"start_state": start, "goal_state": goal}
+        observations, _ = rollout_episode(model, evaluation.envs[0], options=options)
+        frames = [obs["observation"] for obs in observations]
+        strips.append(_image_strip(frames[:: max(1, len(frames) // 8)], observations[-1]["desired_goal"]))
+    width = max(strip.shape[1] for strip in strips)
+    grid = np.concatenate([np.pad(s, ((0, 6), (0, width - s.shape[1]), (0, 0)), constant_values=255) for s in strips])
+
+    def write(tmp_path: str) -> None:
+        if not cv2.imwrite(tmp_path, grid):  # cv2 reports a failed write by its return value alone
+            raise OSError(f"cv2.imwrite could not write {path}")
+
+    atomic_write(str(path), write)
+
+
+def write_final_outputs(
+    model: Any, evaluation: Any, settings: dict[str, Any], timesteps: int, resumed: tuple[Any, Any], write: list[str]
+) -> dict[str, Any]:
+    """
+    Write the final outputs of a trained run, each atomically: the model, the default evaluation of it on the
+    development set (the last logged one if it is of this model), the best model, ``rollouts.png``, and last
+    ``summary.json``.
+
+    :param model: The trained model.
+    :param evaluation: The run's evaluation callback, initialised on ``model``.
+    :param settings: The run's settings.
+    :param timesteps: The run's length.
+    :param resumed: The step and replay buffer size this invocation resumed from (None, None for a new run).
+    :param write: The outputs to write (:func:`final_outputs`, or those of them that are missing).
+    :return: The run's summary (as in ``summary.json``).
+    """
+    from sb3_pixgoal.common.checkpoints import atomic_write, write_json_atomic
+    from sb3_pixgoal.common.eval_sets import success_standard_error
+
+    output = Path(settings["output"])
+    if "model.zip" in write:
+        atomic_write(str(output / "model.zip"), model.save)
+    # The summary's success is the default evaluation of the final model, not a handful of rollouts.
+    last = evaluation.evaluations[-1] if evaluation.evaluations else None
+    final = last if last is not None and last["timesteps"] == model.num_timesteps else evaluation.evaluate()
+    best = output / "best_model.zip"
+    if "best_model.zip" in write and not zipfile.is_zipfile(best):  # the evaluation above did not write it
+        if final["success_rate"] >= max(e["success_rate"] for e in evaluation.evaluations):
+            atomic_write(str(best), model.save)
+        else:
+            warnings.warn(f"{best} is missing, and the best evaluation is not the final model's: it cannot be rebuilt.")
+    if "rollouts.png" in write:
+        _write_rollouts(output / "rollouts.png", model, evaluation, settings["eval_episodes"])
+    if "summary.json" not in write:
+        return json.loads((output / "summary.json").read_text())
+    summary = dict(
+        env=settings["env"],
+        run_id=settings["run_id"],
+        timesteps=timesteps,
+        num_timesteps=model.num_timesteps,
+        n_updates=model._n_updates,
+        resumed_from=resumed[0],
+        replay_buffer_size_at_resume=resumed[1],
+        success_rate=final["success_rate"],
+        success_rate_se=success_standard_error(final["success_rate"], final["n_episodes"]),
+        final_distance=final["final_distance"],
+        eval_set=final["eval_set"],
+        eval_pairs=final["n_episodes"],
+        output=str(output),
+    )
+    write_json_atomic(str(output / "summary.json"), summary)
+    return summary
+
+
+def _final_model(output: Path, env: Any, timesteps: int) -> Any:
+    """:return: The ``model.zip`` of a run without checkpoints if it reached ``timesteps``, else None."""
+    from sb3_pixgoal import ContrastiveTD3
+
+    if not zipfile.is_zipfile(output / "model.zip"):
+        return None
+    try:
+        model = ContrastiveTD3.load(output / "model.zip", env=env)
+    except Exception:  # unreadable: the run is trained again, as after a kill before its first checkpoint
+        return None
+    return model if model.num_timesteps >= timesteps else None
+
+
+def _new_length(args: argparse.Namespace, settings: dict[str, Any], model: Any, notices: list[str]) -> int:
+    """:return: The run's length: the saved one, or a resume's ``--timesteps`` (said so in ``notices``)."""
+    timesteps = settings["timesteps"]
+    if args.resume and args.timesteps is not None and args.timesteps != timesteps:
+        if args.timesteps <= model.num_timesteps:
+            raise ValueError(
+                f"--timesteps {args.timesteps}: the run in {settings['output']} is at {model.num_timesteps} steps "
+                "already; give more steps to extend it."
+            )
+        change = "Extending" if args.timesteps > timesteps else "Shortening"
+        notices.append(f"{change} the run in {settings['output']} from {timesteps} to {args.timesteps} env steps")
+        timesteps = args.timesteps
+    return timesteps
+
+
+def _open_run(
+    args: argparse.Namespace, settings: dict[str, Any], env: Any, build: Callable[[], Any], stack: contextlib.ExitStack
+) -> tuple[Any, bool, list[str]]:
+    """
+    Lock the run folder (in ``stack``) and build the model, or resume it.
+
+    :return: The model, whether it was resumed, and what to tell the user, the last notice saying where it starts.
+    """
+    from sb3_pixgoal.common.run_lock import run_lock
+    from sb3_pixgoal.common.training import build_or_resume
+
+    output = Path(settings["output"])
+    if not args.resume:
+        model = build()  # every setting is checked before the folder is touched
+        stack.enter_context(run_lock(output))
+        check_output_folder(output, args.overwrite)  # again: a run may have ended in it since
+        return model, False, []
+    stack.enter_context(run_lock(output))  # before its checkpoints are read
+    model, resumed, notices = build_or_resume(output, env, build, resume=True, run_id=settings["run_id"])
+    if not resumed:
+        final = _final_model(output, env, settings["timesteps"] if args.timesteps is None else args.timesteps)
+        if final is not None:
+            return final, True, notices
+    return model, resumed, notices
+
+
 def train(args: argparse.Namespace) -> dict:
     """
     Train ContrastiveTD3 on a pixel goal env, score the final model on the development set (``--n-eval`` pairs) and
     draw a few of its episodes into ``rollouts.png``.
 
-    The output folder belongs to one run: a new run refuses a folder that holds another (unless ``--overwrite``),
-    and ``--resume`` continues the run with the settings saved in its ``args.json``, from its newest complete
-    checkpoint (``--checkpoint-freq``) of the same ``run_id``; ``--timesteps`` then sets a new length.
+    The output folder belongs to one run, and to one live process: a new run refuses a folder that holds another
+    (unless ``--overwrite``) or files of no run, and every start refuses a folder that a live run holds (its lock,
+    ``run.lock``). ``--resume`` continues the run with the settings saved in its ``args.json``, from its newest
+    complete checkpoint (``--checkpoint-freq``) of the same ``run_id``; ``--timesteps`` then sets a new length. A
+    finished run is said to be so, and the final outputs it lacks are written.
 
     :param args: Parsed command-line arguments.
     :return: A summary (also written to ``summary.json``).
     """
-    import cv2
-
     from sb3_pixgoal import ContrastiveTD3
     from sb3_pixgoal.cli.common import make_env
-    from sb3_pixgoal.common.callbacks import rollout_episode
-    from sb3_pixgoal.common.checkpoints import write_json_atomic
-    from sb3_pixgoal.common.eval_sets import success_standard_error
-    from sb3_pixgoal.common.training import build_or_resume, learn_to, run_callbacks, set_run_logger
+    from sb3_pixgoal.common.checkpoints import TMP_PREFIX, write_json_atomic
+    from sb3_pixgoal.common.training import learn_to, run_callbacks, set_run_logger
     from sb3_pixgoal.zoo_config import apply_zoo_action_noise, parse_env_wrapper
 
     settings = resumed_run_settings(args) if args.resume else new_run_settings(args)
     output, run_id = Path(settings["output"]), settings["run_id"]
+    formats = _log_formats(settings["log_formats"])
     hyperparams, env_kwargs = _hyperparams(settings)
     env = make_env(settings["env"], **env_kwargs)
     # The zoo entry's env_wrapper (rl-zoo3's key) wraps the training env; the evaluations keep the env's own goals.
@@ -206,80 +444,76 @@ def train(args: argparse.Namespace) -> dict:
         kwargs = apply_zoo_action_noise(hyperparams, env.action_space)
         return ContrastiveTD3("MultiInputPolicy", env, seed=settings["seed"], verbose=1, **kwargs)
 
-    model, resumed, notices = build_or_resume(output, env, build, resume=args.resume is not None, run_id=run_id)
-    resumed_from, buffer_size_at_resume = (model.num_timesteps, model.replay_buffer.size()) if resumed else (None, None)
-    timesteps = settings["timesteps"]
-    if args.resume and args.timesteps is not None and args.timesteps != timesteps:
-        if args.timesteps <= model.num_timesteps:
-            raise ValueError(
-                f"--timesteps {args.timesteps}: the run in {output} is at {model.num_timesteps} steps already; "
-                "give more steps to extend it."
+    with contextlib.ExitStack() as stack:
+        model, resumed, notices = _open_run(args, settings, env, build, stack)
+        resumed_at = (model.num_timesteps, model.replay_buffer.size()) if resumed else (None, None)
+        timesteps = _new_length(args, settings, model, notices)
+        finished = resumed and model.num_timesteps >= timesteps
+        write = missing_outputs(output, settings, model.num_timesteps) if finished else final_outputs(settings)
+        if finished:
+            notices[-1] = (
+                f"The run in {output} is finished ({model.num_timesteps} env steps): "
+                + (f"writing its missing {', '.join(write)}" if write else "nothing to do")
+                + f"; extend it with `sb3-pixgoal train --resume {output} --timesteps N`"
             )
-        change = "Extending" if args.timesteps > timesteps else "Shortening"
-        notices.append(f"{change} the run in {output} from {timesteps} to {args.timesteps} env steps")
-        timesteps = args.timesteps
-    # Everything is checked: only now is the folder written, and the resume told about (on stderr: stdout ends with
-    # the JSON summary).
-    for notice in notices:
-        print(notice, file=sys.stderr, flush=True)
-    if not args.resume:
-        remove_run_files(output)  # an earlier run's files, with --overwrite (refused without it)
-        output.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(str(output / "args.json"), {**settings, "timesteps": timesteps})
+        # Everything is checked: only now is the folder written, and the resume told about (on stderr: stdout ends with
+        # the JSON summary).
+        for notice in notices:
+            print(notice, file=sys.stderr, flush=True)
+        if finished and not write:
+            return json.loads((output / "summary.json").read_text())
+        if args.overwrite:
+            remove_run_files(output)  # the earlier run's files (refused without --overwrite)
+        for name in os.listdir(output):  # files a kill left half written
+            if name.startswith(TMP_PREFIX):
+                os.remove(output / name)
+        try:
+            if not finished:
+                write_json_atomic(str(output / "args.json"), {**settings, "timesteps": timesteps})
+            set_run_logger(model, output, formats, resumed=args.resume is not None)
+            callbacks, evaluation = run_callbacks(
+                output,
+                settings["checkpoint_freq"],
+                settings["checkpoint_keep"],
+                run_id,
+                eval_env=settings["env"],
+                eval_freq=settings["eval_freq"],
+                eval_set="dev",
+                n_pairs=settings["n_eval"],
+                env_kwargs=env_kwargs,
+            )
+            assert evaluation is not None
+            if finished:  # learn() is not called: the evaluation is set up as learn() would
+                evaluation.init_callback(model)
+                evaluation.on_training_start({}, {})
+            learn_to(model, timesteps, callbacks, resumed, progress_bar=not args.no_progress)
+            return write_final_outputs(model, evaluation, settings, timesteps, resumed_at, write)
+        except KeyboardInterrupt:
+            raise KeyboardInterrupt(f"continue the run with `sb3-pixgoal train --resume {output}`") from None
+        except OSError as error:
+            fix = f"once that is fixed, continue the run with `sb3-pixgoal train --resume {output}`"
+            raise OSError(f"{error}; {fix}") from error
 
-    set_run_logger(model, output, _log_formats(settings["log_formats"]), resumed=args.resume is not None)
-    callbacks, evaluation = run_callbacks(
-        output,
-        settings["checkpoint_freq"],
-        settings["checkpoint_keep"],
-        run_id,
-        eval_env=settings["env"],
-        eval_freq=settings["eval_freq"],
-        eval_set="dev",
-        n_pairs=settings["n_eval"],
-        env_kwargs=env_kwargs,
-    )
-    learn_to(model, timesteps, callbacks, resumed, progress_bar=not args.no_progress)
-    model.save(output / "model.zip")
-    assert evaluation is not None
-    # The summary's success is the default evaluation of the final model, not a handful of rollouts.
-    last = evaluation.evaluations[-1] if evaluation.evaluations else None
-    final = last if last is not None and last["timesteps"] == model.num_timesteps else evaluation.evaluate()
 
-    strips = []
-    for episode in range(settings["eval_episodes"]):
-        start, goal = evaluation.pairs[episode % len(evaluation.pairs)]
-        options = {"start_state": start, "goal_state": goal}
-        observations, _ = rollout_episode(model, evaluation.envs[0], options=options)
-        frames = [obs["observation"] for obs in observations]
-        strips.append(_image_strip(frames[:: max(1, len(frames) // 8)], observations[-1]["desired_goal"]))
-    if strips:
-        width = max(strip.shape[1] for strip in strips)
-        grid = np.concatenate([np.pad(s, ((0, 6), (0, width - s.shape[1]), (0, 0)), constant_values=255) for s in strips])
-        cv2.imwrite(str(output / "rollouts.png"), grid)
-    summary = dict(
-        env=settings["env"],
-        run_id=run_id,
-        timesteps=timesteps,
-        num_timesteps=model.num_timesteps,
-        n_updates=model._n_updates,
-        resumed_from=resumed_from,
-        replay_buffer_size_at_resume=buffer_size_at_resume,
-        success_rate=final["success_rate"],
-        success_rate_se=success_standard_error(final["success_rate"], final["n_episodes"]),
-        final_distance=final["final_distance"],
-        eval_set=final["eval_set"],
-        eval_pairs=final["n_episodes"],
-        output=str(output),
-    )
-    (output / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary
+def whole_number(text: str) -> int:
+    """
+    :param text: A count as typed: ``1000``, or ``1e3`` (as YAML writes ``n_timesteps``).
+    :return: Its value.
+    :raises ValueError: If it is not a whole number.
+    """
+    try:
+        return int(text)
+    except ValueError:
+        value = float(text)  # a ValueError of its own for text that is no number
+        if not value.is_integer():
+            raise ValueError(f"{text!r} is not a whole number") from None
+        return int(value)
 
 
 def _int_at_least(low: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
-            value = int(text)
+            value = whole_number(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
         if value < low:
@@ -304,7 +538,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         description="Train ContrastiveTD3 into an output folder that belongs to this run; --resume continues it. The "
         "zoo entry of --env (--config) gives n_timesteps and every other setting, unless a flag below overrides it.",
     )
-    p_train.add_argument("--env", default="PixelGoalReacher-v0", help="Registered env id.")
+    p_train.add_argument("--env", default=None, help=f"Registered env id (default: {DEFAULTS['env']}).")
     p_train.add_argument(
         "--timesteps",
         type=_positive_int,
@@ -312,11 +546,13 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         help=f"Env steps to train for (default: the zoo entry's n_timesteps, or {DEFAULT_TIMESTEPS} with --config none or "
         "an entry without it); with --resume, the run's new length.",
     )
-    p_train.add_argument("--output", default="runs/train", help="Folder for model.zip, progress.csv, rollouts.png.")
     p_train.add_argument(
-        "--overwrite", action="store_true", help="Replace the run already in --output (its files are deleted)."
+        "--output", default=None, help=f"Folder for model.zip, progress.csv, rollouts.png (default: {DEFAULTS['output']})."
     )
-    p_train.add_argument("--seed", type=int, default=0)
+    p_train.add_argument(
+        "--overwrite", action="store_true", help="Replace the run already in --output (the files it wrote are deleted)."
+    )
+    p_train.add_argument("--seed", type=int, default=None, help="Seed of the run (default: 0).")
     p_train.add_argument(
         "--config",
         default=None,
@@ -334,38 +570,42 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     p_train.add_argument(
         "--eval-freq",
         type=_non_negative_int,
-        default=0,
-        help="Success-rate evaluation every N steps (0: only the final one, which the summary reports).",
+        default=None,
+        help="Success-rate evaluation every N steps (default 0: only the final one, which the summary reports).",
     )
     p_train.add_argument(
-        "--n-eval", type=_positive_int, default=100, help="(Start, goal) pairs of each evaluation, from the development set."
+        "--n-eval", type=_positive_int, default=None, help="(Start, goal) pairs of each evaluation, dev set (default 100)."
     )
     p_train.add_argument(
         "--eval-episodes",
         type=_non_negative_int,
-        default=4,
-        help="Episodes drawn in rollouts.png (the first pairs of the evaluation).",
+        default=None,
+        help="Episodes drawn in rollouts.png (the first pairs of the evaluation; default 4).",
     )
-    p_train.add_argument("--log-formats", default="stdout,csv,tensorboard", help="SB3 logger formats, comma-separated.")
+    p_train.add_argument(
+        "--log-formats", default=None, help=f"SB3 logger formats, comma-separated (default: {DEFAULTS['log_formats']})."
+    )
     p_train.add_argument(
         "--policy-kwargs",
-        default="{}",
+        default=None,
         help='Policy kwargs as a Python dict literal, e.g. \'{"net_arch": [32, 32], "features_extractor_kwargs": '
         '{"features_dim": 16, "n_filters": [8, 8], "strides": [2, 2]}}\'.',
     )
     p_train.add_argument(
         "--checkpoint-freq",
         type=_non_negative_int,
-        default=0,
-        help="Checkpoint model + replay buffer every N steps (0: off).",
+        default=None,
+        help="Checkpoint model + replay buffer every N steps (default 0: off).",
     )
-    p_train.add_argument("--checkpoint-keep", type=_positive_int, default=2, help="Complete checkpoints kept on disk.")
+    p_train.add_argument(
+        "--checkpoint-keep", type=_positive_int, default=None, help="Complete checkpoints kept on disk (default 2)."
+    )
     p_train.add_argument(
         "--resume",
         metavar="DIR",
         default=None,
         help="Continue the run in DIR from its newest complete checkpoint, with its saved settings (only --timesteps "
-        "and --no-progress may be given).",
+        "and --no-progress may be given); on a finished run, write the final outputs it lacks.",
     )
     add_progress_argument(p_train)
-    p_train.set_defaults(defaults=vars(p_train.parse_args([])), func=train)
+    p_train.set_defaults(func=train)

@@ -1,6 +1,5 @@
 """Success-rate evaluation on a fixed, seeded set of (start, goal) pairs (paper III.D), judged on the true state."""
 
-import json
 import os
 from typing import Any
 
@@ -10,8 +9,9 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
+from sb3_pixgoal.common.checkpoints import atomic_write
 from sb3_pixgoal.common.eval_sets import Pairs, distinct_goals, make_eval_pairs, pairs_digest
-from sb3_pixgoal.common.run_logs import read_evaluations
+from sb3_pixgoal.common.run_logs import append_jsonl, read_evaluations
 from sb3_pixgoal.common.saturation import action_saturation
 
 #: What ``evaluations.jsonl`` keeps of the online actor's evaluation when the model predicts with its target actor.
@@ -272,14 +272,15 @@ class GoalSuccessEvalCallback(BaseCallback):
                 f"success {metrics['success_rate']:.2f} (any step {metrics['success_any']:.2f}), "
                 f"final distance {metrics['final_distance']:.3f}"
             )
-        if self.log_path is not None:
-            os.makedirs(self.log_path, exist_ok=True)
-            with open(os.path.join(self.log_path, "evaluations.jsonl"), "a") as file_handler:
-                file_handler.write(json.dumps(metrics) + "\n")
+        # The best model before the line that makes it the best: a kill between the two leaves an evaluation that a
+        # resume redoes, never a logged best without its model.
         if self.best_model_save_path is not None and metrics["success_rate"] > self.best_success_rate:
             os.makedirs(self.best_model_save_path, exist_ok=True)
-            self.model.save(os.path.join(self.best_model_save_path, "best_model"))
+            atomic_write(os.path.join(self.best_model_save_path, "best_model.zip"), self.model.save)
         self.best_success_rate = max(self.best_success_rate, metrics["success_rate"])
+        if self.log_path is not None:
+            os.makedirs(self.log_path, exist_ok=True)
+            append_jsonl(os.path.join(self.log_path, "evaluations.jsonl"), metrics)
         if self.video_path is not None:
             self._record_video()
         self.logger.dump(self.num_timesteps)

@@ -1,10 +1,11 @@
 """Crash-safe checkpoints of a model and its replay buffer, and resuming from the newest complete one."""
 
+import contextlib
 import glob
 import json
 import os
+import secrets
 import sys
-import tempfile
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -37,14 +38,25 @@ def atomic_write(path: str, write: Callable[[str], None]) -> None:
 
     :param path: Final file path (its suffix is kept on the temporary file, as SB3's savers expect one).
     :param write: Writes the file at the path it is given.
+    :raises OSError: If the file cannot be written (a full disk, say), naming ``path``; ``path`` is left as it was.
     """
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp_path = tempfile.mkstemp(dir=folder, prefix=TMP_PREFIX, suffix=os.path.splitext(path)[1])
-    os.close(fd)
-    write(tmp_path)
-    with open(tmp_path, "rb+") as file_handler:
-        os.fsync(file_handler.fileno())
-    os.replace(tmp_path, path)
+    tmp_path = os.path.join(folder, f"{TMP_PREFIX}{secrets.token_hex(8)}{os.path.splitext(path)[1]}")
+    try:
+        # Mode 0o666 less the umask, as open() gives the files SB3 writes itself (mkstemp's would be 0o600).
+        os.close(os.open(tmp_path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+        write(tmp_path)
+        with open(tmp_path, "rb+") as file_handler:
+            os.fsync(file_handler.fileno())
+        os.replace(tmp_path, path)
+    except BaseException as error:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp_path)
+        if isinstance(error, OSError):  # a full disk, say: SB3 names no file, or only the temporary one
+            named = OSError(f"Could not write {path}: {error.strerror or error}")
+            named.errno = error.errno
+            raise named from error
+        raise
     _fsync_dir(folder)
 
 

@@ -1,9 +1,13 @@
-"""Reading back a run folder's logs: ``evaluations.jsonl`` (one line per evaluation) and SB3's ``progress.csv``."""
+"""A run folder's logs: ``evaluations.jsonl`` (one line per evaluation, appended so that a kill can only cut off its
+last line) and SB3's ``progress.csv``, and reading them back."""
 
 import csv
 import json
+import os
+import warnings
 from itertools import pairwise
 from pathlib import Path
+from typing import BinaryIO
 
 
 def _run_file(path: str | Path, name: str) -> Path:
@@ -76,11 +80,72 @@ def read_evaluations(path: str | Path) -> list[dict]:
     """
     path = _run_file(path, "evaluations.jsonl")
     evaluations: list[dict] = []
-    for line in path.read_text().splitlines():
-        if line.strip():
-            metrics = json.loads(line)
-            evaluations = [e for e in evaluations if e["n_updates"] < metrics["n_updates"]] + [metrics]
+    for metrics in read_jsonl(path):
+        evaluations = [e for e in evaluations if e["n_updates"] < metrics["n_updates"]] + [metrics]
     return evaluations
+
+
+class TornLineWarning(UserWarning):
+    """The last line of an append-only log was cut off (a kill or a full disk mid-write) and is left out."""
+
+
+def read_jsonl(path: str | Path) -> list[dict]:
+    """
+    Read an append-only JSON-lines log. A kill or a full disk mid-append can only cut its last line short
+    (:func:`append_jsonl`): that line is left out, with a :class:`TornLineWarning` that names the file.
+
+    :param path: The log.
+    :return: One dict per complete line.
+    :raises ValueError: If any other line is damaged, naming the file and the line.
+    """
+    text = Path(path).read_text(errors="replace")
+    lines = text.split("\n")
+    records = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as error:
+            if number == len(lines):  # no newline after it: an append cut short
+                warnings.warn(f"{path}: its last line was cut off (line {number}: {error}): left out", TornLineWarning)
+                continue
+            raise ValueError(f"{path}, line {number}, is damaged ({error}): restore the file, or delete that line.") from error
+        if not isinstance(record, dict):
+            raise ValueError(f"{path}, line {number}, is not a JSON object: restore the file, or delete that line.")
+        records.append(record)
+    return records
+
+
+def _end_last_line(file_handler: BinaryIO) -> None:
+    # A last line without its newline: end it if it is whole, drop it if it was cut off (as read_jsonl reads it).
+    file_handler.seek(0)
+    text = file_handler.read()
+    if not text or text.endswith(b"\n"):
+        return
+    start = text.rfind(b"\n") + 1
+    try:
+        json.loads(text[start:])
+    except ValueError:
+        file_handler.truncate(start)
+    else:
+        file_handler.write(b"\n")
+
+
+def append_jsonl(path: str | Path, record: dict) -> None:
+    """
+    Append one line to a JSON-lines log so that a kill or a full disk can at worst cut off that line: the line is
+    written with one ``write`` to the end of the file, and fsynced. A last line left without its newline is ended
+    first if it is whole, and dropped if it was cut off.
+
+    :param path: The log (created if missing).
+    :param record: JSON-serialisable dict.
+    """
+    with open(path, "ab+") as file_handler:  # append mode: every write goes to the end, whatever was read
+        _end_last_line(file_handler)
+        file_handler.write((json.dumps(record) + "\n").encode())
+        file_handler.flush()
+        os.fsync(file_handler.fileno())
 
 
 def wall_clock_seconds(path: str | Path, until_timesteps: int | None = None) -> float | None:

@@ -106,7 +106,7 @@ class ContrastiveTD3(TD3):
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used. The id of the
     training env (``env.spec.id``, None for an env made without ``gym.make``) is kept as ``env_id`` and saved with
-    the model, so that an evaluation can check the env it is given.
+    the model and with its policy, so that an evaluation can check the env it is given.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[assignment]
@@ -165,6 +165,8 @@ class ContrastiveTD3(TD3):
                 "freeze_reward_encoder_at freezes the online reward encoder, but reward_encoder= loads a frozen one "
                 "already: pass only one of them."
             )
+        if batch_size < 1:
+            raise ValueError(f"batch_size={batch_size}: a gradient step needs a batch of at least 1 transition.")
         if encoder_gradients not in ENCODER_GRADIENTS:
             raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
         self.env_id: str | None = None
@@ -251,6 +253,7 @@ class ContrastiveTD3(TD3):
                 **self.replay_buffer_kwargs,
             )
         super()._setup_model()
+        self.policy.env_id = self.env_id  # so that a policy saved alone names its env too
         self.encoder_lr_schedule = FloatSchedule(
             self.learning_rate if self.encoder_learning_rate is None else self.encoder_learning_rate
         )

@@ -47,6 +47,8 @@ class ContrastiveTD3Policy(TD3Policy):
     :param predict_with_target_actor: Act with TD3's Polyak-averaged actor and the momentum encoder instead of the
         online ones, in ``predict`` (evaluation, deployment, and SB3's rollouts, which call it: exploration follows
         the target actor too, plus the action noise). The updates themselves are unchanged.
+    :param env_id: Id of the env the policy was trained on (``ContrastiveTD3`` sets its own ``env_id``), saved with a
+        policy saved alone (``model.policy.save``), so that an evaluation can check the env it is given.
     """
 
     def __init__(
@@ -67,6 +69,7 @@ class ContrastiveTD3Policy(TD3Policy):
         contrastive_lr: float = 1e-3,
         reward_encoder_kwargs: dict[str, Any] | None = None,
         predict_with_target_actor: bool = False,
+        env_id: str | None = None,
     ) -> None:
         if not normalize_images:
             raise ValueError("ContrastiveTD3Policy needs normalize_images=True (frames in [0, 1], as in training).")
@@ -76,6 +79,7 @@ class ContrastiveTD3Policy(TD3Policy):
         self.contrastive_lr = contrastive_lr
         self.reward_encoder_kwargs = reward_encoder_kwargs
         self.predict_with_target_actor = predict_with_target_actor
+        self.env_id = env_id
         optimizer_kwargs = dict(optimizer_kwargs or {})
         if "foreach" in inspect.signature(optimizer_class).parameters and not {"foreach", "fused"} & set(optimizer_kwargs):
             optimizer_kwargs["foreach"] = True
@@ -136,6 +140,7 @@ class ContrastiveTD3Policy(TD3Policy):
             # An encoder added by freeze_reward_encoder_at too, so that a policy saved alone loads its state dict.
             reward_encoder_kwargs=None if self.reward_encoder is None else self.reward_encoder.kwargs,
             predict_with_target_actor=self.predict_with_target_actor,
+            env_id=self.env_id,
         )
         return data
 
