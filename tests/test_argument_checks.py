@@ -64,3 +64,9 @@ def test_a_replay_buffer_of_other_frames_is_refused_at_load(tmp_path, tiny_polic
         large.load_replay_buffer(tmp_path / "buffer.pkl")
     assert large.replay_buffer is own  # the model keeps its own buffer
     assert small.env_id == large.env_id == "PixelGoalPointMass-v0"
+
+
+def test_batch_size_of_at_least_one(tiny_policy_kwargs: dict) -> None:
+    env = gym.make("PixelGoalPointMass-v0", image_size=36)
+    with pytest.raises(ValueError, match=r"batch_size=0: a gradient step needs a batch of at least 1 transition"):
+        ContrastiveTD3("MultiInputPolicy", env, batch_size=0, policy_kwargs=tiny_policy_kwargs, buffer_size=10)

@@ -177,6 +177,22 @@ def test_eval_a_policy_saved_alone(workdir: Path) -> None:
         assert full[key] == alone[key]
 
 
+def test_a_policy_saved_alone_names_its_env(tiny_model: tuple[str, str], workdir: Path, capsys: pytest.CaptureFixture) -> None:
+    ContrastiveTD3.load(tiny_model[0], device="cpu").policy.save(workdir / "pm_policy.zip")
+    args = ["--n-pairs", "2", "--episode-length", "5", "--output", "", *QUIET]
+    with pytest.raises(SystemExit):  # reacher's spaces are point_mass's: only the env id tells them apart
+        main(["eval", str(workdir / "pm_policy.zip"), "--env", "PixelGoalReacher-v0", *args])
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"sb3-pixgoal eval: error: The model was trained on {ENV_ID}, not PixelGoalReacher-v0: pass --env {ENV_ID}."
+    ]
+    # A file saved before policies carried their env id: evaluated on the env given, and said so.
+    saved = th.load(workdir / "pm_policy.zip", weights_only=False)
+    del saved["data"]["env_id"]
+    th.save(saved, workdir / "old_policy.zip")
+    main(["eval", str(workdir / "old_policy.zip"), "--env", ENV_ID, *args])
+    assert "sb3-pixgoal eval: warning: The model records no env id" in capsys.readouterr().err
+
+
 def test_eval_online_or_target_actor(tiny_model: tuple[str, str]) -> None:
     args = ["eval", tiny_model[0], "--env", ENV_ID, "--n-pairs", "4", "--episode-length", "5"]
     saved, online, target = (cli(*args, "--actor", actor, "--output", "", *QUIET) for actor in ("saved", "online", "target"))

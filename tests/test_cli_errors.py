@@ -5,10 +5,12 @@ subcommand's ``--help``.
 """
 
 import argparse
+import os
 import re
 import shlex
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -32,7 +34,8 @@ def error_table() -> list[tuple[str, str, str]]:
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A folder with ``runs/pm`` (a finished 20-step point_mass run at 36 px) and ``runs/empty``."""
+    """``runs/pm`` (a finished 20-step point_mass run at 36 px), ``runs/empty``, ``runs/notarun`` (a folder with
+    another program's ``checkpoints/``) and ``runs/junk.zip`` (a zip that is no model)."""
     root = tmp_path_factory.mktemp("errors")
     run = root / "runs" / "pm"
     flags = ["--env", "PixelGoalPointMass-v0", "--output", str(run), "--timesteps", "20", "--image-size", "36"]
@@ -41,6 +44,10 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     flags += ["--policy-kwargs", TINY]
     main(["train", *flags, "--no-progress"])
     (root / "runs" / "empty").mkdir()
+    (root / "runs" / "notarun" / "checkpoints").mkdir(parents=True)
+    (root / "runs" / "notarun" / "checkpoints" / "my_other_model.pt").write_bytes(b"not sb3-pixgoal's")
+    with zipfile.ZipFile(root / "runs" / "junk.zip", "w") as archive:
+        archive.writestr("notes.txt", "a zip, but no model")
     return root
 
 
@@ -64,6 +71,8 @@ def test_error_is_one_line(
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     assert err.startswith(expected), err
     assert not (workdir / "runs" / "new").exists()  # a refused train writes nothing
+    assert os.listdir(workdir / "runs" / "notarun") == ["checkpoints"]  # nor deletes what it did not write
+    assert os.listdir(workdir / "runs" / "notarun" / "checkpoints") == ["my_other_model.pt"]
 
 
 def test_console_script_prints_one_line_and_debug_shows_the_traceback(tmp_path: Path) -> None:

@@ -2,7 +2,13 @@ import json
 
 import pytest
 
-from sb3_pixgoal.common.run_logs import read_evaluations, wall_clock_seconds, window_means
+from sb3_pixgoal.common.run_logs import (
+    TornLineWarning,
+    append_jsonl,
+    read_evaluations,
+    wall_clock_seconds,
+    window_means,
+)
 
 
 def _write_evaluations(path, n_updates):
@@ -39,3 +45,23 @@ def test_window_means_keep_the_last_logged_rows_of_a_resume(tmp_path):
     assert means[0] == {"train/reward_precision": pytest.approx(0.6)}
     assert means[2000] == {"train/reward_precision": pytest.approx(0.9)}
     assert means[4000]["train/reward_precision"] == pytest.approx(1.0)
+
+
+def test_a_torn_last_line_is_left_out_with_a_warning_and_ended_before_the_next(tmp_path):
+    path = tmp_path / "evaluations.jsonl"
+    _write_evaluations(path, [1, 2])
+    with open(path, "a") as file_handler:
+        file_handler.write('{"n_updates": 3, "succ')  # a kill or a full disk mid-append
+    with pytest.warns(TornLineWarning, match=rf"{path}: its last line was cut off \(line 3"):
+        assert [e["n_updates"] for e in read_evaluations(path)] == [1, 2]
+    append_jsonl(path, dict(n_updates=3, success_rate=0.3))
+    assert [e["n_updates"] for e in read_evaluations(path)] == [1, 2, 3]  # no warning: the torn line went first
+    assert path.read_text().count("\n") == 3
+
+
+def test_a_damaged_line_elsewhere_is_an_error_naming_file_and_line(tmp_path):
+    path = tmp_path / "evaluations.jsonl"
+    _write_evaluations(path, [1, 2])
+    path.write_text('{"n_updates": 1, "succ\n' + path.read_text())
+    with pytest.raises(ValueError, match=rf"{path}, line 1, is damaged"):
+        read_evaluations(path)

@@ -89,3 +89,25 @@ def test_plot_draws_the_interval_band(tmp_path: Path, capsys: pytest.CaptureFixt
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["groups"]["runs"]["final_mean"] == pytest.approx(0.9)
     assert (tmp_path / "curves.png").stat().st_size > 10_000
+
+
+def test_summary_and_plot_leave_out_a_torn_last_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    write_run(tmp_path / "runs" / "seed0", [0.2, 0.4, 0.6])
+    path = tmp_path / "runs" / "seed0" / "evaluations.jsonl"
+    with open(path, "a") as file_handler:
+        file_handler.write('{"success_rate": 1.0, "succ')  # a kill or a full disk mid-append
+    for command in (
+        ["summary", str(tmp_path / "runs"), "--reps", "50"],
+        ["plot", str(path.parent), "--output", str(tmp_path / "c.png")],
+    ):
+        main(command)
+        captured = capsys.readouterr()
+        assert captured.err.strip().splitlines() == [
+            f"sb3-pixgoal {command[0]}: warning: {path}: its last line was cut off (line 4: Unterminated string starting at: "
+            "line 1 column 24 (char 23)): left out"
+        ]
+    assert json.loads(captured.out.strip().splitlines()[-1])["groups"]["runs"]["final_mean"] == pytest.approx(0.6)
+    path.write_text('{"success_rate": 1.0, "succ\n' + path.read_text())
+    with pytest.raises(SystemExit):
+        main(["summary", str(tmp_path / "runs")])
+    assert capsys.readouterr().err.startswith(f"sb3-pixgoal summary: error: {path}, line 1, is damaged")

@@ -39,8 +39,8 @@ def build_or_resume(
     :param resume: Continue from the newest complete checkpoint, if there is one.
     :param run_id: The run's identity: another run's checkpoints are refused (None: not checked).
     :param algo_class: Class of the checkpointed model (default: ContrastiveTD3).
-    :return: The model, whether it was resumed, and what to tell the user (damaged checkpoints skipped, the step
-        resumed from, or a restart from step 0).
+    :return: The model, whether it was resumed, and what to tell the user (damaged checkpoints skipped, then, with
+        ``resume``, last, the step resumed from or a restart from step 0).
     """
     checkpoints = str(Path(output) / "checkpoints")
     with warnings.catch_warnings(record=True) as caught:  # a damaged checkpoint or manifest: one line, said once
