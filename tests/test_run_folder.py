@@ -14,6 +14,7 @@ from test_checkpoints import run_cli, train_flags
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import build_parser, main
 from sb3_pixgoal.common.checkpoints import TMP_PREFIX, atomic_write
+from sb3_pixgoal.common.run_lock import LOCK_FILE
 from sb3_pixgoal.common.run_logs import read_jsonl
 
 UMASK = 0o027
@@ -24,7 +25,9 @@ def flags(run: Path, timesteps: int = 20, seed: int = 0) -> list[str]:
 
 
 def snapshot(folder: Path) -> dict[str, tuple[int, int]]:
-    return {str(path.relative_to(folder)): (path.stat().st_mtime_ns, path.stat().st_size) for path in folder.rglob("*")}
+    """Each file's mtime and size, but the lock's (every start writes its pid there)."""
+    files = [path for path in folder.rglob("*") if path.name != LOCK_FILE]
+    return {str(path.relative_to(folder)): (path.stat().st_mtime_ns, path.stat().st_size) for path in files}
 
 
 @pytest.fixture(scope="module")

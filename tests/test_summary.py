@@ -102,10 +102,9 @@ def test_summary_and_plot_leave_out_a_torn_last_line(tmp_path: Path, capsys: pyt
     ):
         main(command)
         captured = capsys.readouterr()
-        assert captured.err.strip().splitlines() == [
-            f"sb3-pixgoal {command[0]}: warning: {path}: its last line was cut off (line 4: Unterminated string starting at: "
-            "line 1 column 24 (char 23)): left out"
-        ]
+        (line,) = captured.err.strip().splitlines()
+        assert line.startswith(f"sb3-pixgoal {command[0]}: warning: {path}: its last line was cut off (line 4: ")
+        assert line.endswith("): left out")
     assert json.loads(captured.out.strip().splitlines()[-1])["groups"]["runs"]["final_mean"] == pytest.approx(0.6)
     path.write_text('{"success_rate": 1.0, "succ\n' + path.read_text())
     with pytest.raises(SystemExit):

@@ -49,7 +49,7 @@ def atomic_write(path: str, write: Callable[[str], None]) -> None:
         with open(tmp_path, "rb+") as file_handler:
             os.fsync(file_handler.fileno())
         os.replace(tmp_path, path)
-    except BaseException as error:
+    except Exception as error:  # a kill leaves the temporary file, which is never read and removed later
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp_path)
         if isinstance(error, OSError):  # a full disk, say: SB3 names no file, or only the temporary one
