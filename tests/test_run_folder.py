@@ -115,8 +115,8 @@ def test_overwrite_deletes_only_what_the_run_wrote(run: Path, capsys: pytest.Cap
 def test_a_refused_start_leaves_the_folder_as_it_was(run: Path, capsys: pytest.CaptureFixture) -> None:
     before = snapshot(run)
     code, _, err = run_cli(capsys, "train", *flags(run, 10, seed=1), "--overwrite", "--log-formats", "csv,bogus")
-    assert code == 2 and len(err.strip().splitlines()) == 1 and "Unknown --log-formats 'bogus'" in err
-    assert snapshot(run) == before
+    assert code == 2 and snapshot(run) == before
+    assert len(err.strip().splitlines()) == 1 and "Unknown --log-formats 'bogus'" in err
 
 
 def test_a_failed_write_names_the_file_and_keeps_the_old_one(run: Path) -> None:

@@ -1,7 +1,6 @@
 """One live run per folder: an OS lock on a file in the run folder, held for the life of the process that trains."""
 
 import contextlib
-import fcntl
 import os
 import time
 from collections.abc import Iterator
@@ -36,6 +35,8 @@ def run_lock(folder: str | Path) -> Iterator[None]:
     :param folder: The run folder.
     :raises RunLockedError: If another live process holds it, naming that process's pid.
     """
+    import fcntl  # POSIX only: imported here, so that RunLockedError imports everywhere
+
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_FILE
