@@ -1,6 +1,7 @@
 """experiments/: the options of ActionPenaltyTD3, the wall-band goals, and the rows and scripts that use them."""
 
 import importlib
+import json
 import sys
 from pathlib import Path
 
@@ -18,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from experiments.collapse_probe import first_crossings, record_every_update  # noqa: E402
+from experiments.collapse_table import collapse_row  # noqa: E402
 from experiments.knobs import ActionPenaltyTD3  # noqa: E402
 from experiments.reference_policies import reference_scores  # noqa: E402
 from experiments.wall_goals import WallBandGoalWrapper, stop_lines, wall_distance  # noqa: E402
@@ -25,6 +27,7 @@ from experiments.wall_goals import WallBandGoalWrapper, stop_lines, wall_distanc
 ENV_KWARGS = dict(image_size=36, episode_length=5)
 PROBES = [
     "collapse_probe",
+    "collapse_table",
     "final_step_diagnostics",
     "reward_near_goals",
     "reward_profile",
@@ -212,6 +215,17 @@ def test_the_collapse_probe_records_every_update_and_finds_the_first_crossings(t
         "actor_collapsed": 5,
     }
     assert first_crossings(synthetic[:1])["actor_collapsed"] is None
+
+
+def test_the_collapse_table_reads_a_run_folder(tmp_path):
+    rows = [(199, 0.006), (399, 0.005), (599, 0.7), (799, 0.02), (999, 0.75)]
+    (tmp_path / "progress.csv").write_text("train/n_updates,train/latent_std\n" + "".join(f"{n},{s}\n" for n, s in rows))
+    evaluations = [(0, 0.0, 0.0, 0.01), (500, 0.0, 1.0, 0.0), (999, 0.3, 0.1, 0.4), (1000, 0.4, 0.1, 0.4)]
+    lines = [dict(n_updates=n, success_rate=r, action_saturation=a, action_spread=b) for n, r, a, b in evaluations]
+    (tmp_path / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    row = collapse_row(tmp_path)
+    assert row["latents_collapsed_until"] == 799 and row["actor_collapsed_at"] == [500]
+    assert row["success_rate"] == 0.4 and row["last_three"] == pytest.approx(0.7 / 3)
 
 
 @pytest.mark.parametrize("name", PROBES)
