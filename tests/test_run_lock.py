@@ -59,7 +59,8 @@ def test_a_live_run_refuses_others_and_ctrl_c_leaves_it_resumable(tmp_path, caps
     while manifest_steps(run) < 20:
         assert process.poll() is None and time.monotonic() < deadline, process.stderr.read()
         time.sleep(0.05)
-    for argv in (["--resume", str(run)], [*train_flags(run, 40, seed=1), "--overwrite"]):
+    # a new run, a resume and an overwrite: each refused by the lock first, naming the live run
+    for argv in (train_flags(run, 40, seed=1), ["--resume", str(run)], [*train_flags(run, 40, seed=1), "--overwrite"]):
         code, _, err = run_cli(capsys, "train", *argv)
         assert code == 2 and len(err.strip().splitlines()) == 1, err
         assert f"{run} is in use by a live run (pid {process.pid})" in err

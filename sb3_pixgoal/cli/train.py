@@ -147,15 +147,18 @@ def new_run_settings(args: argparse.Namespace) -> dict[str, Any]:
     :return: Its settings, to be saved as ``args.json``: the flags (their defaults where not given), the zoo entry as
         read now (a resume uses this copy, whatever the YAML says by then), the start time and the resulting
         ``run_id``.
+    :raises RunLockedError: If a live run holds ``--output``.
     :raises FileExistsError: If ``--output`` holds another run and ``--overwrite`` is not given, or holds files of no
         run.
     """
     from sb3_pixgoal.cli.common import check_env_id
+    from sb3_pixgoal.common.run_lock import check_unlocked
     from sb3_pixgoal.zoo_config import read_zoo_entry
 
     settings = {
         key: DEFAULTS.get(key) if value is None else value for key, value in vars(args).items() if key not in NOT_SAVED
     }
+    check_unlocked(settings["output"])  # a live run first: "already holds a run" would send its user to --resume
     check_output_folder(Path(settings["output"]), args.overwrite)
     check_env_id(settings["env"])
     settings["zoo_entry"] = {} if args.config == "none" else read_zoo_entry(settings["env"], args.config)

@@ -25,6 +25,45 @@ def _holder_pid(fd: int) -> str:
     return "unknown"
 
 
+def _flock(fd: int) -> bool:
+    """Take the exclusive lock; False if a live run holds it. A :func:`check_unlocked` elsewhere holds it only for an
+    instant, so a refusal waits that out before it counts."""
+    import fcntl  # POSIX only: imported here, so that RunLockedError imports everywhere
+
+    for attempt in range(10):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            time.sleep(0.05 * (attempt < 9))
+    return False
+
+
+def _locked_error(folder: Path, fd: int) -> RunLockedError:
+    return RunLockedError(
+        f"{folder} is in use by a live run (pid {_holder_pid(fd)}): wait for it to end or stop it, or give another --output."
+    )
+
+
+def check_unlocked(folder: str | Path) -> None:
+    """
+    Refuse a run folder that a live run holds, before anything else is checked or written, so that a refused start
+    names the live run and leaves the folder as it was. It takes the lock for an instant, and creates nothing.
+
+    :param folder: The run folder.
+    :raises RunLockedError: If another live process holds it, naming that process's pid.
+    """
+    path = Path(folder) / LOCK_FILE
+    if not path.exists():
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        if not _flock(fd):
+            raise _locked_error(Path(folder), fd)
+    finally:
+        os.close(fd)  # releases the lock, if this call took it
+
+
 @contextlib.contextmanager
 def run_lock(folder: str | Path) -> Iterator[None]:
     """
@@ -35,20 +74,13 @@ def run_lock(folder: str | Path) -> Iterator[None]:
     :param folder: The run folder.
     :raises RunLockedError: If another live process holds it, naming that process's pid.
     """
-    import fcntl  # POSIX only: imported here, so that RunLockedError imports everywhere
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_FILE
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise RunLockedError(
-                f"{folder} is in use by a live run (pid {_holder_pid(fd)}): wait for it to end or stop it, or give "
-                "another --output."
-            ) from None
+        if not _flock(fd):
+            raise _locked_error(folder, fd)
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         yield
