@@ -3,7 +3,7 @@ How steeply does a trained model's encoder reward fall off around each evaluatio
 
 For every goal of the fixed evaluation set, render the mass at ``--n-directions`` points ``--radius`` metres from the
 goal (those inside the arena; the mass stops at the joint limits) and label them with the model's own reward (its
-reward encoder, ``policy.encode_target``, and its buffer's ``reward_fn``). A goal whose ring reward is close to 0
+reward encoder, ``policy.reward_latents``, and its buffer's ``reward_fn``). A goal whose ring reward is close to 0
 is one the reward barely tells apart from points outside the success radius. Goals are marked by their distance to
 the nearest stop line, so goals at a wall can be compared with interior ones.
 
@@ -73,7 +73,7 @@ def main() -> None:
         for state in [goal, *points]:
             obs, _ = env.reset(options={"goal_state": goal, "start_state": state})
             frames.append(obs["observation"])
-        latents = encode_frames(model.policy.encode_target, np.stack(frames))
+        latents = encode_frames(model.policy.reward_latents, np.stack(frames))
         rewards = reward(latents[1:], latents[:1].expand(len(points), -1))
         goals.append(
             dict(

@@ -43,7 +43,7 @@ def main() -> None:
         frames = [env.reset(options={"start_state": goal + d * direction, "goal_state": goal})[0] for d in OFFSETS]
         images = th.as_tensor(np.stack([obs["observation"] for obs in frames] + [frames[0]["desired_goal"]]))
         with th.no_grad():
-            latents = model.policy.encode_target(images)
+            latents = model.policy.reward_latents(images)
         for name in DENSE:
             rewards[name][k] = REWARD_FNS[name](latents[:-1], latents[-1:].expand(len(OFFSETS), -1)).numpy()
     print("offset (m) | " + " | ".join(DENSE))

@@ -80,7 +80,7 @@ def backups_at_goal(
     obs_tensor, _ = policy.obs_to_tensor(at_goal)
     q = policy.critic.q_networks[0](th.cat([policy.encoder(obs_tensor).expand(len(actions), -1), actions], dim=1))
     frames = np.stack([at_goal["desired_goal"]] + [o["observation"] for o in next_observations])
-    latents = encode_frames(policy.encode_target, frames)
+    latents = encode_frames(policy.reward_latents, frames)
     rewards = reward(latents[1:], latents[:1].expand(len(actions), -1))
     next_tensor, _ = policy.obs_to_tensor({key: np.stack([o[key] for o in next_observations]) for key in at_goal})
     next_q = smoothed_target_q(model, policy.encoder_target(next_tensor), n_smoothing)
@@ -115,7 +115,7 @@ def main() -> None:
     points = np.array([(x, y) for y in ys for x in xs])
 
     observations = [env.reset(options={"goal_state": goal, "start_state": p})[0] for p in [goal, *points]]
-    latents = encode_frames(model.policy.encode_target, np.stack([o["observation"] for o in observations]))
+    latents = encode_frames(model.policy.reward_latents, np.stack([o["observation"] for o in observations]))
     rewards = reward(latents[1:], latents[:1].expand(len(points), -1)).numpy()
     policy = model.policy
     obs_tensor, _ = policy.obs_to_tensor({key: np.stack([o[key] for o in observations[1:]]) for key in observations[0]})

@@ -11,6 +11,7 @@ from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_pixgoal.common.buffers import IMAGE_KEYS, EncoderHerReplayBuffer, EncoderHerSamples
+from sb3_pixgoal.common.labellers import LatentRewardLabeller, RewardLabeller
 
 SHAPE = (1, 4, 4)
 GOAL_POS = 3  # true goal position of every episode in the crafted data
@@ -135,7 +136,7 @@ def _check_batch(samples: EncoderHerSamples, filler: CraftedFiller, n_real: int,
 def test_goals_and_next_obs_after_wrap(strategy, n_envs):
     buffer = _make_buffer(buffer_size=60 * n_envs, n_envs=n_envs, goal_selection_strategy=strategy)
     filler = CraftedFiller(buffer, n_envs)
-    buffer.set_encoder(_time_encoder)
+    buffer.set_reward_latents(_time_encoder)
     np.random.seed(0)
     for n_steps in (30, 70, 45, 200, 31, 97, 53):  # before, across and long after the ring wraps
         filler.run(n_steps)
@@ -163,7 +164,7 @@ def test_reward_from_encoder_and_agreement():
         calls.append((tuple(frames.shape), frames.dtype, frames.device.type, th.is_grad_enabled()))
         return _time_encoder(frames)
 
-    buffer.set_encoder(encode)
+    buffer.set_reward_latents(encode)
     samples = buffer.sample(256)
     # one batched call on (next frames, goal frames), on the buffer's device, without grad
     assert calls == [((512, *SHAPE), th.uint8, DEVICE, False)]
@@ -176,23 +177,24 @@ def test_reward_from_encoder_and_agreement():
     expected = (next_t == goal_t).astype(np.float32) - 1.0
     np.testing.assert_array_equal(samples.rewards.cpu().numpy().ravel(), expected)
     # the time encoder is a perfect reward here: it agrees with the true-state success
-    stats = buffer.last_reward_stats
+    stats = samples.reward_stats.as_dict()
     assert stats["encoder_reward_mean"] == pytest.approx(expected.mean())
     assert stats["reward_true_success_rate"] == pytest.approx((expected == 0).mean())
     assert stats["reward_correlation"] == pytest.approx(1.0)
     assert stats["reward_precision"] == 1.0 and stats["reward_recall"] == 1.0
     # a constant encoder: identical latents, every goal "reached"; agreement degrades, never nan
-    buffer.set_encoder(lambda frames: th.ones(len(frames), 4))
-    assert (buffer.sample(64).rewards == 0).all()
-    assert buffer.last_reward_stats["reward_precision"] < 1.0
-    assert buffer.last_reward_stats["reward_correlation"] == 0.0
+    buffer.set_reward_latents(lambda frames: th.ones(len(frames), 4))
+    samples = buffer.sample(64)
+    assert (samples.rewards == 0).all()
+    assert samples.reward_stats.as_dict()["reward_precision"] < 1.0
+    assert samples.reward_stats.as_dict()["reward_correlation"] == 0.0
 
 
 @pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
 def test_cuda_sample_sends_uint8_frames_without_a_host_sync():
     buffer = _make_buffer(distance_threshold=0.5, device="cuda")
     CraftedFiller(buffer, 2).run(300)
-    buffer.set_encoder(lambda frames: frames[:, 0, 0, :].float())
+    buffer.set_reward_latents(lambda frames: frames[:, 0, 0, :].float())
     buffer.sample(64)  # the first call allocates the pinned staging memory
     th.cuda.set_sync_debug_mode("error")  # any synchronizing CUDA call raises
     try:
@@ -202,7 +204,7 @@ def test_cuda_sample_sends_uint8_frames_without_a_host_sync():
     frames = [samples.observations["observation"], samples.observations["desired_goal"]]
     assert all(frame.is_cuda and frame.dtype == th.uint8 for frame in [*frames, samples.next_observations["observation"]])
     assert samples.actions.is_cuda and samples.dones.is_cuda and samples.rewards.is_cuda
-    assert -1.0 <= buffer.last_reward_stats["reward_mean"] <= 0.0  # read afterwards: the one sync
+    assert -1.0 <= samples.reward_stats.as_dict()["reward_mean"] <= 0.0  # read afterwards: the one sync
 
 
 def test_oracle_reward():
@@ -217,8 +219,8 @@ def test_oracle_reward():
     expected = (np.abs(next_t - goal_state) < 0.5).astype(np.float32) - 1.0
     assert (expected == 0).any() and (expected == -1).any()
     np.testing.assert_array_equal(samples.rewards.numpy().ravel(), expected)
-    assert buffer.last_reward_stats["reward_correlation"] == pytest.approx(1.0)
-    assert "encoder_reward_mean" not in buffer.last_reward_stats
+    assert samples.reward_stats.as_dict()["reward_correlation"] == pytest.approx(1.0)
+    assert "encoder_reward_mean" not in samples.reward_stats.as_dict()
 
 
 def test_oracle_errors():
@@ -234,9 +236,9 @@ def test_oracle_errors():
 
 def test_sample_errors():
     buffer = _make_buffer()
-    with pytest.raises(RuntimeError, match="set_encoder"):
+    with pytest.raises(RuntimeError, match="set_reward_latents"):
         buffer.sample(4)
-    buffer.set_encoder(_time_encoder)
+    buffer.set_reward_latents(_time_encoder)
     with pytest.raises(RuntimeError, match="end of the first episode"):
         buffer.sample(4)
     with pytest.raises(ValueError, match="cosine_sparse"):
@@ -280,27 +282,26 @@ def test_memory_vs_sb3():
 def test_pickle_round_trip(tmp_path, buffer_size):
     buffer = _make_buffer(buffer_size=buffer_size, distance_threshold=0.5)
     filler = CraftedFiller(buffer, 2).run(150)
-    buffer.set_encoder(_time_encoder)
+    buffer.set_reward_latents(_time_encoder)
     np.random.seed(3)
     before = buffer.sample(64)
     path = os.path.join(tmp_path, "buffer.pkl")
     save_to_pkl(path, buffer)
-    assert buffer.encode_fn is not None  # pickling did not detach it from the live buffer
+    assert buffer.labeller.reward_latents is not None  # pickling did not detach it from the live buffer
     assert buffer.full == (buffer_size == 120)
     if not buffer.full:  # only the written part of the ring is saved
         assert all(len(buffer.__getstate__()[name]) == buffer.pos for name in ("frames", "actions", "next_states"))
     loaded = load_from_pkl(path)
-    assert loaded.encode_fn is None and loaded.env is None
-    assert loaded.last_reward_stats == {}  # the last batch is not pickled; the next sample sets them again
+    assert loaded.labeller.reward_latents is None and loaded.env is None
     for name in EncoderHerReplayBuffer._RING_ARRAYS:
         if getattr(buffer, name) is not None:
             assert getattr(loaded, name).shape == getattr(buffer, name).shape, name
             np.testing.assert_array_equal(getattr(loaded, name), getattr(buffer, name))
     np.testing.assert_array_equal(loaded.ep_length, buffer.ep_length)
     np.testing.assert_array_equal(loaded.goal_frames, buffer.goal_frames)
-    with pytest.raises(RuntimeError, match="set_encoder"):
+    with pytest.raises(RuntimeError, match="set_reward_latents"):
         loaded.sample(8)
-    loaded.set_encoder(_time_encoder)
+    loaded.set_reward_latents(_time_encoder)
     np.random.seed(3)
     after = loaded.sample(64)
     for key in IMAGE_KEYS:
@@ -402,7 +403,7 @@ def test_bit_flipping_env():
     lengths = buffer.ep_length[buffer.ep_length > 0]
     assert lengths.min() < 8 or lengths.max() == 8  # variable lengths (early success) or all time limits
     projection = th.randn(36 * 36, 16, generator=th.Generator().manual_seed(0))
-    buffer.set_encoder(lambda frames: frames.flatten(1).float() @ projection)
+    buffer.set_reward_latents(lambda frames: frames.flatten(1).float() @ projection)
     samples = buffer.sample(128)
     for key in IMAGE_KEYS:
         assert samples.observations[key].shape == (128, 1, 36, 36) and samples.observations[key].dtype == th.uint8
@@ -410,7 +411,7 @@ def test_bit_flipping_env():
     assert samples.actions.shape == (128, 8) and samples.dones.shape == (128, 1)
     assert samples.rewards.shape == (128, 1) and samples.rewards.min() >= -1 and samples.rewards.max() <= 0
     assert samples.next_latents.shape == (128, 16) and samples.goal_latents.shape == (128, 16)
-    assert "reward_precision" not in buffer.last_reward_stats  # BitFlippingEnv infos carry no state
+    assert "reward_precision" not in samples.reward_stats.as_dict()  # BitFlippingEnv infos carry no state
 
 
 def test_bit_flipping_env_reward():
@@ -428,3 +429,42 @@ def test_bit_flipping_env_reward():
     )[0]
     np.testing.assert_array_equal(samples.rewards.numpy().ravel(), expected)
     assert (samples.rewards == 0).any() and (samples.rewards == -1).any()
+
+
+def test_labeller_is_the_one_reward_source():
+    buffer = _make_buffer(distance_threshold=0.5)
+    CraftedFiller(buffer, 2).run(300)
+    assert isinstance(buffer.labeller, LatentRewardLabeller) and buffer.uses_encoder
+    buffer.set_reward_latents(_time_encoder)
+    assert buffer.labeller.reward_latents is _time_encoder
+    samples = buffer.sample(64)
+    # the statistics travel with the samples they describe
+    assert samples.reward_stats.rewards is samples.rewards
+    assert samples.reward_stats.as_dict()["reward_mean"] == pytest.approx(samples.rewards.mean().item())
+
+    class HalfLabeller(RewardLabeller):
+        def rewards(self, batch, buffer, env):
+            return th.full((len(batch.batch_indices), 1), -0.5), None, None
+
+    custom = _make_buffer(reward_fn=HalfLabeller())
+    CraftedFiller(custom, 2).run(100)
+    samples = custom.sample(16)  # no encoder needed
+    assert (samples.rewards == -0.5).all() and samples.reward_stats.as_dict()["reward_mean"] == -0.5
+    with pytest.raises(ValueError, match="does not use a reward encoder"):
+        custom.set_reward_latents(_time_encoder)
+    with pytest.raises(ValueError, match="reward_eps"):
+        _make_buffer(reward_fn=HalfLabeller(), reward_eps=0.9)
+
+
+def test_buffer_pickled_before_labellers_loads(tmp_path):
+    buffer = _make_buffer(distance_threshold=0.5, reward_fn="cosine_sparse", reward_eps=0.9)
+    CraftedFiller(buffer, 2).run(150)
+    state = buffer.__getstate__()
+    # the attributes such a file has in place of the labeller
+    del state["labeller"]
+    state.update(encode_fn=None, _last_rewards=None, decision_threshold=-0.5, _latent_reward=None)
+    old = EncoderHerReplayBuffer.__new__(EncoderHerReplayBuffer)
+    old.__setstate__(state)
+    assert isinstance(old.labeller, LatentRewardLabeller) and old.labeller.reward_fn.keywords == {"eps": 0.9}
+    old.set_reward_latents(_time_encoder)
+    assert old.sample(8).rewards.shape == (8, 1)

@@ -261,7 +261,7 @@ def test_pretrain_encoder(dataset: str, workdir: Path) -> None:
     env = gym.make(ENV_ID, image_size=36, episode_length=5)
     model = ContrastiveTD3("MultiInputPolicy", env, buffer_size=50, reward_encoder=str(path), device="cpu")
     with th.no_grad():
-        np.testing.assert_allclose(model.policy.encode_target(frames).numpy(), encoder(frames).numpy(), atol=1e-6)
+        np.testing.assert_allclose(model.policy.reward_latents(frames).numpy(), encoder(frames).numpy(), atol=1e-6)
 
 
 @pytest.mark.parametrize("source", ["encoder", "model"])

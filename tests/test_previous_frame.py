@@ -51,7 +51,7 @@ def _buffer() -> EncoderHerReplayBuffer:
     image = spaces.Box(0, 255, SHAPE, np.uint8)
     space = spaces.Dict({key: image for key in KEYS})
     buffer = EncoderHerReplayBuffer(64, space, spaces.Box(-1, 1, (2,)), None, device="cpu", reward_fn="cosine_dense")
-    buffer.set_encoder(lambda frames: frames.flatten(1)[:, :2].float() + 1.0)
+    buffer.set_reward_latents(lambda frames: frames.flatten(1)[:, :2].float() + 1.0)
     return buffer
 
 

@@ -101,7 +101,7 @@ def test_freeze_reward_encoder_at(tmp_path, tiny_policy_kwargs):
     model = make_model(tiny_policy_kwargs, freeze_reward_encoder_at=freeze_at)
     frames = th.as_tensor(_observations()["observation"])
     assert not model.policy.reward_encoder_frozen
-    th.testing.assert_close(model.policy.encode_target(frames), model.policy.encoder_target.pixel_encoder(frames))
+    th.testing.assert_close(model.policy.reward_latents(frames), model.policy.encoder_target.pixel_encoder(frames))
     model.save(tmp_path / "online.zip")
     model.learn(35)
     assert model._n_updates == freeze_at and model.policy.reward_encoder_frozen
@@ -116,7 +116,7 @@ def test_freeze_reward_encoder_at(tmp_path, tiny_policy_kwargs):
     # The EMA encoder moved on; the reward encoder did not, and it is the one that labels the rewards.
     assert _same_weights(model.policy.reward_encoder, frozen)
     assert not _same_weights(model.policy.encoder_target.pixel_encoder, frozen)
-    th.testing.assert_close(model.policy.encode_target(frames), frozen(frames))
+    th.testing.assert_close(model.policy.reward_latents(frames), frozen(frames))
 
     model.save(tmp_path / "frozen.zip")
     loaded = ContrastiveTD3.load(tmp_path / "frozen.zip", env=bitflip_env(), device="cpu")

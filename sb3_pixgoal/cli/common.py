@@ -151,7 +151,7 @@ def add_encoder_arguments(parser: argparse.ArgumentParser) -> None:
     :param parser: A subcommand's parser.
     """
     source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--model", help="ContrastiveTD3 .zip: its reward encoder (policy.encode_target) is used.")
+    source.add_argument("--model", help="ContrastiveTD3 .zip: its reward encoder (policy.reward_latents) is used.")
     source.add_argument("--encoder", help="PixelEncoder .pt saved by save_pixel_encoder (e.g. `pretrain-encoder`).")
     parser.add_argument("--device", default="cpu")
 
@@ -162,7 +162,7 @@ def encoder_from_args(args: argparse.Namespace) -> Callable[[th.Tensor], th.Tens
     :return: ``encode(frames) -> latents`` for uint8 ``(N, C, H, W)`` frames.
     """
     if args.model:
-        return load_model(args.model, "contrastive_td3", args.device).policy.encode_target
+        return load_model(args.model, "contrastive_td3", args.device).policy.reward_latents
     from sb3_pixgoal.common.encoders import load_pixel_encoder
 
     return load_pixel_encoder(existing_file(args.encoder, "an encoder .pt from `sb3-pixgoal pretrain-encoder`"), args.device)

@@ -115,7 +115,7 @@ def heatmap(args: argparse.Namespace) -> dict:
     if args.model:  # loaded once, for its reward encoder and its actions
         model = load_model(args.model, "contrastive_td3", args.device)
         check_model_fits_env(model, env, args.env)
-    encode = model.policy.encode_target if model is not None else encoder_from_args(args)
+    encode = model.policy.reward_latents if model is not None else encoder_from_args(args)
     if args.goal_x is not None or args.goal_y is not None:
         if args.goal_x is None or args.goal_y is None:
             raise ValueError("Give both --goal-x and --goal-y, or neither (the seeded env's first goal).")

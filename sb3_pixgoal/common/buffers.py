@@ -5,9 +5,7 @@ Paper: Algorithm 3 and section III.C (HER with rewards relabelled by the contras
 HER: https://arxiv.org/abs/1707.01495
 """
 
-import copy
 import warnings
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -24,16 +22,19 @@ except ImportError:  # optional, as in SB3
     psutil = None
 
 from sb3_pixgoal.common.encoders import check_goal_image_space
+from sb3_pixgoal.common.labellers import (
+    EncodeFn,
+    RewardBatch,
+    RewardLabeller,
+    RewardLabels,
+    RewardStats,
+    make_labeller,
+)
 from sb3_pixgoal.common.observation_keys import GOAL_KEYS, PREVIOUS_FRAME_KEY
-from sb3_pixgoal.common.rewards import REWARD_FNS, RewardFn, get_reward_fn, reward_agreement, reward_decision_threshold
+from sb3_pixgoal.common.rewards import RewardFn
 
 #: The observation keys, all uint8 (C, H, W) frames.
 IMAGE_KEYS = GOAL_KEYS
-#: Reward sources that do not use the encoder.
-NON_ENCODER_REWARDS = ("oracle", "env")
-
-#: ``uint8 (N, C, H, W) frames on the buffer's device -> (N, d) latents``
-EncodeFn = Callable[[th.Tensor], th.Tensor]
 
 
 class EncoderHerSamples(NamedTuple):
@@ -53,6 +54,7 @@ class EncoderHerSamples(NamedTuple):
         ``None`` for ``oracle`` / ``env`` rewards
     :param goal_latents: Encoder latents of ``desired_goal`` used for the reward, ``None`` for ``oracle`` / ``env``
     :param discounts: Always ``None`` (no n-step returns); present so SB3's TD3/SAC ``train()`` accept the samples
+    :param reward_stats: Statistics of ``rewards``, computed when read (:meth:`RewardStats.as_dict`)
     """
 
     observations: dict[str, th.Tensor]
@@ -63,6 +65,19 @@ class EncoderHerSamples(NamedTuple):
     next_latents: th.Tensor | None = None
     goal_latents: th.Tensor | None = None
     discounts: th.Tensor | None = None
+    reward_stats: RewardStats | None = None
+
+
+class _Transitions(NamedTuple):
+    """Where a sampled batch lies in the buffer: its first ``n_real`` transitions keep their goal."""
+
+    batch_indices: np.ndarray
+    env_indices: np.ndarray
+    t: np.ndarray  # positions in their episodes
+    slots: np.ndarray
+    n_real: int
+    goal_t: np.ndarray  # of relabelled transitions: the position whose next frame is the new goal
+    goal_batch_indices: np.ndarray
 
 
 def _lookup_distance_threshold(env: Any) -> float | None:
@@ -101,13 +116,14 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     An observation that does not continue the previous ``next_obs`` of an unfinished episode (an env reset the
     buffer was not told about, e.g. a second ``learn()``) truncates that episode, with a warning.
 
-    Rewards of real and relabelled transitions come from ``reward_fn`` applied to encoder latents
-    of (next frame, goal frame): attach the encoder with :meth:`set_encoder` before sampling.
+    Rewards of real and relabelled transitions come from its ``labeller``
+    (:mod:`sb3_pixgoal.common.labellers`): by default ``reward_fn`` applied to the reward encoder's latents of
+    (next frame, goal frame), attached with :meth:`set_reward_latents` before sampling.
     ``reward_fn="oracle"`` uses true states instead, ``reward_fn="env"`` behaves like SB3's HerReplayBuffer.
 
     True states: if the first ``add()`` has ``"state"`` (state after the step, i.e. of the next frame) and
     ``"goal_state"`` in every info, both are stored; they feed the oracle reward and the agreement
-    statistics in ``last_reward_stats``.
+    statistics in each batch's ``reward_stats``.
 
     Observations are never normalized (uint8 frames); ``env`` (VecNormalize) in :meth:`sample` only normalizes
     ``env`` rewards, as upstream. Episodes must be shorter than ``buffer_size // n_envs`` steps.
@@ -127,7 +143,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     :param copy_info_dict: Whether to store infos (without ``terminal_observation``) and pass copies of them to
         ``compute_reward()`` for ``reward_fn="env"``
     :param reward_fn: A name from :data:`sb3_pixgoal.common.rewards.REWARD_FNS` (default ``"cosine_sqrt_dense"``),
-        ``"oracle"``, ``"env"``, or a picklable callable ``(next_latents, goal_latents) -> rewards`` in ``[-1, 0]``
+        ``"oracle"``, ``"env"``, a picklable callable ``(next_latents, goal_latents) -> rewards`` in ``[-1, 0]``, or a
+        :class:`~sb3_pixgoal.common.labellers.RewardLabeller`
     :param reward_eps: Threshold of a sparse latent reward (None: its default); also sets the
         decision threshold of the agreement statistics (see ``reward_decision_threshold``)
     :param distance_threshold: True-state success radius for the oracle reward and the agreement statistics;
@@ -135,7 +152,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     """
 
     env: VecEnv | None
-    encode_fn: EncodeFn | None
+    labeller: RewardLabeller
     #: Arrays indexed by ring position (first axis ``buffer_size``)
     _RING_ARRAYS = (
         "frames", "actions", "rewards", "dones", "timeouts", "ep_slot", "infos", "ep_start", "ep_length", "next_states",
@@ -155,7 +172,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         goal_selection_strategy: GoalSelectionStrategy | str = "future",
         copy_info_dict: bool = False,
         *,
-        reward_fn: str | RewardFn = "cosine_sqrt_dense",
+        reward_fn: str | RewardFn | RewardLabeller = "cosine_sqrt_dense",
         reward_eps: float | None = None,
         distance_threshold: float | None = None,
     ):
@@ -212,49 +229,21 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self.ep_length = np.zeros(size, dtype=np.int64)
         self._current_ep_start = np.zeros(self.n_envs, dtype=np.int64)
 
-        # Rewards
-        valid = [*sorted(REWARD_FNS), *NON_ENCODER_REWARDS]
-        if not callable(reward_fn) and reward_fn not in valid:
-            raise ValueError(f"Unknown reward_fn {reward_fn!r}; valid names: {valid}, or a callable (x, y) -> rewards")
-        if reward_fn in NON_ENCODER_REWARDS and reward_eps is not None:
-            raise ValueError(f"reward_eps is not used by reward_fn={reward_fn!r}")
         self.reward_fn = reward_fn
         self.reward_eps = reward_eps
-        self._latent_reward = None if reward_fn in NON_ENCODER_REWARDS else get_reward_fn(reward_fn, reward_eps)
-        self.decision_threshold = reward_decision_threshold(reward_fn, reward_eps)
+        self.labeller = make_labeller(reward_fn, reward_eps)
         if distance_threshold is not None and not (np.isfinite(distance_threshold) and distance_threshold > 0):
             raise ValueError(f"distance_threshold={distance_threshold}: a success radius must be > 0 (None: the env's).")
         self.distance_threshold = distance_threshold if distance_threshold is not None else _lookup_distance_threshold(env)
         if reward_fn == "oracle" and self.distance_threshold is None:
             raise ValueError("reward_fn='oracle' needs distance_threshold (none given and the env has no such attribute)")
-        self.encode_fn = None
-        # Rewards and true success of the last sample, for last_reward_stats (read once per train(), not per sample)
-        self._last_rewards: tuple[th.Tensor, np.ndarray | None] | None = None
 
     @property
     def uses_encoder(self) -> bool:
         """
-        :return: Whether rewards come from the encoder (so :meth:`set_encoder` is required)
+        :return: Whether rewards come from the reward encoder (so :meth:`set_reward_latents` is required)
         """
-        return self._latent_reward is not None
-
-    @property
-    def last_reward_stats(self) -> dict[str, float]:
-        """
-        :return: Statistics of the rewards of the last sampled batch: ``reward_mean``, ``reward_std`` (their spread
-            over the batch; a reward that no longer tells transitions apart has none), ``encoder_reward_mean`` (for
-            encoder rewards), plus, with true states, those of
-            :func:`~sb3_pixgoal.common.rewards.reward_agreement`. Computed when read (on a GPU, one host sync).
-        """
-        if self._last_rewards is None:
-            return {}
-        rewards, success = self._last_rewards
-        stats = {"reward_mean": rewards.mean().item(), "reward_std": rewards.std().item()}
-        if self.uses_encoder:
-            stats["encoder_reward_mean"] = stats["reward_mean"]
-        if success is not None:
-            stats.update(reward_agreement(rewards, success, self.decision_threshold))
-        return stats
+        return self.labeller.uses_encoder
 
     @property
     def nbytes(self) -> int:
@@ -274,25 +263,29 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         """
         return self.nbytes / (self.buffer_size * self.n_envs)
 
-    def set_encoder(self, encode_fn: EncodeFn | None) -> None:
+    def set_reward_latents(self, reward_latents: EncodeFn | None) -> None:
         """
-        Attach the function that encodes frames for the reward (the algorithm's target encoder).
+        Attach the reward encoder (``ContrastiveTD3`` hands it ``policy.reward_latents``).
 
         It is called under ``th.no_grad()`` and never pickled: re-attach it after loading.
 
-        :param encode_fn: ``uint8 (N, C, H, W) tensor on self.device -> (N, d) latents``, or None to detach
+        :param reward_latents: ``uint8 (N, C, H, W) tensor on self.device -> (N, d) latents``, or None to detach
+        :raises ValueError: If the rewards do not come from latents.
         """
-        self.encode_fn = encode_fn
+        if not self.labeller.uses_encoder:
+            raise ValueError(f"reward_fn={self.reward_fn!r} does not use a reward encoder.")
+        self.labeller.reward_latents = reward_latents
 
     def __getstate__(self) -> dict[str, Any]:
         """
         Gets state for pickling.
 
-        Excludes ``env`` (as upstream) and ``encode_fn`` (it references the model). Until the ring is full, only its
-        written rows are kept, so a checkpoint grows with the data rather than weighing the whole capacity.
+        Excludes ``env`` (as upstream); the labeller drops the reward encoder (it references the model). Until the
+        ring is full, only its written rows are kept, so a checkpoint grows with the data rather than weighing the
+        whole capacity.
         """
         state = self.__dict__.copy()
-        del state["env"], state["encode_fn"], state["_last_rewards"]
+        del state["env"]
         if not self.full:
             trimmed = {}
             for name in self._RING_ARRAYS:
@@ -307,7 +300,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         """
         Restores pickled state.
 
-        User must call ``set_env()`` (for ``reward_fn="env"``) and ``set_encoder()`` after unpickling.
+        User must call ``set_env()`` (for ``reward_fn="env"``) and ``set_reward_latents()`` after unpickling.
 
         :param state: Pickled state
         """
@@ -318,11 +311,13 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
             # np.zeros is lazy: the unwritten capacity costs no memory until it fills
             state[name] = np.zeros(shape, dtype=written.dtype) if fill == 0 else np.full(shape, fill, dtype=written.dtype)
             state[name][: len(written)] = written
-        state.pop("last_reward_stats", None)  # an attribute in files written before it was computed on read
+        # Buffers pickled before the labeller held the reward: build it from their options.
+        for name in ("last_reward_stats", "_last_rewards", "encode_fn", "_latent_reward", "decision_threshold"):
+            state.pop(name, None)
+        if "labeller" not in state:
+            state["labeller"] = make_labeller(state["reward_fn"], state["reward_eps"])
         self.__dict__.update(state)
         self.env = None
-        self.encode_fn = None
-        self._last_rewards = None
 
     # ------------------------------------------------------------------ storage
 
@@ -582,19 +577,18 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         is_last = t == self.ep_length[batch_indices, env_indices] - 1
         out[is_last] = self.final_frames[slots[is_last]]
 
-    def _true_success(
-        self, batch_indices: np.ndarray, env_indices: np.ndarray, goal_batch_indices: np.ndarray, n_real: int
-    ) -> np.ndarray | None:
+    def _true_success(self, idx: _Transitions) -> np.ndarray | None:
         """
         :return: True-state success of reaching the (possibly relabelled) goal, None without states or threshold
         """
         if self.next_states is None or self.goal_states is None or self.distance_threshold is None:
             return None
-        next_states = self.next_states[batch_indices, env_indices]
+        n_real, env_indices = idx.n_real, idx.env_indices
+        next_states = self.next_states[idx.batch_indices, env_indices]
         goal_states = np.empty_like(next_states)
-        goal_states[:n_real] = self.goal_states[self.ep_slot[batch_indices[:n_real], env_indices[:n_real]]]
+        goal_states[:n_real] = self.goal_states[self.ep_slot[idx.batch_indices[:n_real], env_indices[:n_real]]]
         # a relabelled goal frame is the next frame of transition goal_batch_indices: its state is that next state
-        goal_states[n_real:] = self.next_states[goal_batch_indices, env_indices[n_real:]]
+        goal_states[n_real:] = self.next_states[idx.goal_batch_indices, env_indices[n_real:]]
         return np.linalg.norm(next_states - goal_states, axis=-1) < self.distance_threshold
 
     @property
@@ -602,7 +596,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         """Whether sampled batches are staged in pinned (page-locked) host memory: only for a CUDA device."""
         return self.device.type == "cuda"
 
-    def _to_device(self, tensor: th.Tensor) -> th.Tensor:
+    def to_device(self, tensor: th.Tensor) -> th.Tensor:
         """
         :param tensor: A host tensor of a freshly sampled batch (not a view of the buffer's storage).
         :return: It on the buffer's device: itself on the CPU; on a GPU a copy that does not wait for the host
@@ -621,15 +615,20 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
 
         :param batch_size: Number of elements to sample
         :param env: Associated VecNormalize, to normalize ``reward_fn="env"`` rewards (frames are never normalized)
-        :return: Samples, with rewards from ``reward_fn``
+        :return: Samples, with rewards and their statistics from the labeller
         """
-        if self.uses_encoder and self.encode_fn is None:
-            raise RuntimeError(
-                f"reward_fn={self.reward_fn!r} needs the encoder: call set_encoder(encode_fn) before sampling "
-                "(again after loading: the encoder is not pickled)."
-            )
-        if self.reward_fn == "oracle" and self.next_states is None:
-            raise RuntimeError("reward_fn='oracle' needs true states: infos must carry 'state' and 'goal_state'")
+        self.labeller.check(self)
+        idx = self._sample_transitions(batch_size)
+        host_frames, frames = self._gather_frames(idx)
+        batch = RewardBatch(frames[1:3], host_frames, idx.batch_indices, idx.env_indices, idx.n_real, self._true_success(idx))
+        labels = self.labeller(batch, self, env)
+        return self._assemble(idx, frames, labels)
+
+    def _sample_transitions(self, batch_size: int) -> _Transitions:
+        """
+        :return: ``batch_size`` transitions of finished episodes (with replacement), and the goal positions of the
+            relabelled ones.
+        """
         is_valid = self.ep_length > 0
         if not np.any(is_valid):
             raise RuntimeError(
@@ -639,16 +638,22 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         sampled = np.random.choice(np.flatnonzero(is_valid), size=batch_size, replace=True)
         batch_indices, env_indices = np.unravel_index(sampled, is_valid.shape)
         n_real = batch_size - int(self.her_ratio * batch_size)
-
         slots = self.ep_slot[batch_indices, env_indices]
         ep_start = self.ep_start[batch_indices, env_indices]
         t = (batch_indices - ep_start) % self.buffer_size
         # virtual transitions: the goal is the next frame of a transition goal_t of the same episode
         goal_t = self._sample_goal_positions(t[n_real:], self.ep_length[batch_indices[n_real:], env_indices[n_real:]])
         goal_batch_indices = (ep_start[n_real:] + goal_t) % self.buffer_size
+        return _Transitions(batch_indices, env_indices, t, slots, n_real, goal_t, goal_batch_indices)
 
-        # One array [obs, next_obs, goal(, previous obs)] -> one host-to-device copy; [next_obs, goal] is contiguous
-        # for the encoder
+    def _gather_frames(self, idx: _Transitions) -> tuple[np.ndarray, th.Tensor]:
+        """
+        :return: The frames ``[obs, next_obs, goal(, previous obs)]`` of the transitions, on the host (a numpy view)
+            and on the buffer's device (still uint8: a quarter of the bytes of float frames), in ONE copy;
+            ``[next_obs, goal]`` is contiguous for the reward encoder.
+        """
+        batch_indices, env_indices, t, slots, n_real = idx.batch_indices, idx.env_indices, idx.t, idx.slots, idx.n_real
+        batch_size = len(batch_indices)
         frames_host = th.empty((3 + self.previous_frame, batch_size, *self.frame_shape), dtype=th.uint8, pin_memory=self._pin)
         frames = frames_host.numpy()
         flat_indices = batch_indices * self.n_envs + env_indices
@@ -658,60 +663,27 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
             np.take(self.frames.reshape(-1, *self.frame_shape), previous, axis=0, out=frames[3], mode="clip")
         self._gather_next_frames(batch_indices, env_indices, t, slots, frames[1])
         frames[2, :n_real] = self.goal_frames[slots[:n_real]]
-        self._gather_next_frames(goal_batch_indices, env_indices[n_real:], goal_t, slots[n_real:], frames[2, n_real:])
-        frames_th = self._to_device(frames_host)  # still uint8: a quarter of the bytes of float frames
-        obs_th, next_obs_th, goal_th = frames_th[0], frames_th[1], frames_th[2]
+        self._gather_next_frames(idx.goal_batch_indices, env_indices[n_real:], idx.goal_t, slots[n_real:], frames[2, n_real:])
+        return frames, self.to_device(frames_host)
 
-        success = self._true_success(batch_indices, env_indices, goal_batch_indices, n_real)
-        next_latents = goal_latents = None
-        if self._latent_reward is not None:
-            assert self.encode_fn is not None
-            with th.no_grad():
-                latents = self.encode_fn(frames_th[1:3].reshape(2 * batch_size, *self.frame_shape))
-                next_latents, goal_latents = latents[:batch_size], latents[batch_size:]
-                rewards = self._latent_reward(next_latents, goal_latents).reshape(-1, 1).float()
-        elif self.reward_fn == "oracle":
-            assert success is not None
-            rewards = self._to_device(th.from_numpy(success.astype(np.float32).reshape(-1, 1) - 1.0))
-        else:
-            rewards = self._to_device(th.from_numpy(self._env_rewards(batch_indices, env_indices, frames, n_real, env)))
-        if rewards.shape != (batch_size, 1):
-            raise ValueError(f"reward_fn must return {batch_size} rewards, got shape {tuple(rewards.shape)}")
-        self._last_rewards = (rewards, success)
-
+    def _assemble(self, idx: _Transitions, frames: th.Tensor, labels: RewardLabels) -> EncoderHerSamples:
+        """
+        :return: The samples: observation dicts that share the frames, actions, dones and the labels.
+        """
+        batch_indices, env_indices = idx.batch_indices, idx.env_indices
+        obs_th, next_obs_th, goal_th = frames[0], frames[1], frames[2]
         dones = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
         observations = {"observation": obs_th, "achieved_goal": obs_th, "desired_goal": goal_th}
         next_observations = {"observation": next_obs_th, "achieved_goal": next_obs_th, "desired_goal": goal_th}
         if self.previous_frame:
-            observations[PREVIOUS_FRAME_KEY], next_observations[PREVIOUS_FRAME_KEY] = frames_th[3], obs_th
+            observations[PREVIOUS_FRAME_KEY], next_observations[PREVIOUS_FRAME_KEY] = frames[3], obs_th
         return EncoderHerSamples(
             observations=observations,
-            actions=self._to_device(th.from_numpy(self.actions[batch_indices, env_indices])),
+            actions=self.to_device(th.from_numpy(self.actions[batch_indices, env_indices])),
             next_observations=next_observations,
-            dones=self._to_device(th.from_numpy(dones)).reshape(-1, 1),
-            rewards=rewards,
-            next_latents=next_latents,
-            goal_latents=goal_latents,
+            dones=self.to_device(th.from_numpy(dones)).reshape(-1, 1),
+            rewards=labels.rewards,
+            next_latents=labels.next_latents,
+            goal_latents=labels.goal_latents,
+            reward_stats=labels.stats,
         )
-
-    def _env_rewards(
-        self, batch_indices: np.ndarray, env_indices: np.ndarray, frames: np.ndarray, n_real: int, env: VecNormalize | None
-    ) -> np.ndarray:
-        """
-        ``reward_fn="env"``: stored rewards for real transitions, ``env.compute_reward`` for virtual ones (as upstream).
-
-        :return: Rewards ``(B, 1)`` float32
-        """
-        if self.env is None:
-            raise RuntimeError("reward_fn='env' needs the env: pass it to the buffer or call set_env() after loading")
-        rewards = np.empty(len(batch_indices), dtype=np.float32)
-        rewards[:n_real] = self.rewards[batch_indices[:n_real], env_indices[:n_real]]
-        if len(batch_indices) > n_real:
-            if self.copy_info_dict:
-                infos = copy.deepcopy(self.infos[batch_indices[n_real:], env_indices[n_real:]])
-            else:
-                infos = [{} for _ in range(len(batch_indices) - n_real)]
-            # r_t = reward(next_achieved_goal, desired_goal), with the first env's method (envs assumed identical)
-            virtual = self.env.env_method("compute_reward", frames[1, n_real:], frames[2, n_real:], infos, indices=[0])
-            rewards[n_real:] = np.asarray(virtual[0], dtype=np.float32).reshape(-1)
-        return self._normalize_reward(rewards.reshape(-1, 1), env)

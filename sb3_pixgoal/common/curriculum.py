@@ -89,7 +89,7 @@ class DiverseGoalCurriculumCallback(BaseCallback):
         if states is None:
             raise RuntimeError("The replay buffer holds no true states; the env's info must carry 'state'.")
         # Batched, so a large n_candidates never becomes one huge forward pass.
-        latents = encode_frames(self.model.policy.encode_target, frames, device=self.model.device)
+        latents = encode_frames(self.model.policy.reward_latents, frames, device=self.model.device)
         first = int(np.random.randint(len(frames)))
         selected = select_diverse_goals(latents, self.n_goals, first=first)
         self.goal_states = states[selected]

@@ -51,7 +51,7 @@ def encode_frames(
     Encode uint8 frames in batches, without gradients.
 
     :param encode_fn: Maps ``(B, C, H, W)`` uint8 frames to ``(B, d)`` latents (e.g. a ``PixelEncoder`` or
-        ``model.policy.encode_target``).
+        ``model.policy.reward_latents``).
     :param frames: ``(N, C, H, W)`` uint8 frames.
     :param batch_size: Frames per call.
     :param device: Device the frames are moved to.

@@ -285,9 +285,9 @@ class ContrastiveTD3(TD3):
         self._attach_reward_encoder()
 
     def _attach_reward_encoder(self) -> None:
-        # A closure over the model (not the policy object) survives set_parameters/load; the buffer never pickles it.
-        if isinstance(self.replay_buffer, EncoderHerReplayBuffer):
-            self.replay_buffer.set_encoder(lambda images: self.policy.encode_target(images))
+        # The policy outlives set_parameters (state dicts load in place), and the buffer never pickles its encoder.
+        if isinstance(self.replay_buffer, EncoderHerReplayBuffer) and self.replay_buffer.uses_encoder:
+            self.replay_buffer.set_reward_latents(self.policy.reward_latents)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         previous = self.replay_buffer
@@ -360,6 +360,7 @@ class ContrastiveTD3(TD3):
         # Losses stay tensors until the end of the call (see _record_train_logs).
         logs: dict[str, list[tuple[int, th.Tensor]]] = {name: [] for name in (*LOGGED_LOSSES, *LOGGED_STATS)}
 
+        data = None
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -376,8 +377,9 @@ class ContrastiveTD3(TD3):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/reward_encoder_frozen", float(self.policy.reward_encoder_frozen))
         self._record_train_logs(logs)
-        for key, value in getattr(self.replay_buffer, "last_reward_stats", {}).items():
-            self.logger.record(f"train/{key}", value)
+        if isinstance(data, EncoderHerSamples) and data.reward_stats is not None:  # of the last batch
+            for key, value in data.reward_stats.as_dict().items():
+                self.logger.record(f"train/{key}", value)
 
     @th.no_grad()
     def _critic_target(self, data: EncoderHerSamples | ReplayBufferSamples) -> th.Tensor:

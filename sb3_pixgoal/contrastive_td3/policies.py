@@ -149,8 +149,10 @@ class ContrastiveTD3Policy(TD3Policy):
         return (self.actor_target if self.predict_with_target_actor else self.actor)(observation)
 
     @th.no_grad()
-    def encode_target(self, images: th.Tensor) -> th.Tensor:
+    def reward_latents(self, images: th.Tensor) -> th.Tensor:
         """
+        The reward encoder, which ``ContrastiveTD3`` hands its buffer (``set_reward_latents``) to label rewards.
+
         :param images: ``(N, C, H, W)`` un-augmented uint8 frames.
         :return: Their latents under the reward encoder: the frozen one once there is one, else the EMA encoder.
         """
