@@ -146,8 +146,9 @@ for _tau in (0.01,):
 # keeps the reward online throughout.
 ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_reward_encoder_at=None)
 # Gradient routing on point_mass (paper Figure 6): with the online reward, and as in the paper with the pretrained one
-# (without the contrastive loss nothing else shapes the online reward's latent space).
-for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
+# (without the contrastive loss nothing else shapes the online reward's latent space). The routes through the actor
+# loss are experiments/reproduce.py's rows.
+for _routing in ("critic", "critic+contrastive"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
     ROWS[f"routing_pretrained-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, pretrained=True)
 # Critic-only routing ships for reacher and FetchReach ("main-*"); these rows train the encoder with the contrastive

@@ -18,6 +18,7 @@ import gymnasium as gym
 
 from benchmarks.reproduce import ENV_IDS
 from benchmarks.reproduce import main as run_row
+from experiments.actor_routes import ActorRoutedTD3
 from experiments.knobs import ActionPenaltyTD3
 from experiments.wall_goals import WallBandGoalWrapper
 
@@ -36,6 +37,16 @@ ROWS["random_action_0.2-point_mass"] = dict(env="PixelGoalPointMass-v0", random_
 # Half the training episodes aim at a goal 2 mm to 3 cm off a wall (18% of the arena): the models leave such goals for
 # the wall, and their own episodes, HER's future goals, visit that band 2-3x less than by area.
 ROWS["wall_goals_0.5-point_mass"] = dict(env="PixelGoalPointMass-v0", wall_goal_ratio=0.5)
+# Gradient routing through the actor loss (paper Figure 6), beside benchmarks/reproduce.py's routing-* rows: with the
+# online reward, and with the pretrained one.
+for _routing in ("critic+contrastive", "critic"):
+    _kwargs = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, actor_trains_encoder=True)
+    ROWS[f"routing-{_routing}+actor"] = _kwargs
+    ROWS[f"routing_pretrained-{_routing}+actor"] = dict(_kwargs, pretrained=True)
+
+
+class ExperimentTD3(ActionPenaltyTD3, ActorRoutedTD3):
+    """Every experiment option of this folder in one class; with them all off it trains as ContrastiveTD3."""
 
 
 def wall_band_goals(env: gym.Env, ratio: float) -> gym.Env:
@@ -55,8 +66,7 @@ def main(argv: list[str] | None = None) -> None:
     """
     :param argv: Command-line arguments; None reads ``sys.argv``.
     """
-    # ActionPenaltyTD3 with its options off trains as ContrastiveTD3, so it builds every row.
-    run_row(argv, rows=ROWS, algo_class=ActionPenaltyTD3, env_wrappers=ENV_WRAPPERS, description=__doc__)
+    run_row(argv, rows=ROWS, algo_class=ExperimentTD3, env_wrappers=ENV_WRAPPERS, description=__doc__)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from typing import Any
 import optuna
 
 from sb3_pixgoal.common.rewards import REWARD_FNS
+from sb3_pixgoal.contrastive_td3.contrastive_td3 import ENCODER_GRADIENTS
 from sb3_pixgoal.zoo_config import zoo_action_noise
 
 #: Keys of the sampled parameters that belong to the replay buffer, not to the algorithm.
@@ -74,9 +75,7 @@ def sample_contrastive_td3_params(
         "contrastive_coef": trial.suggest_float("contrastive_coef", 0.1, 10.0, log=True),
         # Small pads only: a shift larger than the success radius blurs what "reached" means (see DESIGN.md)
         "augmentation_pad": trial.suggest_categorical("augmentation_pad", [0, 1, 2, 4]),
-        "encoder_gradients": trial.suggest_categorical(
-            "encoder_gradients", ["critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"]
-        ),
+        "encoder_gradients": trial.suggest_categorical("encoder_gradients", list(ENCODER_GRADIENTS)),
         "n_sampled_goal": trial.suggest_int("n_sampled_goal", 1, 8),
         "goal_selection_strategy": trial.suggest_categorical("goal_selection_strategy", ["future", "final", "episode"]),
     }

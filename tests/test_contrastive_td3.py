@@ -101,8 +101,8 @@ def test_gradient_routing(encoder_gradients, tiny_policy_kwargs):
     calls = _grad_calls(model)
     model.train(gradient_steps=1, batch_size=16)
 
-    # Backward passes reaching the encoder: critic (+contrastive) together, and the actor's own if routed.
-    assert len(calls) == (2 if "actor" in encoder_gradients else 1)
+    # One backward pass reaches the encoder: critic (+contrastive) together; the actor's latents are detached.
+    assert len(calls) == 1
     assert (not th.equal(w_before, policy.curl_head.W)) == ("contrastive" in encoder_gradients)
     assert all(
         not th.equal(a, b)
@@ -168,7 +168,7 @@ def _trained_state(policy_kwargs, seed: int = 5, **kwargs) -> list[th.Tensor]:
     return [*model.policy.state_dict().values(), *moments]
 
 
-@pytest.mark.parametrize("kwargs", [{}, dict(shared_translation=True, encoder_gradients="critic+contrastive+actor")])
+@pytest.mark.parametrize("kwargs", [{}, dict(shared_translation=True, encoder_gradients="critic+contrastive")])
 def test_same_seed_gives_bitwise_identical_weights(tiny_policy_kwargs, kwargs):
     """CPU float32 training is bitwise reproducible: weights, EMA targets and Adam moments after 40 updates."""
     first, second = _trained_state(tiny_policy_kwargs, **kwargs), _trained_state(tiny_policy_kwargs, **kwargs)

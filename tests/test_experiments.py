@@ -18,6 +18,7 @@ from sb3_pixgoal import ContrastiveTD3
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from experiments.actor_routes import ActorRoutedTD3  # noqa: E402
 from experiments.collapse_probe import first_crossings, record_every_update  # noqa: E402
 from experiments.collapse_table import collapse_row  # noqa: E402
 from experiments.knobs import ActionPenaltyTD3  # noqa: E402
@@ -59,6 +60,24 @@ def test_with_its_options_off_it_trains_as_contrastive_td3(tiny_policy_kwargs):
         assert th.equal(expected, actual), name
     with pytest.raises(TypeError, match="action_l2"):  # the package itself has no such option
         make_model(tiny_policy_kwargs, ContrastiveTD3, action_l2=0.1)
+
+
+@pytest.mark.parametrize("encoder_gradients", ["critic", "critic+contrastive"])
+def test_actor_route_trains_the_encoder_with_the_actor_loss(tiny_policy_kwargs, encoder_gradients):
+    off = make_model(tiny_policy_kwargs, ActorRoutedTD3, policy_delay=1, encoder_gradients=encoder_gradients).learn(60)
+    plain = make_model(tiny_policy_kwargs, ContrastiveTD3, policy_delay=1, encoder_gradients=encoder_gradients).learn(60)
+    pairs = zip(off.policy.state_dict().values(), plain.policy.state_dict().values(), strict=True)
+    assert all(th.equal(a, b) for a, b in pairs)
+    model = make_model(
+        tiny_policy_kwargs, ActorRoutedTD3, policy_delay=1, encoder_gradients=encoder_gradients, actor_trains_encoder=True
+    ).learn(30)
+    calls: list[int] = []
+    model.policy.encoder.pixel_encoder.convs[0].weight.register_hook(lambda grad: calls.append(1) or grad)
+    model.train(gradient_steps=1, batch_size=16)
+    assert len(calls) == 2  # the critic's backward pass and the actor's own
+    assert model.policy.encoder.optimizer in model._actor_optimizers()
+    with pytest.raises(ValueError, match="ActorRoutedTD3"):
+        ContrastiveTD3("MultiInputPolicy", bitflip_env(), encoder_gradients="critic+actor")
 
 
 def test_action_l2_shrinks_actions_and_is_logged(tiny_policy_kwargs, tmp_path):
@@ -183,7 +202,8 @@ def test_the_experiment_rows_are_their_own_and_listed(capsys):
     from experiments.reproduce import ENV_WRAPPERS, ROWS, main
 
     assert not set(ROWS) & set(BENCHMARK_ROWS)
-    options = {"env", "action_l2", "action_l2_until", "random_action_prob", *ENV_WRAPPERS}
+    options = {"env", "action_l2", "action_l2_until", "random_action_prob", "actor_trains_encoder", *ENV_WRAPPERS}
+    options |= {"encoder_gradients", "pretrained"}
     assert all(set(row) <= options for row in ROWS.values())
     main(["--list"])
     assert capsys.readouterr().out.split() == list(ROWS)

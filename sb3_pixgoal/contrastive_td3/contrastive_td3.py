@@ -31,8 +31,9 @@ from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy
 
 SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
 
-# The paper's Figure 6 combinations; the critic always trains the encoder.
-ENCODER_GRADIENTS = ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor")
+# The losses that train the encoder: the critic's always, CURL's contrastive loss too with "critic+contrastive". The
+# paper's Figure 6 routes through the actor loss (no gain here) are experiments/actor_routes.py's ActorRoutedTD3.
+ENCODER_GRADIENTS = ("critic", "critic+contrastive")
 # Gaussian exploration noise when none is given, as in SB3's TD3 examples and rl-zoo3's TD3 configs.
 DEFAULT_NOISE_STD = 0.1
 # The losses logged under train/, and those that must stay finite, in the order in which an update computes them.
@@ -174,8 +175,7 @@ class ContrastiveTD3(TD3):
             raise ValueError(f"batch_size={batch_size}: a gradient step needs a batch of at least 1 transition.")
         if pre_tanh_coef < 0:
             raise ValueError(f"pre_tanh_coef={pre_tanh_coef} must be >= 0 (0 turns the penalty off).")
-        if encoder_gradients not in ENCODER_GRADIENTS:
-            raise ValueError(f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS}.")
+        self._check_encoder_gradients(encoder_gradients)
         self.env_id: str | None = None
         if env is not None:
             env = maybe_make_env(env, verbose)
@@ -236,6 +236,14 @@ class ContrastiveTD3(TD3):
         )
         if _init_setup_model:
             self._setup_model()
+
+    @staticmethod
+    def _check_encoder_gradients(encoder_gradients: str) -> None:
+        if encoder_gradients not in ENCODER_GRADIENTS:
+            raise ValueError(
+                f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS} (the actor-loss routes are "
+                "experiments/actor_routes.py's ActorRoutedTD3)."
+            )
 
     @staticmethod
     def _check_observation_space(observation_space: spaces.Space, policy: str | type[BasePolicy]) -> None:
@@ -310,10 +318,6 @@ class ContrastiveTD3(TD3):
         update_learning_rate(self.policy.curl_head.optimizer, self.contrastive_lr_schedule(progress))
         self.logger.record("train/encoder_learning_rate", self.encoder_lr_schedule(progress))
 
-    def _encode_augmented(self, images: th.Tensor) -> th.Tensor:
-        encoder = self.policy.encoder
-        return encoder.merge_latents(encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad)))
-
     def _record_train_logs(self, logs: dict[str, list[tuple[int, th.Tensor]]]) -> None:
         """
         Record the mean of each logged loss and statistic, watch the actor's saturation, and raise if a loss was not
@@ -354,9 +358,12 @@ class ContrastiveTD3(TD3):
             )
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        # Gradient routing: the critic loss always trains the encoder, the contrastive loss only with CURL's
+        # "critic+contrastive", and the actor loss never (it acts on detached latents: _actor_features).
+        self._check_encoder_gradients(self.encoder_gradients)  # a model saved with an actor route cannot go on here
+        contrastive_trains_encoder = self.encoder_gradients == "critic+contrastive"
         self.policy.set_training_mode(True)
         self._update_learning_rates()
-        routes = set(self.encoder_gradients.split("+"))
         # Losses stay tensors until the end of the call (see _record_train_logs).
         logs: dict[str, list[tuple[int, th.Tensor]]] = {name: [] for name in (*LOGGED_LOSSES, *LOGGED_STATS)}
 
@@ -366,9 +373,9 @@ class ContrastiveTD3(TD3):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             images = self.policy.encoder.stack_images(data.observations)
             target_q = self._critic_target(data)
-            features = self._update_critic_and_encoder(data, images, target_q, routes, logs)
+            features = self._update_critic_and_encoder(data, images, target_q, contrastive_trains_encoder, logs)
             if self._n_updates % self.policy_delay == 0:
-                self._update_actor(images, features, routes, logs)
+                self._update_actor(images, features, logs)
                 foreach_polyak_update(self._head_params, self._head_target_params, self.tau)
             foreach_polyak_update(self._encoder_params, self._encoder_target_params, self.encoder_tau)
             if self._n_updates == self.freeze_reward_encoder_at:
@@ -408,11 +415,13 @@ class ContrastiveTD3(TD3):
         data: EncoderHerSamples | ReplayBufferSamples,
         images: th.Tensor,
         target_q: th.Tensor,
-        routes: set[str],
+        contrastive: bool,
         logs: dict[str, list],
     ) -> th.Tensor:
         """
         One step of the critics, the encoder and the bilinear head on the critic loss (and the contrastive loss).
+
+        :param contrastive: Add the contrastive loss (CURL's routing).
 
         :return: The features the critic saw, for the actor update.
         """
@@ -425,7 +434,7 @@ class ContrastiveTD3(TD3):
         critic_loss = sum(F.mse_loss(q, target_q) for q in q_values)
         assert isinstance(critic_loss, th.Tensor)
         loss = critic_loss
-        if "contrastive" in routes:
+        if contrastive:
             with th.no_grad():
                 positives = encoder_target.pixel_encoder(encoder.translate(images, self.augmentation_pad))
             contrastive_loss = self.policy.curl_head.loss(latents, positives, duplicate_frames(images))
@@ -444,14 +453,21 @@ class ContrastiveTD3(TD3):
             optimizer.step()
         return features
 
-    def _update_actor(self, images: th.Tensor, features: th.Tensor, routes: set[str], logs: dict[str, list]) -> None:
-        """One step of the actor on :meth:`_actor_loss`; the encoder too only with the ``actor`` route."""
-        encoder = self.policy.encoder
-        if "actor" in routes:
-            # The encoder just stepped in place, so the actor needs a fresh pass to backpropagate into it.
-            actor_features = self._encode_augmented(images)
-        else:
-            actor_features = features.detach()
+    def _actor_features(self, images: th.Tensor, features: th.Tensor) -> th.Tensor:
+        """
+        :param images: The batch's stacked frames.
+        :param features: The features the critic saw.
+        :return: The features the actor acts on: detached, so that the actor loss never reaches the encoder.
+        """
+        return features.detach()
+
+    def _actor_optimizers(self) -> list[th.optim.Optimizer]:
+        """:return: The optimizers the actor loss steps: the actor's alone."""
+        return [self.actor.optimizer]
+
+    def _update_actor(self, images: th.Tensor, features: th.Tensor, logs: dict[str, list]) -> None:
+        """One step of :meth:`_actor_optimizers` on :meth:`_actor_loss` of :meth:`_actor_features`."""
+        actor_features = self._actor_features(images, features)
         # mu ends in tanh (SB3's squash_output): run it in two parts to see the pre-tanh output, the same arithmetic.
         pre_tanh = self.actor.mu[:-1](actor_features)
         actions = self.actor.mu[-1](pre_tanh)
@@ -462,12 +478,12 @@ class ContrastiveTD3(TD3):
         logs["actor_pre_tanh_abs"].append((self._n_updates, pre_tanh.detach().abs().mean()))
         logs["actor_saturation"].append((self._n_updates, action_saturation(actions.detach())))
         logs["actor_spread"].append((self._n_updates, action_spread(actions.detach())))
-        self.actor.optimizer.zero_grad()
-        encoder.optimizer.zero_grad()
+        optimizers = self._actor_optimizers()
+        for optimizer in optimizers:
+            optimizer.zero_grad()
         actor_loss.backward()
-        self.actor.optimizer.step()
-        if "actor" in routes:
-            encoder.optimizer.step()
+        for optimizer in optimizers:
+            optimizer.step()
 
     def _actor_loss(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
