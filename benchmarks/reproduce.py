@@ -32,7 +32,7 @@ from sb3_pixgoal.common.checkpoints import list_checkpoints
 from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.common.run_logs import wall_clock_seconds
 from sb3_pixgoal.common.training import build_or_resume, learn_to, run_callbacks, set_run_logger
-from sb3_pixgoal.contrastive_td3.contrastive_td3 import DEFAULT_NOISE_STD
+from sb3_pixgoal.contrastive_td3.arguments import DEFAULT_NOISE_STD
 from sb3_pixgoal.zoo_config import (
     apply_zoo_action_noise,
     linear_schedule,

@@ -13,7 +13,7 @@ from typing import Any
 import optuna
 
 from sb3_pixgoal.common.rewards import REWARD_FNS
-from sb3_pixgoal.contrastive_td3.contrastive_td3 import ENCODER_GRADIENTS
+from sb3_pixgoal.contrastive_td3.arguments import ENCODER_GRADIENTS
 from sb3_pixgoal.zoo_config import zoo_action_noise
 
 #: Keys of the sampled parameters that belong to the replay buffer, not to the algorithm.

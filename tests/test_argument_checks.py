@@ -3,6 +3,7 @@
 import gymnasium as gym
 import pytest
 import torch as th
+from stable_baselines3.common.envs import BitFlippingEnv
 
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer, PixelEncoder
 from sb3_pixgoal.common.rewards import get_reward_fn
@@ -70,3 +71,19 @@ def test_batch_size_of_at_least_one(tiny_policy_kwargs: dict) -> None:
     env = gym.make("PixelGoalPointMass-v0", image_size=36)
     with pytest.raises(ValueError, match=r"batch_size=0: a gradient step needs a batch of at least 1 transition"):
         ContrastiveTD3("MultiInputPolicy", env, batch_size=0, policy_kwargs=tiny_policy_kwargs, buffer_size=10)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(augmentation_pad=1, policy_kwargs=dict(features_extractor_kwargs=dict(augmentation_pad=1))),
+        dict(policy_kwargs=dict(features_extractor_kwargs=dict(shared_translation=True))),
+        dict(policy_kwargs=dict(features_extractor_kwargs=dict(precision="float32"))),
+        dict(policy_kwargs=dict(predict_with_target_actor=True)),
+    ],
+)
+def test_an_encoder_option_has_one_home(kwargs: dict) -> None:
+    env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
+    with pytest.raises(ValueError, match=r"given twice: set it as ContrastiveTD3's argument only") as error:
+        ContrastiveTD3("MultiInputPolicy", env, buffer_size=10, **kwargs)
+    assert "\n" not in str(error.value)

@@ -17,7 +17,8 @@ from stable_baselines3.common.utils import polyak_update
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
-from sb3_pixgoal.contrastive_td3.contrastive_td3 import ENCODER_GRADIENTS, foreach_polyak_update
+from sb3_pixgoal.common.utils import foreach_polyak_update
+from sb3_pixgoal.contrastive_td3.arguments import ENCODER_GRADIENTS
 
 
 def bitflip_env() -> BitFlippingEnv:

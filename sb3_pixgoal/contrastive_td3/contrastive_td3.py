@@ -1,7 +1,6 @@
 """ContrastiveTD3: TD3 + CURL on a shared goal-image encoder, rewarded by that encoder through HER (paper III.A-C)."""
 
 import io
-import os
 import pathlib
 from typing import Any, ClassVar, TypeVar
 
@@ -16,7 +15,6 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
-from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer, EncoderHerSamples
 from sb3_pixgoal.common.curl import duplicate_frames
@@ -27,47 +25,18 @@ from sb3_pixgoal.common.encoders import (
     save_pixel_encoder,
 )
 from sb3_pixgoal.common.saturation import SaturationMonitor, action_saturation, action_spread
-from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy
+from sb3_pixgoal.common.utils import env_id_of, foreach_polyak_update
+from sb3_pixgoal.contrastive_td3.arguments import (
+    DEFAULT_NOISE_STD,
+    check_arguments,
+    check_encoder_gradients,
+)
+from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy, policy_kwargs_with
+from sb3_pixgoal.contrastive_td3.train_logs import LOGGED_STATS, TrainLogs, new_train_logs, record_train_logs
 
 SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
 
-# The losses that train the encoder: the critic's always, CURL's contrastive loss too with "critic+contrastive". The
-# paper's Figure 6 routes through the actor loss (no gain here) are experiments/actor_routes.py's ActorRoutedTD3.
-ENCODER_GRADIENTS = ("critic", "critic+contrastive")
-# Gaussian exploration noise when none is given, as in SB3's TD3 examples and rl-zoo3's TD3 configs.
-DEFAULT_NOISE_STD = 0.1
-# The losses logged under train/, and those that must stay finite, in the order in which an update computes them.
-LOGGED_LOSSES = ("critic_loss", "actor_loss", "contrastive_loss")
-CHECKED_LOSSES = ("contrastive_loss", "critic_loss", "actor_loss")
-# The scales logged beside them under train/, to see a collapse coming: the critic's Q and its TD target, the latents'
-# spread over the batch, the actor's pre-tanh output, its saturation (the share of components at the bounds) and the
-# spread of its actions over the batch (0 for one constant action).
-LOGGED_STATS = ("q_mean", "target_q_mean", "latent_std", "actor_pre_tanh_abs", "actor_saturation", "actor_spread")
-
-
-@th.no_grad()
-def foreach_polyak_update(params: list[th.Tensor], target_params: list[th.Tensor], tau: float) -> None:
-    """
-    SB3's ``polyak_update`` (``target = (1 - tau) * target + tau * param``) in two multi-tensor kernels instead of two
-    per tensor: the same arithmetic, bitwise, with far fewer kernel launches on a GPU.
-
-    :param params: Parameters to follow.
-    :param target_params: Their targets, updated in place.
-    :param tau: Soft update coefficient, in [0, 1].
-    """
-    if len(params) != len(target_params):
-        raise ValueError(f"{len(params)} parameters for {len(target_params)} targets.")
-    th._foreach_mul_(target_params, 1 - tau)
-    th._foreach_add_(target_params, params, alpha=tau)
-
-
-def env_id_of(env: GymEnv) -> str | None:
-    """
-    :param env: An env or a VecEnv.
-    :return: The registered id it was made from (of its first env for a VecEnv), or None.
-    """
-    spec = env.get_attr("spec", indices=[0])[0] if isinstance(env, VecEnv) else getattr(env, "spec", None)
-    return None if spec is None else spec.id
+__all__ = ["LOGGED_STATS", "ContrastiveTD3"]
 
 
 class ContrastiveTD3(TD3):
@@ -161,21 +130,7 @@ class ContrastiveTD3(TD3):
         freeze_reward_encoder_at: int | None = None,
         predict_with_target_actor: bool = False,
     ) -> None:
-        if freeze_reward_encoder_at is not None and freeze_reward_encoder_at < 1:
-            raise ValueError(
-                f"freeze_reward_encoder_at={freeze_reward_encoder_at}: give a number of updates >= 1, "
-                "or None for online rewards throughout."
-            )
-        if freeze_reward_encoder_at is not None and reward_encoder is not None:
-            raise ValueError(
-                "freeze_reward_encoder_at freezes the online reward encoder, but reward_encoder= loads a frozen one "
-                "already: pass only one of them."
-            )
-        if batch_size < 1:
-            raise ValueError(f"batch_size={batch_size}: a gradient step needs a batch of at least 1 transition.")
-        if pre_tanh_coef < 0:
-            raise ValueError(f"pre_tanh_coef={pre_tanh_coef} must be >= 0 (0 turns the penalty off).")
-        self._check_encoder_gradients(encoder_gradients)
+        check_arguments(batch_size, pre_tanh_coef, encoder_gradients, reward_encoder, freeze_reward_encoder_at)
         self.env_id: str | None = None
         if env is not None:
             env = maybe_make_env(env, verbose)
@@ -186,64 +141,36 @@ class ContrastiveTD3(TD3):
             if action_noise is None:
                 n_actions = env.action_space.shape[-1]
                 action_noise = NormalActionNoise(np.zeros(n_actions), DEFAULT_NOISE_STD * np.ones(n_actions))
-        policy_kwargs = dict(policy_kwargs or {})
-        extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
-        extractor_kwargs.setdefault("augmentation_pad", augmentation_pad)
-        extractor_kwargs.setdefault("shared_translation", shared_translation)
-        extractor_kwargs.setdefault("precision", precision)
-        policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
-        policy_kwargs.setdefault("predict_with_target_actor", predict_with_target_actor)
-        if reward_encoder is not None:
-            policy_kwargs["reward_encoder_kwargs"] = load_pixel_encoder(reward_encoder).kwargs
+        # The one place where these options reach the policy: policy_kwargs giving them too is an error.
+        loaded = {} if reward_encoder is None else dict(reward_encoder_kwargs=load_pixel_encoder(reward_encoder).kwargs)
+        policy_kwargs = policy_kwargs_with(
+            policy_kwargs,
+            augmentation_pad=augmentation_pad,
+            shared_translation=shared_translation,
+            precision=precision,
+            predict_with_target_actor=predict_with_target_actor,
+            **loaded,
+        )
 
         self.encoder_tau = encoder_tau
         self.encoder_learning_rate = encoder_learning_rate
         self.contrastive_learning_rate = contrastive_learning_rate
         self.contrastive_coef = contrastive_coef
         self.pre_tanh_coef = pre_tanh_coef
-        self.augmentation_pad = extractor_kwargs["augmentation_pad"]
+        self.augmentation_pad = augmentation_pad
         self.encoder_gradients = encoder_gradients
         self.reward_encoder = reward_encoder
         self.freeze_reward_encoder_at = freeze_reward_encoder_at
         # Saved with the model (load() restores it over this one), so a resumed run warns at most once too.
         self.saturation_monitor = SaturationMonitor()
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise,
-            replay_buffer_class,
-            replay_buffer_kwargs,
-            optimize_memory_usage,
-            n_steps,
-            policy_delay,
-            target_policy_noise,
-            target_noise_clip,
-            stats_window_size,
-            tensorboard_log,
-            policy_kwargs,
-            verbose,
-            seed,
-            device,
-            _init_setup_model=False,
-        )
+        super().__init__(  # TD3's arguments, in its order
+            policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma, train_freq, gradient_steps,
+            action_noise, replay_buffer_class, replay_buffer_kwargs, optimize_memory_usage, n_steps, policy_delay,
+            target_policy_noise, target_noise_clip, stats_window_size, tensorboard_log, policy_kwargs, verbose, seed,
+            device, _init_setup_model=False,
+        )  # fmt: skip
         if _init_setup_model:
             self._setup_model()
-
-    @staticmethod
-    def _check_encoder_gradients(encoder_gradients: str) -> None:
-        if encoder_gradients not in ENCODER_GRADIENTS:
-            raise ValueError(
-                f"encoder_gradients={encoder_gradients!r}; choose one of {ENCODER_GRADIENTS} (the actor-loss routes are "
-                "experiments/actor_routes.py's ActorRoutedTD3)."
-            )
 
     @staticmethod
     def _check_observation_space(observation_space: spaces.Space, policy: str | type[BasePolicy]) -> None:
@@ -282,14 +209,7 @@ class ContrastiveTD3(TD3):
             *self.actor_target.mu.parameters(),
             *(p for q in self.critic_target.q_networks for p in q.parameters()),
         ]
-        if self.reward_encoder is not None and os.path.exists(self.reward_encoder):
-            # Fresh weights from the file; load() then restores the saved ones (the file may be gone by then).
-            assert self.policy.reward_encoder is not None
-            self.policy.reward_encoder.load_state_dict(load_pixel_encoder(self.reward_encoder).state_dict())
-        if self.freeze_reward_encoder_at is not None:
-            # Built now so that load() finds it in the state dict; _n_updates is already restored by then.
-            self.policy.add_reward_encoder()
-            self.policy.reward_encoder_frozen = self._n_updates >= self.freeze_reward_encoder_at
+        self.policy.setup_reward_encoder(self.reward_encoder, self.freeze_reward_encoder_at, self._n_updates)
         self._attach_reward_encoder()
 
     def _attach_reward_encoder(self) -> None:
@@ -318,54 +238,15 @@ class ContrastiveTD3(TD3):
         update_learning_rate(self.policy.curl_head.optimizer, self.contrastive_lr_schedule(progress))
         self.logger.record("train/encoder_learning_rate", self.encoder_lr_schedule(progress))
 
-    def _record_train_logs(self, logs: dict[str, list[tuple[int, th.Tensor]]]) -> None:
-        """
-        Record the mean of each logged loss and statistic, watch the actor's saturation, and raise if a loss was not
-        finite.
-
-        The losses stay tensors during :meth:`train`, so that a GPU update never waits on the host: this is its one
-        host sync, once per call rather than once per update.
-
-        :param logs: Per loss or statistic name, ``(update number, value)`` of each update that computed it, in update
-            order.
-        """
-        names = [name for name in (*LOGGED_LOSSES, *LOGGED_STATS) if logs[name]]
-        if not names:
-            return
-        flat = th.stack([loss for name in names for _, loss in logs[name]]).tolist()
-        values: dict[str, list[float]] = {}
-        for name in names:
-            values[name], flat = flat[: len(logs[name])], flat[len(logs[name]) :]
-            self.logger.record(f"train/{name}", float(np.mean(values[name])))
-        actor_updates = [update for update, _ in logs["actor_saturation"]]
-        for update, saturation, spread in zip(
-            actor_updates, values.get("actor_saturation", []), values.get("actor_spread", []), strict=True
-        ):
-            self.saturation_monitor.update(update, saturation, spread)
-        # The first non-finite loss, by update and then in the order of the update.
-        failures = [
-            (update, CHECKED_LOSSES.index(name), name, value)
-            for name in CHECKED_LOSSES
-            if name in values
-            for (update, _), value in zip(logs[name], values[name], strict=True)
-            if not np.isfinite(value)
-        ]
-        if failures:
-            update, _, name, value = min(failures)
-            raise FloatingPointError(
-                f"{name} became {value} at update {update}; lower the learning rates, "
-                "check the rewards lie in [-1, 0], or train in float32."
-            )
-
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Gradient routing: the critic loss always trains the encoder, the contrastive loss only with CURL's
         # "critic+contrastive", and the actor loss never (it acts on detached latents: _actor_features).
-        self._check_encoder_gradients(self.encoder_gradients)  # a model saved with an actor route cannot go on here
+        check_encoder_gradients(self.encoder_gradients)  # a model saved with an actor route cannot go on here
         contrastive_trains_encoder = self.encoder_gradients == "critic+contrastive"
         self.policy.set_training_mode(True)
         self._update_learning_rates()
-        # Losses stay tensors until the end of the call (see _record_train_logs).
-        logs: dict[str, list[tuple[int, th.Tensor]]] = {name: [] for name in (*LOGGED_LOSSES, *LOGGED_STATS)}
+        # Losses stay tensors until the end of the call (see record_train_logs).
+        logs = new_train_logs()
 
         data = None
         for _ in range(gradient_steps):
@@ -383,7 +264,7 @@ class ContrastiveTD3(TD3):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/reward_encoder_frozen", float(self.policy.reward_encoder_frozen))
-        self._record_train_logs(logs)
+        record_train_logs(logs, self.logger, self.saturation_monitor)
         if isinstance(data, EncoderHerSamples) and data.reward_stats is not None:  # of the last batch
             for key, value in data.reward_stats.as_dict().items():
                 self.logger.record(f"train/{key}", value)
@@ -416,7 +297,7 @@ class ContrastiveTD3(TD3):
         images: th.Tensor,
         target_q: th.Tensor,
         contrastive: bool,
-        logs: dict[str, list],
+        logs: TrainLogs,
     ) -> th.Tensor:
         """
         One step of the critics, the encoder and the bilinear head on the critic loss (and the contrastive loss).
@@ -465,7 +346,7 @@ class ContrastiveTD3(TD3):
         """:return: The optimizers the actor loss steps: the actor's alone."""
         return [self.actor.optimizer]
 
-    def _update_actor(self, images: th.Tensor, features: th.Tensor, logs: dict[str, list]) -> None:
+    def _update_actor(self, images: th.Tensor, features: th.Tensor, logs: TrainLogs) -> None:
         """One step of :meth:`_actor_optimizers` on :meth:`_actor_loss` of :meth:`_actor_features`."""
         actor_features = self._actor_features(images, features)
         # mu ends in tanh (SB3's squash_output): run it in two parts to see the pre-tanh output, the same arithmetic.

@@ -1,6 +1,7 @@
 """ContrastiveTD3 policy: TD3 heads on ONE shared goal-image encoder, its EMA target, and the CURL head."""
 
 import inspect
+import os
 from typing import Any
 
 import torch as th
@@ -11,7 +12,29 @@ from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
 from sb3_pixgoal.common.curl import CurlHead
-from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder
+from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder, load_pixel_encoder
+
+#: ContrastiveTD3 arguments that are options of its encoder (``features_extractor_kwargs``).
+ENCODER_OPTIONS = ("augmentation_pad", "shared_translation", "precision")
+
+
+def policy_kwargs_with(policy_kwargs: dict[str, Any] | None, **options: Any) -> dict[str, Any]:
+    """
+    :param policy_kwargs: The model's ``policy_kwargs``.
+    :param options: Policy options the algorithm takes as its own arguments; those of ``ENCODER_OPTIONS`` go to
+        ``features_extractor_kwargs``.
+    :return: A copy of ``policy_kwargs`` with the options set.
+    :raises ValueError: If ``policy_kwargs`` sets one of them too: each option has one home.
+    """
+    policy_kwargs = dict(policy_kwargs or {})
+    extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
+    for name, value in options.items():
+        home = extractor_kwargs if name in ENCODER_OPTIONS else policy_kwargs
+        if name in home:
+            raise ValueError(f"{name} is given twice: set it as ContrastiveTD3's argument only, not in policy_kwargs.")
+        home[name] = value
+    policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
+    return policy_kwargs
 
 
 class ContrastiveTD3Policy(TD3Policy):
@@ -160,6 +183,23 @@ class ContrastiveTD3Policy(TD3Policy):
             assert self.reward_encoder is not None
             return self.reward_encoder(images)
         return self.encoder_target.pixel_encoder(images)
+
+    def setup_reward_encoder(self, path: str | None, freeze_at: int | None, n_updates: int) -> None:
+        """
+        Set up the reward encoder that ``ContrastiveTD3(reward_encoder=path, freeze_reward_encoder_at=freeze_at)`` asks
+        for, once the policy is built (``load()`` then restores the saved weights).
+
+        :param path: File of a frozen pretrained reward encoder (its weights are read if it still exists), or None.
+        :param freeze_at: The update at which the online reward freezes, or None.
+        :param n_updates: Updates done so far (restored already inside ``load()``).
+        """
+        if path is not None and os.path.exists(path):
+            assert self.reward_encoder is not None
+            self.reward_encoder.load_state_dict(load_pixel_encoder(path).state_dict())
+        if freeze_at is not None:
+            # Built now so that load() finds it in the state dict.
+            self.add_reward_encoder()
+            self.reward_encoder_frozen = n_updates >= freeze_at
 
     def add_reward_encoder(self) -> None:
         """Give the policy an (unused, not yet frozen) reward encoder of the EMA encoder's architecture."""
