@@ -44,7 +44,7 @@ from torch.utils.flop_counter import FlopCounterMode
 import sb3_pixgoal  # noqa: F401
 import sb3_pixgoal.contrastive_td3.contrastive_td3 as contrastive_td3_module
 from sb3_pixgoal import ContrastiveTD3, GoalImageEncoder
-from sb3_pixgoal.common.allocator import reuse_freed_memory
+from sb3_pixgoal.training.allocator import reuse_freed_memory
 
 
 def her_bytes_per_transition(buffer: HerReplayBuffer) -> float:
@@ -241,7 +241,7 @@ def main() -> None:
         "--allocator",
         choices=["reuse", "glibc-default"],
         default="reuse",
-        help="reuse: freed memory stays in the heap, as in training (sb3_pixgoal.common.allocator); glibc-default: "
+        help="reuse: freed memory stays in the heap, as in training (sb3_pixgoal.training.allocator); glibc-default: "
         "blocks above glibc's mmap threshold are unmapped when freed and fault in again. Applies to every model.",
     )
     args = parser.parse_args()

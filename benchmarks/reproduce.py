@@ -4,7 +4,7 @@ Resumable: run the same command again after a crash and it continues from the la
 
 Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
 gradient updates); ``python benchmarks/reproduce.py --list`` shows the rows. Hyperparameters come from
-``zoo_configs/contrastive_td3.yml`` (the shipped config), with the row's overrides on top; every seed uses the same
+``sb3_pixgoal/zoo/contrastive_td3.yml`` (the shipped config), with the row's overrides on top; every seed uses the same
 values. The rows that need code outside the package run from ``experiments/reproduce.py``, with the same flags.
 """
 
@@ -28,12 +28,12 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.checkpoints import list_checkpoints
-from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
-from sb3_pixgoal.common.run_logs import wall_clock_seconds
-from sb3_pixgoal.common.training import build_or_resume, learn_to, run_callbacks, set_run_logger
 from sb3_pixgoal.contrastive_td3.arguments import DEFAULT_NOISE_STD
-from sb3_pixgoal.zoo_config import (
+from sb3_pixgoal.training.checkpoints import list_checkpoints
+from sb3_pixgoal.training.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
+from sb3_pixgoal.training.run_logs import wall_clock_seconds
+from sb3_pixgoal.training.runs import build_or_resume, learn_to, run_callbacks, set_run_logger
+from sb3_pixgoal.zoo.config import (
     apply_zoo_action_noise,
     linear_schedule,
     load_zoo_entry,
@@ -163,9 +163,9 @@ ROWS["pre_tanh_0.001-reacher"] = dict(env="PixelGoalReacher-v0", pre_tanh_coef=1
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
     """Paper III.F: fit the inverse model on random-policy data (``--updates`` steps), then the same evaluation."""
     from sb3_pixgoal.baselines import InverseModel
-    from sb3_pixgoal.common.callbacks import evaluate_goal_success
     from sb3_pixgoal.common.datasets import collect_dataset
-    from sb3_pixgoal.common.eval_sets import make_eval_pairs
+    from sb3_pixgoal.training.callbacks import evaluate_goal_success
+    from sb3_pixgoal.training.eval_sets import make_eval_pairs
 
     env = gym.make(env_id, **env_kwargs)
     dataset = collect_dataset(env, n_episodes=args.inverse_episodes, seed=args.seed, progress_bar=False)

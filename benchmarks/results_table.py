@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_pixgoal.common.run_logs import (
+from sb3_pixgoal.training.run_logs import (
     EVALUATION_METRICS,
     evaluation_metric,
     read_evaluations,

@@ -23,10 +23,10 @@ import torch as th
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli.evaluate import ACTORS, choose_actor
-from sb3_pixgoal.common.callbacks import rollout_episode
 from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
-from sb3_pixgoal.common.eval_sets import make_eval_pairs
-from sb3_pixgoal.zoo_config import load_zoo_entry
+from sb3_pixgoal.training.callbacks import rollout_episode
+from sb3_pixgoal.training.eval_sets import make_eval_pairs
+from sb3_pixgoal.zoo.config import load_zoo_entry
 
 
 class StateRecorder(gym.Wrapper):

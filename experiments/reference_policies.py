@@ -20,8 +20,8 @@ import numpy as np
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal.cli.common import eval_set_argument
-from sb3_pixgoal.common.callbacks import evaluate_goal_success
-from sb3_pixgoal.common.eval_sets import make_eval_pairs, pairs_digest
+from sb3_pixgoal.training.callbacks import evaluate_goal_success
+from sb3_pixgoal.training.eval_sets import make_eval_pairs, pairs_digest
 
 
 class ConstantPolicy:

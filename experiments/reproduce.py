@@ -3,16 +3,12 @@ Run one row of docs/benchmarks.md that needs code outside the package (``knobs.p
 script) through ``benchmarks/reproduce.py``: the same flags, zoo entry, training sequence and ``runs/<row>/seed<k>/``
 folders.
 
-Usage: ``python experiments/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
-gradient updates); ``python experiments/reproduce.py --list`` shows the rows.
+Usage, from the repository root (neither benchmarks/ nor experiments/ is installed):
+``python -m experiments.reproduce ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
+gradient updates); ``python -m experiments.reproduce --list`` shows the rows.
 """
 
-import sys
-from pathlib import Path
 from typing import Any
-
-# The repository root: neither benchmarks/ nor experiments/ is installed.
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gymnasium as gym
 

@@ -3,7 +3,7 @@ How the latent rewards fall off with the distance to the goal, under a trained m
 ``PixelGoalPointMass-v0`` (whose state is the mass position, so an offset in metres is exact).
 
 For random goals and directions, the mass is placed at each offset from the goal, rendered, and every dense reward
-of :mod:`sb3_pixgoal.common.rewards` is computed between that frame and the goal frame.
+of :mod:`sb3_pixgoal.her.rewards` is computed between that frame and the goal frame.
 
 Usage: ``python experiments/reward_profile.py MODEL.zip [--n-goals 20]``. Last line: one JSON object.
 """
@@ -20,7 +20,7 @@ import torch as th
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.rewards import REWARD_FNS
+from sb3_pixgoal.her.rewards import REWARD_FNS
 
 OFFSETS = (0.0, 0.005, 0.01, 0.015, 0.02, 0.03, 0.04, 0.06, 0.1, 0.2)
 DENSE = ("cosine_dense", "cosine_sqrt_dense", "exp_l2_dense")

@@ -27,7 +27,7 @@ from wall_goals import stop_lines, wall_distance
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
-from sb3_pixgoal.zoo_config import load_zoo_entry
+from sb3_pixgoal.zoo.config import load_zoo_entry
 
 
 def wall_classes(states: np.ndarray, low: np.ndarray, high: np.ndarray, contact: float, band: float) -> dict[str, float]:

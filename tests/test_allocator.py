@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from sb3_pixgoal.common.allocator import reuse_freed_memory
+from sb3_pixgoal.training.allocator import reuse_freed_memory
 
 # Run in a fresh interpreter: the "before" figures need glibc's default settings, which the call changes for good.
 SCRIPT = """
@@ -15,7 +15,7 @@ import hashlib, json, resource
 import torch as th
 from stable_baselines3.common.envs import BitFlippingEnv
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.allocator import reuse_freed_memory
+from sb3_pixgoal.training.allocator import reuse_freed_memory
 
 th.set_num_threads(1)
 

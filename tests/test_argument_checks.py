@@ -6,7 +6,7 @@ import torch as th
 from stable_baselines3.common.envs import BitFlippingEnv
 
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer, PixelEncoder
-from sb3_pixgoal.common.rewards import get_reward_fn
+from sb3_pixgoal.her.rewards import get_reward_fn
 
 
 @pytest.mark.parametrize("pad", [-1, 1.5])

@@ -10,7 +10,7 @@ import torch as th
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.zoo_config import load_zoo_entry
+from sb3_pixgoal.zoo.config import load_zoo_entry
 
 REFERENCE = Path(__file__).parent / "data" / "bitwise_reacher.json"
 # The shipped entry at 36 px and 10-step episodes; a small buffer, 300 updates after 50 random steps.

@@ -10,8 +10,8 @@ from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_pixgoal.common.buffers import IMAGE_KEYS, EncoderHerReplayBuffer, EncoderHerSamples
-from sb3_pixgoal.common.labellers import LatentRewardLabeller, RewardLabeller
+from sb3_pixgoal.her.buffers import IMAGE_KEYS, EncoderHerReplayBuffer, EncoderHerSamples
+from sb3_pixgoal.her.labellers import LatentRewardLabeller, RewardLabeller
 
 SHAPE = (1, 4, 4)
 GOAL_POS = 3  # true goal position of every episode in the crafted data

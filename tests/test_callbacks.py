@@ -11,13 +11,13 @@ from stable_baselines3.common.logger import configure
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.callbacks import (
+from sb3_pixgoal.training.callbacks import (
     ONLINE_ACTOR_KEYS,
     GoalSuccessEvalCallback,
     critic_at_goals,
     evaluate_goal_success,
 )
-from sb3_pixgoal.common.eval_sets import EVAL_SETS, SET_SEEDS, distinct_goals, eval_set_seeds, make_eval_pairs
+from sb3_pixgoal.training.eval_sets import EVAL_SETS, SET_SEEDS, distinct_goals, eval_set_seeds, make_eval_pairs
 
 ENV_KWARGS = dict(image_size=36, episode_length=4)
 

@@ -14,7 +14,7 @@ import pytest
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
 from sb3_pixgoal.common import checkpoints
-from sb3_pixgoal.common.checkpoints import (
+from sb3_pixgoal.training.checkpoints import (
     MANIFEST,
     TMP_PREFIX,
     AtomicCheckpointCallback,
@@ -189,7 +189,8 @@ def test_chaos_kills_at_random_moments(tmp_path, capsys):
     assert summary["n_updates"] == unkilled["n_updates"] == total - 10
     env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
     buffers = [
-        load_latest_checkpoint(str(folder / "checkpoints"), env).replay_buffer for folder in (run, tmp_path / "unkilled")
+        load_latest_checkpoint(str(folder / "checkpoints"), env, ContrastiveTD3).replay_buffer
+        for folder in (run, tmp_path / "unkilled")
     ]
     assert buffers[0].size() == buffers[1].size() == total  # as many transitions
     assert not any(name.startswith(TMP_PREFIX) for name in os.listdir(run / "checkpoints"))
@@ -214,17 +215,17 @@ def test_resume_falls_back_past_a_damaged_checkpoint(tmp_path, tiny_policy_kwarg
             file_handler.truncate(os.path.getsize(path) // 2)
     env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
     with pytest.warns(CheckpointWarning, match=r"Damaged checkpoint.* at 30 steps.*resumed from .* at 20 steps"):
-        model = load_latest_checkpoint(save_path, env, run_id="run-a")
+        model = load_latest_checkpoint(save_path, env, ContrastiveTD3, run_id="run-a")
     assert model.num_timesteps == 20 and model.replay_buffer.size() == 20
     if damage == "missing buffer":
         with pytest.warns(CheckpointWarning, match=r"replay_buffer_30_steps.pkl is missing"):
-            load_latest_checkpoint(save_path, env)
+            load_latest_checkpoint(save_path, env, ContrastiveTD3)
     # Training on from there replaces the damaged checkpoint, and nothing of it stays named.
     callback = AtomicCheckpointCallback(10, save_path, keep_last=3, run_id="run-a")
     model.learn(10, callback=callback, reset_num_timesteps=False)
     manifest = read_manifest(save_path)
     assert [e["num_timesteps"] for e in manifest["checkpoints"]] == [10, 20, 30]
-    assert load_latest_checkpoint(save_path, env).replay_buffer.size() == 30
+    assert load_latest_checkpoint(save_path, env, ContrastiveTD3).replay_buffer.size() == 30
 
 
 def test_corrupt_manifest_is_rebuilt_from_the_records(tmp_path, tiny_policy_kwargs):
@@ -233,7 +234,7 @@ def test_corrupt_manifest_is_rebuilt_from_the_records(tmp_path, tiny_policy_kwar
         file_handler.write('{"num_timesteps": 3')
     env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
     with pytest.warns(CheckpointWarning, match=r"checkpoint.json is corrupt .*rebuilt the list of checkpoints from the 3"):
-        model = load_latest_checkpoint(save_path, env)
+        model = load_latest_checkpoint(save_path, env, ContrastiveTD3)
     assert model.num_timesteps == 30
     with pytest.raises(CheckpointError, match="corrupt"):
         read_manifest(save_path)
@@ -242,9 +243,9 @@ def test_corrupt_manifest_is_rebuilt_from_the_records(tmp_path, tiny_policy_kwar
             with open(os.path.join(save_path, name), "wb") as file_handler:
                 file_handler.write(b"PK\x03\x04 half")
     with pytest.warns(CheckpointWarning), pytest.raises(CheckpointError, match=r"No checkpoint in .* loads: 30 steps"):
-        load_latest_checkpoint(save_path, env)
+        load_latest_checkpoint(save_path, env, ContrastiveTD3)
     with pytest.warns(CheckpointWarning), pytest.raises(CheckpointError, match="another run"):
-        load_latest_checkpoint(save_path, env, run_id="run-b")
+        load_latest_checkpoint(save_path, env, ContrastiveTD3, run_id="run-b")
 
 
 def test_a_damaged_checkpoint_through_the_cli(tmp_path, capsys):
@@ -284,7 +285,7 @@ def test_crash_mid_write_is_never_read(tmp_path, monkeypatch, tiny_policy_kwargs
     (tmp_path / "checkpoints" / "rl_model_40_steps.zip").write_bytes(b"PK\x03\x04 half")
     assert read_manifest(save_path)["num_timesteps"] == 20
 
-    resumed = load_latest_checkpoint(save_path, gym.make("PixelGoalPointMass-v0", **ENV_KWARGS))
+    resumed = load_latest_checkpoint(save_path, gym.make("PixelGoalPointMass-v0", **ENV_KWARGS), ContrastiveTD3)
     assert resumed.num_timesteps == 20 and resumed.replay_buffer.size() == 20
     resumed.learn(10, callback=AtomicCheckpointCallback(10, save_path), reset_num_timesteps=False)
     assert not any(name.startswith(TMP_PREFIX) for name in os.listdir(save_path))  # leftovers cleaned at start
@@ -314,6 +315,6 @@ def test_resume_logger_appends_and_drops_partial_row(tmp_path):
     logger.close()
     assert (tmp_path / "progress.csv").read_text().splitlines() == ["a,b,c", "1,2,", "5,,6"]
     with pytest.raises(FileNotFoundError, match="No complete checkpoint"):
-        load_latest_checkpoint(str(tmp_path), None)
+        load_latest_checkpoint(str(tmp_path), None, ContrastiveTD3)
     with pytest.raises(ValueError, match="at least 1"):
         AtomicCheckpointCallback(0, str(tmp_path))

@@ -19,7 +19,7 @@ from sb3_pixgoal.cli import build_parser, main
 from sb3_pixgoal.cli.common import load_model
 from sb3_pixgoal.cli.plot import aggregate
 from sb3_pixgoal.common.datasets import load_dataset, save_dataset
-from sb3_pixgoal.common.eval_sets import make_eval_pairs, pairs_digest
+from sb3_pixgoal.training.eval_sets import make_eval_pairs, pairs_digest
 
 ENV_ID = "PixelGoalPointMass-v0"
 TINY = ["--image-size", "36", "--episode-length", "5"]

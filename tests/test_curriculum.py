@@ -7,7 +7,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
+from sb3_pixgoal.training.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 
 ENV_KWARGS = dict(image_size=36, episode_length=5)
 

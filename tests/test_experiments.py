@@ -2,7 +2,6 @@
 
 import importlib
 import json
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -14,10 +13,7 @@ from stable_baselines3.common.envs import BitFlippingEnv
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 
-# experiments/ is not installed: import it from the repository root, as experiments/reproduce.py does.
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
+ROOT = Path(__file__).resolve().parents[1]  # experiments/ is not installed: pytest's pythonpath adds the root
 from experiments.actor_routes import ActorRoutedTD3  # noqa: E402
 from experiments.collapse_probe import first_crossings, record_every_update  # noqa: E402
 from experiments.collapse_table import collapse_row  # noqa: E402

@@ -7,9 +7,9 @@ from stable_baselines3.common.logger import configure
 
 from sb3_pixgoal import PixelEncoder, save_pixel_encoder
 from sb3_pixgoal.baselines import InverseModel
-from sb3_pixgoal.common.callbacks import evaluate_goal_success
 from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
-from sb3_pixgoal.common.eval_sets import make_eval_pairs
+from sb3_pixgoal.training.callbacks import evaluate_goal_success
+from sb3_pixgoal.training.eval_sets import make_eval_pairs
 
 TINY = dict(features_dim=16, net_arch=(64, 64), n_filters=(8, 8), strides=(2, 1))
 ENV_KWARGS = dict(image_size=36, episode_length=5)

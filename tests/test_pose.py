@@ -6,8 +6,6 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import sb3_pixgoal  # noqa: F401
-from sb3_pixgoal.common.callbacks import evaluate_goal_success
-from sb3_pixgoal.common.eval_sets import make_eval_pairs
 from sb3_pixgoal.envs.pose import (
     QUADRUPED_GOALS,
     WALKER_GOALS,
@@ -16,6 +14,8 @@ from sb3_pixgoal.envs.pose import (
     shortest_angle,
     walker_pose_success,
 )
+from sb3_pixgoal.training.callbacks import evaluate_goal_success
+from sb3_pixgoal.training.eval_sets import make_eval_pairs
 
 
 def test_shortest_angle_wraps_around() -> None:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_pixgoal.common.rewards import (
+from sb3_pixgoal.her.rewards import (
     DEFAULT_L2_EPS,
     REWARD_FNS,
     cosine_dense,

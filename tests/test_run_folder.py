@@ -13,9 +13,9 @@ from test_checkpoints import run_cli, train_flags
 
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import build_parser, main
-from sb3_pixgoal.common.checkpoints import TMP_PREFIX, atomic_write
-from sb3_pixgoal.common.run_lock import LOCK_FILE
-from sb3_pixgoal.common.run_logs import read_jsonl
+from sb3_pixgoal.training.checkpoints import TMP_PREFIX, atomic_write
+from sb3_pixgoal.training.run_lock import LOCK_FILE
+from sb3_pixgoal.training.run_logs import read_jsonl
 
 UMASK = 0o027
 

@@ -10,7 +10,7 @@ import time
 import pytest
 from test_checkpoints import CHILD_ENV, TRAIN, manifest_steps, run_cli, train_flags
 
-from sb3_pixgoal.common.run_lock import LOCK_FILE, RunLockedError, run_lock
+from sb3_pixgoal.training.run_lock import LOCK_FILE, RunLockedError, run_lock
 
 
 def test_a_folder_has_one_holder(tmp_path):

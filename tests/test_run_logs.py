@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from sb3_pixgoal.common.run_logs import (
+from sb3_pixgoal.training.run_logs import (
     TornLineWarning,
     append_jsonl,
     read_evaluations,

@@ -13,8 +13,6 @@ from stable_baselines3.common.envs import BitFlippingEnv
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
-from sb3_pixgoal.common.callbacks import evaluate_goal_success
-from sb3_pixgoal.common.eval_sets import make_eval_pairs
 from sb3_pixgoal.common.saturation import (
     ActorSaturationWarning,
     SaturationMonitor,
@@ -23,6 +21,8 @@ from sb3_pixgoal.common.saturation import (
     is_collapsed,
 )
 from sb3_pixgoal.contrastive_td3.contrastive_td3 import LOGGED_STATS
+from sb3_pixgoal.training.callbacks import evaluate_goal_success
+from sb3_pixgoal.training.eval_sets import make_eval_pairs
 
 
 def make_model(policy_kwargs: dict, **kwargs) -> ContrastiveTD3:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sb3_pixgoal.cli import main
-from sb3_pixgoal.common.statistics import aggregate_with_intervals, final_score, mean_curve_interval
+from sb3_pixgoal.cli.statistics import aggregate_with_intervals, final_score, mean_curve_interval
 
 
 def write_run(folder: Path, success: list[float], by_goal: list[list[float]] | None = None, pairs: str = "walker") -> None:

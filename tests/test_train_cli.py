@@ -5,7 +5,7 @@ import json
 
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
-from sb3_pixgoal.zoo_config import load_zoo_entry
+from sb3_pixgoal.zoo.config import load_zoo_entry
 
 TINY = '{"net_arch": [32, 32], "features_extractor_kwargs": {"features_dim": 16, "n_filters": [8, 8], "strides": [2, 2]}}'
 

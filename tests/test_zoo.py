@@ -16,8 +16,15 @@ from stable_baselines3.common.save_util import load_from_zip_file
 
 import sb3_pixgoal
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
-from sb3_pixgoal.zoo import ALGO_NAME, GYM_PACKAGE, GoalSuccessZooCallback, find_zoo_config, register_zoo, with_defaults
-from sb3_pixgoal.zoo_sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
+from sb3_pixgoal.zoo.launcher import (
+    ALGO_NAME,
+    GYM_PACKAGE,
+    GoalSuccessZooCallback,
+    find_zoo_config,
+    register_zoo,
+    with_defaults,
+)
+from sb3_pixgoal.zoo.sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
 
 ENV_ID = "PixelGoalReacher-v0"
 REPO_ROOT = Path(sb3_pixgoal.__file__).resolve().parent.parent
@@ -41,7 +48,7 @@ def run_zoo(*args: str, cwd: Path, timeout: float = 600) -> subprocess.Completed
 
 def test_defaults_injected_once() -> None:
     config = find_zoo_config()
-    assert Path(config) == REPO_ROOT / "zoo_configs" / "contrastive_td3.yml"
+    assert Path(config) == REPO_ROOT / "sb3_pixgoal" / "zoo" / "contrastive_td3.yml"
     argv = with_defaults("train", ["--env", ENV_ID])
     assert argv[:6] == ["--algo", ALGO_NAME, "--gym-packages", GYM_PACKAGE, "-conf", config]
     assert argv[6:] == ["--env", ENV_ID]
@@ -63,7 +70,7 @@ def test_defaults_injected_once() -> None:
 
 
 def test_find_zoo_config_error(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    monkeypatch.setattr("sb3_pixgoal.zoo_config.CONFIG_NAME", "missing.yml")
+    monkeypatch.setattr("sb3_pixgoal.zoo.config.CONFIG_NAME", "missing.yml")
     with pytest.raises(FileNotFoundError, match="-conf PATH"):
         find_zoo_config()
     custom = tmp_path / "missing.yml"
@@ -134,7 +141,7 @@ def test_goal_success_zoo_callback(tmp_path: Path, tiny_policy_kwargs: dict) -> 
 
 
 def test_pose_entries_are_scored_on_the_benchmark_goals(tmp_path: Path, tiny_policy_kwargs: dict) -> None:
-    entries = yaml.safe_load((REPO_ROOT / "zoo_configs" / "contrastive_td3.yml").read_text())
+    entries = yaml.safe_load((REPO_ROOT / "sb3_pixgoal" / "zoo" / "contrastive_td3.yml").read_text())
     kwargs = [entries[env_id]["callback"][0]["sb3_pixgoal.zoo.GoalSuccessZooCallback"]
               for env_id in ("PixelGoalWalkerPose-v0", "PixelGoalQuadrupedPose-v0")]  # fmt: skip
     assert kwargs[0] == kwargs[1] and kwargs[0]["protocol"] == "benchmark"

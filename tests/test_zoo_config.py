@@ -9,8 +9,7 @@ from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.zoo import PixGoalExperimentManager
-from sb3_pixgoal.zoo_config import (
+from sb3_pixgoal.zoo.config import (
     SCHEDULE_KEYS,
     apply_zoo_action_noise,
     linear_schedule,
@@ -19,6 +18,7 @@ from sb3_pixgoal.zoo_config import (
     parse_env_wrapper,
     parse_schedule,
 )
+from sb3_pixgoal.zoo.launcher import PixGoalExperimentManager
 
 
 def test_parse_schedule() -> None:

@@ -46,8 +46,8 @@ def user_errors() -> tuple[type[Exception], ...]:
     """
     from gymnasium.error import Error as GymnasiumError
 
-    from sb3_pixgoal.common.checkpoints import CheckpointError
-    from sb3_pixgoal.common.run_lock import RunLockedError
+    from sb3_pixgoal.training.checkpoints import CheckpointError
+    from sb3_pixgoal.training.run_lock import RunLockedError
 
     return (ValueError, TypeError, OSError, GymnasiumError, CheckpointError, RunLockedError)
 

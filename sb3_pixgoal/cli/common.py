@@ -47,7 +47,7 @@ def add_progress_argument(parser: argparse.ArgumentParser) -> None:
 
 def add_runs_arguments(parser: argparse.ArgumentParser) -> None:
     """
-    Add the run folders and ``--labels``, as :func:`~sb3_pixgoal.common.run_logs.find_runs` groups them.
+    Add the run folders and ``--labels``, as :func:`~sb3_pixgoal.training.run_logs.find_runs` groups them.
 
     :param parser: A subcommand's parser.
     """
@@ -92,7 +92,7 @@ def check_env_id(env_id: str) -> None:
     :param env_id: A ``--env`` value.
     :raises ValueError: If no env of that id is registered, naming the package's ids.
     """
-    import sb3_pixgoal  # noqa: F401  (registers the envs)
+    import sb3_pixgoal.envs  # noqa: F401  (registers the envs)
     from sb3_pixgoal.envs import ENV_IDS
 
     if env_id not in gym.registry:

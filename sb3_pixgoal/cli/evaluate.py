@@ -15,7 +15,7 @@ from sb3_pixgoal.cli.common import (
     image_size_of,
     load_model,
 )
-from sb3_pixgoal.common.eval_sets import PROTOCOLS
+from sb3_pixgoal.training.eval_sets import PROTOCOLS
 
 #: ``--actor`` choices: the model's own ``predict_with_target_actor``, or an override (see :func:`choose_actor`).
 ACTORS = ("saved", "online", "target")
@@ -53,9 +53,9 @@ def evaluate(args: argparse.Namespace) -> dict:
     """
     import gymnasium as gym
 
-    from sb3_pixgoal.common.callbacks import evaluate_goal_success
-    from sb3_pixgoal.common.checkpoints import write_json_atomic
-    from sb3_pixgoal.common.eval_sets import (
+    from sb3_pixgoal.training.callbacks import evaluate_goal_success
+    from sb3_pixgoal.training.checkpoints import write_json_atomic
+    from sb3_pixgoal.training.eval_sets import (
         eval_set_seeds,
         make_eval_pairs,
         pairs_digest,

@@ -65,8 +65,8 @@ def write_rollouts(path: Path, model: Any, evaluation: Any, n_episodes: int) -> 
     """
     import cv2
 
-    from sb3_pixgoal.common.callbacks import rollout_episode
-    from sb3_pixgoal.common.checkpoints import atomic_write
+    from sb3_pixgoal.training.callbacks import rollout_episode
+    from sb3_pixgoal.training.checkpoints import atomic_write
 
     strips = []
     for episode in range(n_episodes):
@@ -101,8 +101,8 @@ def write_final_outputs(
     :param write: The outputs to write (:func:`final_outputs`, or those of them that are missing).
     :return: The run's summary (as in ``summary.json``).
     """
-    from sb3_pixgoal.common.checkpoints import atomic_write, write_json_atomic
-    from sb3_pixgoal.common.eval_sets import success_standard_error
+    from sb3_pixgoal.training.checkpoints import atomic_write, write_json_atomic
+    from sb3_pixgoal.training.eval_sets import success_standard_error
 
     output = Path(settings["output"])
     if "model.zip" in write:

@@ -106,7 +106,7 @@ def heatmap(args: argparse.Namespace) -> dict:
     from tqdm.auto import tqdm
 
     from sb3_pixgoal.cli.common import check_model_fits_env, load_model, make_env
-    from sb3_pixgoal.common.goal_selection import encode_frames
+    from sb3_pixgoal.common.goal_subsets import encode_frames
 
     if args.actions and not args.model:
         raise ValueError("--actions plots a policy: give --model (a ContrastiveTD3 .zip), not --encoder.")

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 
 from sb3_pixgoal.cli.common import add_runs_arguments
-from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, default_label, evaluation_metric, find_runs, read_evaluations
-from sb3_pixgoal.common.statistics import mean_curve_interval
+from sb3_pixgoal.cli.statistics import mean_curve_interval
+from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, default_label, evaluation_metric, find_runs, read_evaluations
 
 X_AXES = (("n_updates", "gradient updates"), ("timesteps", "env steps"))
 #: ``--band`` choices and their titles.

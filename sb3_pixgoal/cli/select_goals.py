@@ -63,7 +63,7 @@ def select_goals(args: argparse.Namespace) -> dict:
     """
     import cv2
 
-    from sb3_pixgoal.common.goal_selection import encode_frames, select_diverse_goals
+    from sb3_pixgoal.common.goal_subsets import encode_frames, select_diverse_goals
 
     candidates = load_candidates(args)
     frames = candidates["frames"]

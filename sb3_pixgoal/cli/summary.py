@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from sb3_pixgoal.cli.common import add_runs_arguments, check_output_file
-from sb3_pixgoal.common.run_logs import EVALUATION_METRICS, evaluation_metric, find_runs, read_evaluations
+from sb3_pixgoal.cli.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
 from sb3_pixgoal.common.saturation import COLLAPSE_DOCS, is_collapsed
-from sb3_pixgoal.common.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
+from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, evaluation_metric, find_runs, read_evaluations
 
 
 def scored_evaluations(run: Path, args: argparse.Namespace) -> list[dict]:

@@ -65,7 +65,7 @@ def run_files(folder: Path) -> list[str]:
     :return: The names in it that a training run writes (none: the folder holds no run), files that a kill left half
         written (``.tmp-*``) included.
     """
-    from sb3_pixgoal.common.checkpoints import TMP_PREFIX
+    from sb3_pixgoal.training.checkpoints import TMP_PREFIX
 
     if not folder.is_dir():
         return []
@@ -115,7 +115,7 @@ def remove_run_files(folder: Path) -> None:
 
     :param folder: A run folder (see :func:`is_run_folder`).
     """
-    from sb3_pixgoal.common.checkpoints import MANIFEST, TMP_PREFIX
+    from sb3_pixgoal.training.checkpoints import MANIFEST, TMP_PREFIX
 
     for name in run_files(folder):
         path = folder / name
@@ -151,7 +151,7 @@ def new_run_settings(args: argparse.Namespace) -> dict[str, Any]:
         run.
     """
     from sb3_pixgoal.cli.common import check_env_id
-    from sb3_pixgoal.zoo_config import read_zoo_entry
+    from sb3_pixgoal.zoo.config import read_zoo_entry
 
     settings = {
         key: DEFAULTS.get(key) if value is None else value for key, value in vars(args).items() if key not in NOT_SAVED
@@ -200,7 +200,7 @@ def resumed_run_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def _hyperparams(settings: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The run's zoo entry, then the flags given explicitly on top."""
-    from sb3_pixgoal.zoo_config import parse_zoo_entry
+    from sb3_pixgoal.zoo.config import parse_zoo_entry
 
     hyperparams, env_kwargs = parse_zoo_entry(settings["zoo_entry"])
     for key in ("learning_starts", "buffer_size", "batch_size"):
@@ -239,7 +239,7 @@ def _log_formats(text: str) -> list[str]:
 
 def _final_model(output: Path, env: Any, timesteps: int) -> Any:
     """:return: The ``model.zip`` of a run without checkpoints if it reached ``timesteps``, else None."""
-    from sb3_pixgoal import ContrastiveTD3
+    from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
 
     if not zipfile.is_zipfile(output / "model.zip"):
         return None
@@ -273,8 +273,9 @@ def _open_run(
 
     :return: The model, whether it was resumed, and what to tell the user, the last notice saying where it starts.
     """
-    from sb3_pixgoal.common.run_lock import run_lock
-    from sb3_pixgoal.common.training import build_or_resume
+    from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
+    from sb3_pixgoal.training.run_lock import run_lock
+    from sb3_pixgoal.training.runs import build_or_resume
 
     output = Path(settings["output"])
     if not args.resume:
@@ -283,7 +284,9 @@ def _open_run(
         check_output_folder(output, args.overwrite)  # again: a run may have ended in it since
         return model, False, []
     stack.enter_context(run_lock(output))  # before its checkpoints are read
-    model, resumed, notices = build_or_resume(output, env, build, resume=True, run_id=settings["run_id"])
+    model, resumed, notices = build_or_resume(
+        output, env, build, resume=True, algo_class=ContrastiveTD3, run_id=settings["run_id"]
+    )
     if not resumed:
         final = _final_model(output, env, settings["timesteps"] if args.timesteps is None else args.timesteps)
         if final is not None:
@@ -305,11 +308,11 @@ def train(args: argparse.Namespace) -> dict:
     :param args: Parsed command-line arguments.
     :return: A summary (also written to ``summary.json``).
     """
-    from sb3_pixgoal import ContrastiveTD3
     from sb3_pixgoal.cli.common import make_env
-    from sb3_pixgoal.common.checkpoints import TMP_PREFIX, write_json_atomic
-    from sb3_pixgoal.common.training import learn_to, run_callbacks, set_run_logger
-    from sb3_pixgoal.zoo_config import apply_zoo_action_noise, parse_env_wrapper
+    from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
+    from sb3_pixgoal.training.checkpoints import TMP_PREFIX, write_json_atomic
+    from sb3_pixgoal.training.runs import learn_to, run_callbacks, set_run_logger
+    from sb3_pixgoal.zoo.config import apply_zoo_action_noise, parse_env_wrapper
 
     settings = resumed_run_settings(args) if args.resume else new_run_settings(args)
     output, run_id = Path(settings["output"]), settings["run_id"]
@@ -438,7 +441,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "--config",
         default=None,
         help="rl-zoo-style YAML whose entry for --env gives the hyperparameters (default: the shipped "
-        "zoo_configs/contrastive_td3.yml; 'none': ContrastiveTD3's defaults). The flags below override it.",
+        "sb3_pixgoal/zoo/contrastive_td3.yml; 'none': ContrastiveTD3's defaults). The flags below override it.",
     )
     p_train.add_argument("--image-size", type=int, default=None, help="Frame size (config / env default: 64).")
     p_train.add_argument("--episode-length", type=_positive_int, default=None, help="Agent steps per episode (default 50).")

@@ -16,7 +16,6 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 
-from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer, EncoderHerSamples
 from sb3_pixgoal.common.curl import duplicate_frames
 from sb3_pixgoal.common.encoders import (
     check_goal_image_space,
@@ -33,6 +32,7 @@ from sb3_pixgoal.contrastive_td3.arguments import (
 )
 from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy, policy_kwargs_with
 from sb3_pixgoal.contrastive_td3.train_logs import LOGGED_STATS, TrainLogs, new_train_logs, record_train_logs
+from sb3_pixgoal.her.buffers import EncoderHerReplayBuffer, EncoderHerSamples
 
 SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
 

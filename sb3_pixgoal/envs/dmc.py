@@ -6,7 +6,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sb3_pixgoal.envs.render import mujoco
-from sb3_pixgoal.envs.wrapper import PixelGoalDMCEnv, _dm_control_env
+from sb3_pixgoal.envs.wrapper import PixelGoalDMCEnv, dm_control_env
 
 #: Visual-only geom styles: name -> (radius, rgba).
 GeomStyle = dict[str, tuple[float, tuple[float, float, float, float]]]
@@ -80,7 +80,7 @@ class DMCPixelGoalEnv(PixelGoalDMCEnv):
         previous_frame: bool = False,
         **kwargs: Any,
     ) -> None:
-        env = _dm_control_env((self.domain, self.task_name))
+        env = dm_control_env((self.domain, self.task_name))
         options: dict[str, Any] = dict(
             camera=top_down_camera(env.physics.model.ptr, self.view_half_width),
             # Static methods, not bound ones: the env would otherwise hold a reference cycle to itself.

@@ -34,7 +34,7 @@ def free_joint_translation(model: "mujoco.MjModel") -> np.ndarray:
     return mask
 
 
-def _dm_control_env(env: Any) -> Any:
+def dm_control_env(env: Any) -> Any:
     """The ``dm_control.rl.control.Environment`` of a shimmy env, a dm_control env, or a (domain, task) pair."""
     try:
         from dm_control import suite
@@ -246,7 +246,7 @@ def PixelGoalWrapper(env: Any, **kwargs: Any) -> PixelGoalDMCEnv:
     :param kwargs: Options of :class:`PixelGoalDMCEnv`.
     :return: The pixel goal env, which owns the dm_control env.
     """
-    return PixelGoalDMCEnv(_dm_control_env(env), **kwargs)
+    return PixelGoalDMCEnv(dm_control_env(env), **kwargs)
 
 
 def make_pixel_goal_dmc(domain: str, task: str, **kwargs: Any) -> PixelGoalDMCEnv:

@@ -1,8 +1,8 @@
 """
-Reward labellers of :class:`~sb3_pixgoal.common.buffers.EncoderHerReplayBuffer`: one call per sampled batch returns
+Reward labellers of :class:`~sb3_pixgoal.her.buffers.EncoderHerReplayBuffer`: one call per sampled batch returns
 its rewards and their statistics.
 
-- :class:`LatentRewardLabeller`: a latent reward (a name of :data:`~sb3_pixgoal.common.rewards.REWARD_FNS` or a
+- :class:`LatentRewardLabeller`: a latent reward (a name of :data:`~sb3_pixgoal.her.rewards.REWARD_FNS` or a
   callable) of the reward encoder's latents of (next frame, goal frame). The model hands the buffer that encoder
   with ``buffer.set_reward_latents(policy.reward_latents)``.
 - :class:`OracleRewardLabeller`: 0 where the true states are within ``distance_threshold``, else -1.
@@ -12,13 +12,13 @@ its rewards and their statistics.
 import copy
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_pixgoal.common.rewards import (
+from sb3_pixgoal.her.rewards import (
     REWARD_FNS,
     SPARSE_DECISION_THRESHOLD,
     RewardFn,
@@ -27,13 +27,23 @@ from sb3_pixgoal.common.rewards import (
     reward_decision_threshold,
 )
 
-if TYPE_CHECKING:
-    from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
-
 #: ``uint8 (N, C, H, W) frames on the buffer's device -> (N, d) latents``
 EncodeFn = Callable[[th.Tensor], th.Tensor]
 #: Names of the labellers that do not use the encoder.
 NON_ENCODER_REWARDS = ("oracle", "env")
+
+
+class LabelledBuffer(Protocol):
+    """What a labeller reads of :class:`~sb3_pixgoal.her.buffers.EncoderHerReplayBuffer`."""
+
+    reward_fn: Any
+    env: Any
+    rewards: np.ndarray
+    infos: np.ndarray
+    copy_info_dict: bool
+    next_states: np.ndarray | None
+
+    def to_device(self, tensor: th.Tensor) -> th.Tensor: ...
 
 
 class RewardBatch(NamedTuple):
@@ -75,7 +85,7 @@ class RewardStats(NamedTuple):
         """
         :return: ``reward_mean``, ``reward_std`` (their spread over the batch; a reward that no longer tells
             transitions apart has none), ``encoder_reward_mean`` (for encoder rewards), plus, with true states,
-            those of :func:`~sb3_pixgoal.common.rewards.reward_agreement`.
+            those of :func:`~sb3_pixgoal.her.rewards.reward_agreement`.
         """
         stats = {"reward_mean": self.rewards.mean().item(), "reward_std": self.rewards.std().item()}
         if self.from_encoder:
@@ -109,13 +119,13 @@ class RewardLabeller(ABC):
     #: The reward encoder where ``uses_encoder``, attached by ``EncoderHerReplayBuffer.set_reward_latents``.
     reward_latents: EncodeFn | None = None
 
-    def check(self, buffer: "EncoderHerReplayBuffer") -> None:  # noqa: B027 (optional hook)
+    def check(self, buffer: LabelledBuffer) -> None:  # noqa: B027 (optional hook)
         """
         :param buffer: The buffer about to sample.
         :raises RuntimeError: If the labeller cannot label that buffer's batches yet.
         """
 
-    def __call__(self, batch: RewardBatch, buffer: "EncoderHerReplayBuffer", env: VecNormalize | None = None) -> RewardLabels:
+    def __call__(self, batch: RewardBatch, buffer: LabelledBuffer, env: VecNormalize | None = None) -> RewardLabels:
         """
         :param batch: The sampled batch.
         :param buffer: The buffer it comes from.
@@ -131,7 +141,7 @@ class RewardLabeller(ABC):
 
     @abstractmethod
     def rewards(
-        self, batch: RewardBatch, buffer: "EncoderHerReplayBuffer", env: VecNormalize | None
+        self, batch: RewardBatch, buffer: LabelledBuffer, env: VecNormalize | None
     ) -> tuple[th.Tensor, th.Tensor | None, th.Tensor | None]:
         """
         :return: Rewards ``(B, 1)`` on the buffer's device, and the next and goal latents (or None).
@@ -142,7 +152,7 @@ class LatentRewardLabeller(RewardLabeller):
     """
     A latent reward of the reward encoder's latents of (next frame, goal frame), in one batched call without grad.
 
-    :param reward_fn: A name from :data:`~sb3_pixgoal.common.rewards.REWARD_FNS` or a callable
+    :param reward_fn: A name from :data:`~sb3_pixgoal.her.rewards.REWARD_FNS` or a callable
         ``(next_latents, goal_latents) -> rewards`` in ``[-1, 0]``.
     :param reward_eps: Threshold of a sparse latent reward (None: its default); also sets the decision threshold.
     """
@@ -157,7 +167,7 @@ class LatentRewardLabeller(RewardLabeller):
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "reward_latents": None}  # it references the model
 
-    def check(self, buffer: "EncoderHerReplayBuffer") -> None:
+    def check(self, buffer: LabelledBuffer) -> None:
         if self.reward_latents is None:
             raise RuntimeError(
                 f"reward_fn={buffer.reward_fn!r} needs the reward encoder: call set_reward_latents(encode) before "
@@ -165,7 +175,7 @@ class LatentRewardLabeller(RewardLabeller):
             )
 
     def rewards(
-        self, batch: RewardBatch, buffer: "EncoderHerReplayBuffer", env: VecNormalize | None
+        self, batch: RewardBatch, buffer: LabelledBuffer, env: VecNormalize | None
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         assert self.reward_latents is not None
         n = len(batch.batch_indices)
@@ -179,13 +189,11 @@ class LatentRewardLabeller(RewardLabeller):
 class OracleRewardLabeller(RewardLabeller):
     """0 where the true next state is within the buffer's ``distance_threshold`` of the goal state, else -1."""
 
-    def check(self, buffer: "EncoderHerReplayBuffer") -> None:
+    def check(self, buffer: LabelledBuffer) -> None:
         if buffer.next_states is None:
             raise RuntimeError("reward_fn='oracle' needs true states: infos must carry 'state' and 'goal_state'")
 
-    def rewards(
-        self, batch: RewardBatch, buffer: "EncoderHerReplayBuffer", env: VecNormalize | None
-    ) -> tuple[th.Tensor, None, None]:
+    def rewards(self, batch: RewardBatch, buffer: LabelledBuffer, env: VecNormalize | None) -> tuple[th.Tensor, None, None]:
         assert batch.success is not None
         return buffer.to_device(th.from_numpy(batch.success.astype(np.float32).reshape(-1, 1) - 1.0)), None, None
 
@@ -193,13 +201,11 @@ class OracleRewardLabeller(RewardLabeller):
 class EnvRewardLabeller(RewardLabeller):
     """Stored env rewards for real transitions, ``env.compute_reward`` of the first env for relabelled ones (SB3's HER)."""
 
-    def check(self, buffer: "EncoderHerReplayBuffer") -> None:
+    def check(self, buffer: LabelledBuffer) -> None:
         if buffer.env is None:
             raise RuntimeError("reward_fn='env' needs the env: pass it to the buffer or call set_env() after loading")
 
-    def rewards(
-        self, batch: RewardBatch, buffer: "EncoderHerReplayBuffer", env: VecNormalize | None
-    ) -> tuple[th.Tensor, None, None]:
+    def rewards(self, batch: RewardBatch, buffer: LabelledBuffer, env: VecNormalize | None) -> tuple[th.Tensor, None, None]:
         assert buffer.env is not None
         batch_indices, env_indices, n_real = batch.batch_indices, batch.env_indices, batch.n_real
         rewards = np.empty(len(batch_indices), dtype=np.float32)

@@ -22,7 +22,8 @@ except ImportError:  # optional, as in SB3
     psutil = None
 
 from sb3_pixgoal.common.encoders import check_goal_image_space
-from sb3_pixgoal.common.labellers import (
+from sb3_pixgoal.common.observation_keys import GOAL_KEYS, PREVIOUS_FRAME_KEY
+from sb3_pixgoal.her.labellers import (
     EncodeFn,
     RewardBatch,
     RewardLabeller,
@@ -30,8 +31,7 @@ from sb3_pixgoal.common.labellers import (
     RewardStats,
     make_labeller,
 )
-from sb3_pixgoal.common.observation_keys import GOAL_KEYS, PREVIOUS_FRAME_KEY
-from sb3_pixgoal.common.rewards import RewardFn
+from sb3_pixgoal.her.rewards import RewardFn
 
 #: The observation keys, all uint8 (C, H, W) frames.
 IMAGE_KEYS = GOAL_KEYS
@@ -117,7 +117,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     buffer was not told about, e.g. a second ``learn()``) truncates that episode, with a warning.
 
     Rewards of real and relabelled transitions come from its ``labeller``
-    (:mod:`sb3_pixgoal.common.labellers`): by default ``reward_fn`` applied to the reward encoder's latents of
+    (:mod:`sb3_pixgoal.her.labellers`): by default ``reward_fn`` applied to the reward encoder's latents of
     (next frame, goal frame), attached with :meth:`set_reward_latents` before sampling.
     ``reward_fn="oracle"`` uses true states instead, ``reward_fn="env"`` behaves like SB3's HerReplayBuffer.
 
@@ -142,9 +142,9 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     :param goal_selection_strategy: Strategy for sampling goals for replay: ``future``, ``final`` or ``episode``
     :param copy_info_dict: Whether to store infos (without ``terminal_observation``) and pass copies of them to
         ``compute_reward()`` for ``reward_fn="env"``
-    :param reward_fn: A name from :data:`sb3_pixgoal.common.rewards.REWARD_FNS` (default ``"cosine_sqrt_dense"``),
+    :param reward_fn: A name from :data:`sb3_pixgoal.her.rewards.REWARD_FNS` (default ``"cosine_sqrt_dense"``),
         ``"oracle"``, ``"env"``, a picklable callable ``(next_latents, goal_latents) -> rewards`` in ``[-1, 0]``, or a
-        :class:`~sb3_pixgoal.common.labellers.RewardLabeller`
+        :class:`~sb3_pixgoal.her.labellers.RewardLabeller`
     :param reward_eps: Threshold of a sparse latent reward (None: its default); also sets the
         decision threshold of the agreement statistics (see ``reward_decision_threshold``)
     :param distance_threshold: True-state success radius for the oracle reward and the agreement statistics;

@@ -9,8 +9,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_pixgoal.common.buffers import EncoderHerReplayBuffer
-from sb3_pixgoal.common.goal_selection import encode_frames, select_diverse_goals
+from sb3_pixgoal.common.goal_subsets import encode_frames, select_diverse_goals
+from sb3_pixgoal.her.buffers import EncoderHerReplayBuffer
 
 
 class GoalPoolWrapper(gym.Wrapper):
@@ -71,7 +71,7 @@ class DiverseGoalCurriculumCallback(BaseCallback):
         if not isinstance(self.model.replay_buffer, EncoderHerReplayBuffer):
             raise TypeError("DiverseGoalCurriculumCallback needs an EncoderHerReplayBuffer (it holds frames and states).")
         if not self.training_env.has_attr("set_goal_pool"):
-            raise TypeError("Wrap the training env in sb3_pixgoal.common.curriculum.GoalPoolWrapper to use the curriculum.")
+            raise TypeError("Wrap the training env in sb3_pixgoal.training.curriculum.GoalPoolWrapper to use the curriculum.")
 
     def _on_step(self) -> bool:
         if self.n_calls % self.refresh_freq == 0 and self.model.num_timesteps > self.model.learning_starts:

@@ -9,10 +9,10 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
-from sb3_pixgoal.common.checkpoints import atomic_write
-from sb3_pixgoal.common.eval_sets import Pairs, distinct_goals, make_eval_pairs, pairs_digest
-from sb3_pixgoal.common.run_logs import append_jsonl, read_evaluations
 from sb3_pixgoal.common.saturation import action_saturation, action_spread
+from sb3_pixgoal.training.checkpoints import atomic_write
+from sb3_pixgoal.training.eval_sets import Pairs, distinct_goals, make_eval_pairs, pairs_digest
+from sb3_pixgoal.training.run_logs import append_jsonl, read_evaluations
 
 #: What ``evaluations.jsonl`` keeps of the online actor's evaluation when the model predicts with its target actor.
 ONLINE_ACTOR_KEYS = ("success_rate", "success_any", "final_distance", "success_by_goal")
@@ -144,7 +144,7 @@ class GoalSuccessEvalCallback(BaseCallback):
     """
     Evaluate the deterministic policy every ``eval_freq`` steps on a FIXED, seeded evaluation set (by default the
     100 (start, goal) pairs of the development set, each with its own goal; see
-    :func:`~sb3_pixgoal.common.eval_sets.make_eval_pairs`) and log ``eval/success_rate`` (final step, true state),
+    :func:`~sb3_pixgoal.training.eval_sets.make_eval_pairs`) and log ``eval/success_rate`` (final step, true state),
     ``eval/success_any``, ``eval/final_distance`` and ``eval/n_updates`` to SB3's logger; keep the best model. When
     training resumes (the model already has timesteps), the evaluations in ``log_path`` up to that step are read
     back, so the best model is judged against the whole run; they must come from the same evaluation set (a

@@ -1,11 +1,10 @@
-"""The shipped rl-zoo-style config (``zoo_configs/contrastive_td3.yml``): where it is and what an entry holds.
+"""The shipped rl-zoo-style config (``sb3_pixgoal/zoo/contrastive_td3.yml``): where it is and what an entry holds.
 
 Kept free of rl-zoo3 imports so ``sb3-pixgoal train`` and the benchmarks read the same tuned values as the zoo.
 """
 
 import importlib
 import os
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -24,21 +23,13 @@ CONFIG_ENV_VAR = "SB3_PIXGOAL_ZOO_CONFIG"
 
 def find_zoo_config() -> str:
     """
-    Locate the shipped ``zoo_configs/contrastive_td3.yml``.
-
-    Looked up, in order: ``$SB3_PIXGOAL_ZOO_CONFIG``; the source checkout (``<repo>/zoo_configs/``, next to the
-    package); the package folder (``sb3_pixgoal/zoo_configs/``, if shipped as package data); the install's data
-    folder (``<sys.prefix>/share/sb3_pixgoal/zoo_configs/``, if shipped as ``data_files``).
+    Locate the zoo config: ``$SB3_PIXGOAL_ZOO_CONFIG`` if set, else the ``contrastive_td3.yml`` shipped beside this
+    module (package data).
 
     :return: Path of the config file
     :raises FileNotFoundError: With the places looked at, if none has it
     """
-    package_dir = Path(__file__).resolve().parent
-    candidates = [
-        package_dir.parent / "zoo_configs" / CONFIG_NAME,
-        package_dir / "zoo_configs" / CONFIG_NAME,
-        Path(sys.prefix) / "share" / "sb3_pixgoal" / "zoo_configs" / CONFIG_NAME,
-    ]
+    candidates = [Path(__file__).resolve().parent / CONFIG_NAME]
     if os.environ.get(CONFIG_ENV_VAR):
         candidates.insert(0, Path(os.environ[CONFIG_ENV_VAR]))
     for candidate in candidates:
@@ -46,7 +37,7 @@ def find_zoo_config() -> str:
             return str(candidate)
     raise FileNotFoundError(
         f"Cannot find the zoo config {CONFIG_NAME}; looked at: {', '.join(map(str, candidates))}. "
-        f"Pass one with -conf PATH, set {CONFIG_ENV_VAR}, or install sb3_pixgoal from a source checkout (pip install -e .)."
+        f"Pass one with -conf PATH, or set {CONFIG_ENV_VAR}."
     )
 
 

@@ -6,7 +6,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from sb3_pixgoal.common.run_logs import evaluation_metric
+from sb3_pixgoal.training.run_logs import evaluation_metric
 
 #: Bootstrap replications: the bounds of a 95% interval move by about 0.001 between seeds of the bootstrap at this
 #: count, and rliable's 50,000 take about five times as long.
@@ -36,8 +36,8 @@ def final_score(evaluations: Sequence[dict], metric: str = "success_rate", last:
     """
     A run's result: the mean of its last ``last`` evaluations, so that one lucky or unlucky evaluation is not the result.
 
-    :param evaluations: The run's evaluations, in order (:func:`~sb3_pixgoal.common.run_logs.read_evaluations`).
-    :param metric: The metric (see :data:`~sb3_pixgoal.common.run_logs.EVALUATION_METRICS`).
+    :param evaluations: The run's evaluations, in order (:func:`~sb3_pixgoal.training.run_logs.read_evaluations`).
+    :param metric: The metric (see :data:`~sb3_pixgoal.training.run_logs.EVALUATION_METRICS`).
     :param last: How many of the last evaluations.
     :return: Their mean.
     :raises ValueError: If the run has fewer evaluations.

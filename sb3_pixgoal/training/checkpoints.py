@@ -81,7 +81,7 @@ class CheckpointWarning(UserWarning):
     """A damaged checkpoint or manifest was skipped while resuming."""
 
 
-def _read_json(path: str) -> dict[str, Any]:
+def read_json(path: str) -> dict[str, Any]:
     try:
         with open(path) as file_handler:
             data = json.load(file_handler)
@@ -100,7 +100,7 @@ def read_manifest(save_path: str) -> dict[str, Any] | None:
     :raises CheckpointError: If the manifest is not valid JSON.
     """
     path = os.path.join(save_path, MANIFEST)
-    return _read_json(path) if os.path.exists(path) else None
+    return read_json(path) if os.path.exists(path) else None
 
 
 def record_name(model_name: str) -> str:
@@ -128,7 +128,7 @@ def list_checkpoints(save_path: str) -> list[dict[str, Any]]:
         for path in glob.glob(os.path.join(glob.escape(save_path), "*.json")):
             if os.path.basename(path) != MANIFEST:
                 try:
-                    record = _read_json(path)
+                    record = read_json(path)
                 except CheckpointError:
                     continue
                 if {"num_timesteps", "model", "replay_buffer"} <= set(record):
@@ -265,7 +265,7 @@ def check_run_id(save_path: str, entries: list[dict[str, Any]], run_id: str | No
 def load_latest_checkpoint(
     save_path: str,
     env: GymEnv | None,
-    algo_class: type[BaseAlgorithm] | None = None,
+    algo_class: type[BaseAlgorithm],
     device: str = "auto",
     load_replay_buffer: bool = True,
     run_id: str | None = None,
@@ -279,7 +279,7 @@ def load_latest_checkpoint(
 
     :param save_path: Checkpoint folder.
     :param env: Env to attach (needed to keep training and for HER buffers).
-    :param algo_class: Algorithm class; defaults to :class:`~sb3_pixgoal.ContrastiveTD3`.
+    :param algo_class: Algorithm class of the checkpointed model.
     :param device: Torch device.
     :param load_replay_buffer: Also restore the replay buffer (its last, cut-off episode is truncated).
     :param run_id: The run's identity: checkpoints of any other run are refused (None: not checked).
@@ -292,16 +292,12 @@ def load_latest_checkpoint(
     if not entries:
         raise FileNotFoundError(f"No complete checkpoint in {save_path} (no {MANIFEST}).")
     check_run_id(save_path, entries, run_id)
-    if algo_class is None:
-        from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
-
-        algo_class = ContrastiveTD3
     damaged: list[str] = []
     for entry in entries:
         try:
-            model = algo_class.load(_existing(save_path, entry["model"]), env=env, device=device, **kwargs)
+            model = algo_class.load(existing_file(save_path, entry["model"]), env=env, device=device, **kwargs)
             if load_replay_buffer and entry["replay_buffer"] is not None:
-                model.load_replay_buffer(_existing(save_path, entry["replay_buffer"]))  # type: ignore[attr-defined]
+                model.load_replay_buffer(existing_file(save_path, entry["replay_buffer"]))  # type: ignore[attr-defined]
         except Exception as error:  # any failure to read a checkpoint's files: try the older one
             damaged.append(f"{entry['num_timesteps']} steps ({type(error).__name__}: {error})")
             continue
@@ -315,8 +311,13 @@ def load_latest_checkpoint(
     raise CheckpointError(f"No checkpoint in {save_path} loads: {'; '.join(damaged)}")
 
 
-def _existing(save_path: str, name: str) -> str:
-    # SB3 appends a suffix to a path that does not exist and reports that one (``...pkl.pkl``): name the real file.
+def existing_file(save_path: str, name: str) -> str:
+    """
+    :param save_path: A checkpoint folder.
+    :param name: A file name in it.
+    :return: Its path.
+    :raises FileNotFoundError: If it is missing (SB3 would append a suffix to the path and report that one instead).
+    """
     path = os.path.join(save_path, name)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path} is missing")

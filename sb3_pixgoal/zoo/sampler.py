@@ -12,9 +12,9 @@ from typing import Any
 
 import optuna
 
-from sb3_pixgoal.common.rewards import REWARD_FNS
 from sb3_pixgoal.contrastive_td3.arguments import ENCODER_GRADIENTS
-from sb3_pixgoal.zoo_config import zoo_action_noise
+from sb3_pixgoal.her.rewards import REWARD_FNS
+from sb3_pixgoal.zoo.config import zoo_action_noise
 
 #: Keys of the sampled parameters that belong to the replay buffer, not to the algorithm.
 BUFFER_KEYS = ("reward_fn", "n_sampled_goal", "goal_selection_strategy")

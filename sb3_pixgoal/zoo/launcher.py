@@ -13,11 +13,11 @@ import sys
 import time
 from typing import Any
 
-import sb3_pixgoal  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
-from sb3_pixgoal.common.allocator import reuse_freed_memory
-from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback, evaluation_due
-from sb3_pixgoal.common.checkpoints import _existing, _read_json, record_name
-from sb3_pixgoal.common.training import run_callbacks
+import sb3_pixgoal.envs  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
+from sb3_pixgoal.training.allocator import reuse_freed_memory
+from sb3_pixgoal.training.callbacks import GoalSuccessEvalCallback, evaluation_due
+from sb3_pixgoal.training.checkpoints import existing_file, read_json, record_name
+from sb3_pixgoal.training.runs import run_callbacks
 
 try:
     import rl_zoo3
@@ -31,8 +31,8 @@ except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("sb3_pixgoal.zoo needs rl-zoo3 and optuna: pip install 'sb3_pixgoal[zoo]'") from error
 
 from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
-from sb3_pixgoal.zoo_config import find_zoo_config
-from sb3_pixgoal.zoo_sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
+from sb3_pixgoal.zoo.config import find_zoo_config
+from sb3_pixgoal.zoo.sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
 
 #: Name of the algorithm in rl-zoo3 (``--algo``, log folder ``<log-folder>/contrastive_td3/``).
 ALGO_NAME = "contrastive_td3"
@@ -54,7 +54,7 @@ class PixGoalExperimentManager(ExperimentManager):
     @staticmethod
     def _preprocess_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
         # rl-zoo3 reads lin_<value> for learning_rate only; ContrastiveTD3 has two more learning rates.
-        from sb3_pixgoal.zoo_config import SCHEDULE_KEYS, parse_schedule
+        from sb3_pixgoal.zoo.config import SCHEDULE_KEYS, parse_schedule
 
         hyperparams = ExperimentManager._preprocess_schedules(hyperparams)
         for key in SCHEDULE_KEYS:
@@ -71,7 +71,7 @@ class PixGoalExperimentManager(ExperimentManager):
     def create_callbacks(self) -> None:
         """
         rl-zoo3's callbacks, with its ``--save-freq`` checkpoint (the model alone) replaced by the package's
-        (:func:`~sb3_pixgoal.common.training.run_callbacks`): model and replay buffer, written atomically in
+        (:func:`~sb3_pixgoal.training.runs.run_callbacks`): model and replay buffer, written atomically in
         ``<run folder>/checkpoints``, so that ``--trained-agent`` on one of them resumes the run with its buffer.
         """
         save_freq, self.save_freq = self.save_freq, 0
@@ -88,10 +88,10 @@ class PixGoalExperimentManager(ExperimentManager):
         record_path = os.path.join(folder, record_name(os.path.basename(self.trained_agent)))
         if os.path.isfile(record_path):
             # The checkpoint module's readers: a corrupt record or a missing buffer is named as such.
-            replay_buffer = _read_json(record_path).get("replay_buffer")
+            replay_buffer = read_json(record_path).get("replay_buffer")
             if replay_buffer is not None:
                 print(f"Loading the replay buffer of the checkpoint ({replay_buffer})")
-                model.load_replay_buffer(_existing(folder, replay_buffer))
+                model.load_replay_buffer(existing_file(folder, replay_buffer))
         return model
 
 
@@ -185,7 +185,7 @@ def ensure_study(storage: str, study_name: str, n_tries: int = 10) -> None:
 
 class GoalSuccessZooCallback(BaseCallback):
     """
-    :class:`~sb3_pixgoal.common.callbacks.GoalSuccessEvalCallback` for a zoo YAML ``callback:`` entry.
+    :class:`~sb3_pixgoal.training.callbacks.GoalSuccessEvalCallback` for a zoo YAML ``callback:`` entry.
 
     A YAML entry can only pass constants, so the eval env is made from the training env's own spec (id and
     ``env_kwargs``, including ``-params env_kwargs:...`` overrides), lazily at the first evaluation (Optuna trials
@@ -194,7 +194,7 @@ class GoalSuccessZooCallback(BaseCallback):
 
     :param eval_freq: Evaluate every this many env steps per env of the run (``num_timesteps / n_envs``)
     :param eval_set: ``"dev"`` (default), ``"test"`` or the first seed of a custom set (see
-        :func:`~sb3_pixgoal.common.eval_sets.make_eval_pairs`)
+        :func:`~sb3_pixgoal.training.eval_sets.make_eval_pairs`)
     :param protocol: ``"pairs"`` (``n_pairs`` pairs, each with its own goal), ``"paper"`` (``n_goals x n_starts``)
         or ``"benchmark"`` (the env's ``benchmark_goals``, each from ``n_starts`` starts)
     :param n_pairs: Pairs of the ``"pairs"`` protocol
@@ -290,7 +290,3 @@ def main(argv: list[str] | None = None) -> None:
         from rl_zoo3.enjoy import enjoy
 
         enjoy()
-
-
-if __name__ == "__main__":
-    main()

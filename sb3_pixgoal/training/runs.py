@@ -13,9 +13,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_pixgoal.common.allocator import reuse_freed_memory
-from sb3_pixgoal.common.callbacks import GoalSuccessEvalCallback
-from sb3_pixgoal.common.checkpoints import (
+from sb3_pixgoal.training.allocator import reuse_freed_memory
+from sb3_pixgoal.training.callbacks import GoalSuccessEvalCallback
+from sb3_pixgoal.training.checkpoints import (
     AtomicCheckpointCallback,
     CheckpointWarning,
     list_checkpoints,
@@ -29,16 +29,16 @@ def build_or_resume(
     env: GymEnv,
     build: Callable[[], BaseAlgorithm],
     resume: bool,
+    algo_class: type[BaseAlgorithm],
     run_id: str | None = None,
-    algo_class: type[BaseAlgorithm] | None = None,
 ) -> tuple[BaseAlgorithm, bool, list[str]]:
     """
     :param output: The run folder (checkpoints in ``output/checkpoints``).
     :param env: The training env.
     :param build: Makes a new model.
     :param resume: Continue from the newest complete checkpoint, if there is one.
+    :param algo_class: Class of the checkpointed model.
     :param run_id: The run's identity: another run's checkpoints are refused (None: not checked).
-    :param algo_class: Class of the checkpointed model (default: ContrastiveTD3).
     :return: The model, whether it was resumed, and what to tell the user (damaged checkpoints skipped, then, with
         ``resume``, last, the step resumed from or a restart from step 0).
     """
@@ -88,7 +88,7 @@ def run_callbacks(
     :param run_id: The run's identity, stored with each checkpoint.
     :param eval_env: The env id evaluations run on (None: no evaluation callback).
     :param eval_freq: Env steps between evaluations (0: only when ``evaluate()`` is called, as for a final score).
-    :param eval_kwargs: Options of :class:`~sb3_pixgoal.common.callbacks.GoalSuccessEvalCallback`.
+    :param eval_kwargs: Options of :class:`~sb3_pixgoal.training.callbacks.GoalSuccessEvalCallback`.
     :return: The callbacks, and the evaluation callback among them (or None).
     """
     callbacks: list[BaseCallback] = []
@@ -109,7 +109,7 @@ def learn_to(
 ) -> None:
     """
     Train until ``model.num_timesteps`` reaches ``total_timesteps`` (nothing if it has), with freed memory kept for
-    reuse (:func:`~sb3_pixgoal.common.allocator.reuse_freed_memory`).
+    reuse (:func:`~sb3_pixgoal.training.allocator.reuse_freed_memory`).
 
     :param model: The model, new or resumed.
     :param total_timesteps: The run's length in env steps.

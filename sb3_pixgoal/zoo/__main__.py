@@ -1,0 +1,3 @@
+from sb3_pixgoal.zoo.launcher import main
+
+main()

@@ -1,0 +1,27 @@
+"""A checkpoint written by sb3_pixgoal 0.1.0 (module paths before 1.0, a buffer without a labeller) resumes."""
+
+import shutil
+from pathlib import Path
+
+from stable_baselines3.common.envs import BitFlippingEnv
+
+from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.her import EncoderHerReplayBuffer, LatentRewardLabeller
+from sb3_pixgoal.training.checkpoints import load_latest_checkpoint
+
+# Written by 0.1.0: ContrastiveTD3 on BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True), 40 steps,
+# reward_fn="cosine_sparse", reward_eps=0.9, AtomicCheckpointCallback(save_freq=40, run_id="old-run").
+OLD = Path(__file__).parent / "data" / "checkpoint_0.1.0"
+
+
+def test_a_0_1_0_checkpoint_resumes(tmp_path):
+    folder = shutil.copytree(OLD, tmp_path / "checkpoints")
+    env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
+    model = load_latest_checkpoint(str(folder), env, ContrastiveTD3, device="cpu", run_id="old-run")
+    assert model.num_timesteps == 40 and model._n_updates == 20
+    buffer = model.replay_buffer
+    assert isinstance(buffer, EncoderHerReplayBuffer) and buffer.size() == 40
+    assert isinstance(buffer.labeller, LatentRewardLabeller) and buffer.labeller.reward_fn.keywords == {"eps": 0.9}
+    assert buffer.labeller.reward_latents == model.policy.reward_latents  # re-attached by load_replay_buffer
+    model.learn(20, reset_num_timesteps=False)
+    assert model.num_timesteps == 60 and model._n_updates == 40
