@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Install into .venv (CPU torch pinned: an unpinned torch pulls a multi-GB CUDA build), then lint, test, build docs;
-# then the tests again in .venv-lowest, made afresh, on the lowest versions of setup.cfg's tested range.
+# Install into .venv (CPU torch pinned: an unpinned torch pulls a multi-GB CUDA build), then lint, test, build docs,
+# build the wheel and train from it in a fresh venv; then the tests again in .venv-lowest, made afresh, on the lowest
+# versions of setup.cfg's tested range.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
@@ -16,6 +17,16 @@ print("testing with", *(f"{p} {v(p)}" for p in ("mujoco", "dm-control", "gymnasi
 versions .venv/bin/python
 .venv/bin/python -m pytest -n 2 -q --durations=10 tests
 .venv/bin/sphinx-build -W -q -b html docs docs/_build/html
+
+# The sdist and wheel; the wheel installed (not -e) in a fresh venv trains from outside the tree, so that a file the
+# package reads at run time and the wheel lacks fails here.
+rm -rf dist .venv-wheel
+.venv/bin/pip install -q build
+.venv/bin/python -m build -q --outdir dist .
+python3 -m venv .venv-wheel
+.venv-wheel/bin/pip install -q torch==2.13.0
+.venv-wheel/bin/pip install -q dist/sb3_pixgoal-*.whl
+(cd "$(mktemp -d)" && "$OLDPWD/.venv-wheel/bin/python" "$OLDPWD/scripts/wheel_smoke.py")
 
 rm -rf .venv-lowest
 python3 -m venv .venv-lowest
