@@ -1,5 +1,5 @@
 """
-Run one row of the results tables (docs/benchmarks.md) by name, writing logs under ``runs/<row>/seed<k>/``.
+Run one row of the results tables (docs/benchmarks.md, docs/ablations.md) by name, writing logs under ``runs/<row>/seed<k>/``.
 Resumable: run the same command again after a crash and it continues from the last checkpoint.
 
 Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count

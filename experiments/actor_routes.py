@@ -1,6 +1,6 @@
 """
 ContrastiveTD3 whose actor loss trains the encoder too: the ``critic+contrastive+actor`` and ``critic+actor`` routes of
-the paper's Figure 6, rows ``routing-critic+contrastive+actor`` and ``routing-critic+actor`` of docs/benchmarks.md
+the paper's Figure 6, rows ``routing-critic+contrastive+actor`` and ``routing-critic+actor`` of docs/ablations.md
 ("Gradient routing"), which scored 0.00 and 0.01 on point_mass. With ``actor_trains_encoder=False``,
 :class:`ActorRoutedTD3` trains exactly as :class:`~sb3_pixgoal.ContrastiveTD3`.
 """

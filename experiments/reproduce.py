@@ -1,7 +1,7 @@
 """
-Run one row of docs/benchmarks.md that needs code outside the package (``knobs.py``, ``wall_goals.py`` beside this
-script) through ``benchmarks/reproduce.py``: the same flags, zoo entry, training sequence and ``runs/<row>/seed<k>/``
-folders.
+Run one row of docs/benchmarks.md or docs/ablations.md that needs code outside the package (``knobs.py``,
+``actor_routes.py``, ``wall_goals.py`` beside this script) through ``benchmarks/reproduce.py``: the same flags, zoo
+entry, training sequence and ``runs/<row>/seed<k>/`` folders.
 
 Usage, from the repository root (neither benchmarks/ nor experiments/ is installed):
 ``python -m experiments.reproduce ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count

@@ -6,7 +6,7 @@ HER's ``future`` goals are the agent's own achieved states, and a policy that sa
 its near-wall states pressed against a wall (7% by area) and visits the band a few centimetres off it 2-3x less than
 by area. :class:`WallBandGoalWrapper` draws a share of the env's training goals uniformly from that band, so that
 resting just off a wall is rewarded more often. Wrap only the training env: the evaluation set comes from the env's
-own samplers. At ``ratio=0.5`` it measured no gain (docs/benchmarks.md, "Changes without a measured gain").
+own samplers. At ``ratio=0.5`` it measured no gain (docs/ablations.md, "Changes without a measured gain").
 """
 
 from typing import Any

@@ -65,7 +65,7 @@ class ContrastiveTD3(TD3):
         updates, instead of one each (see ``GoalImageEncoder``); the contrastive positives still get a new draw.
     :param encoder_gradients: Which losses train the encoder: one of ``ENCODER_GRADIENTS``.
         Default "critic": the critic loss alone trains the encoder (and so, through its EMA, the reward); the actor
-        reads detached latents. "critic+contrastive" is CURL's routing (see docs/benchmarks.md, "Gradient routing").
+        reads detached latents. "critic+contrastive" is CURL's routing (see docs/ablations.md, "Gradient routing").
     :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
         encoder saved by :meth:`save_encoder` / ``save_pixel_encoder``, frozen and used for rewards only.
     :param freeze_reward_encoder_at: None keeps the rewards online for the whole run. A number of gradient updates

@@ -39,25 +39,25 @@ PixelGoalReacher-v0: &pixgoal-defaults
 
 PixelGoalPointMass-v0:
   <<: *pixgoal-defaults
-  # Critic+contrastive: critic only was not ahead at 20k updates here (docs/benchmarks.md, "Gradient routing").
+  # Critic+contrastive: critic only was not ahead at 20k updates here (docs/ablations.md, "Gradient routing").
   encoder_gradients: 'critic+contrastive'
   # One translation offset for the current and goal frames: independent ones blur their relative position by up to
-  # 4 px, about the success radius (docs/benchmarks.md, "Components of the shipped configs").
+  # 4 px, about the success radius (docs/ablations.md, "Components of the shipped configs").
   shared_translation: True
   # Act (and explore) with TD3's Polyak-averaged actor: the online actor's misses are whole goals that come and go
-  # between evaluations (docs/benchmarks.md, "Components of the shipped configs").
+  # between evaluations (docs/ablations.md, "Components of the shipped configs").
   predict_with_target_actor: True
   # HER relabels 8 of 9 sampled goals with future ones (4 of 5 above): more resting states near a wall get the success
   # reward they earn. 0.92 [0.89, 0.94] on seeds 4-8, as 4 of 5 on the same seeds, 0.92 [0.90, 0.94]
-  # (docs/benchmarks.md, "Components of the shipped configs").
+  # (docs/ablations.md, "Components of the shipped configs").
   replay_buffer_kwargs: "dict(reward_fn='cosine_sqrt_dense', n_sampled_goal=8, goal_selection_strategy='future')"
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
   # Critic only: 1.00 [1.00, 1.00] on three seeds to 10k updates, against 0.90 [0.81, 0.96] for critic+contrastive
-  # (docs/benchmarks.md, "Gradient routing").
+  # (docs/ablations.md, "Gradient routing").
   encoder_gradients: 'critic'
-  # Its online reward sharpens after the policy is good and success then falls (docs/benchmarks.md, "The drop-off and
+  # Its online reward sharpens after the policy is good and success then falls (docs/ablations.md, "The drop-off and
   # its fix"): the reward encoder is frozen where the online reward's mean success peaks.
   freeze_reward_encoder_at: 5000
   # One native FetchReach step is already 20 physics substeps (0.04 s) and may move the gripper 5 cm.
