@@ -19,6 +19,7 @@ import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
 from sb3_pixgoal.common.utils import foreach_polyak_update
 from sb3_pixgoal.contrastive_td3.arguments import ENCODER_GRADIENTS
+from sb3_pixgoal.her.rewards import cosine_dense
 
 
 def bitflip_env() -> BitFlippingEnv:
@@ -49,25 +50,84 @@ def test_learn_bitflipping_defaults_to_encoder_buffer(tiny_policy_kwargs):
     assert -1.0 <= model.logger.name_to_value["train/encoder_reward_mean"] <= 0.0
 
 
+def capture_critic_batches(model: ContrastiveTD3) -> list[Any]:
+    """
+    :return: The batches whose rewards the critic's TD targets use, appended as ``train()`` runs, each with the reward
+        encoder's latents of its (next frame, goal frame) at that update (None for batches without goal frames).
+    """
+    batches: list[Any] = []
+    critic_target = model._critic_target
+
+    def spy(data):
+        latents = None
+        if isinstance(data.observations, dict) and hasattr(model.policy, "reward_latents"):
+            frames = (data.next_observations["observation"], data.observations["desired_goal"])
+            latents = tuple(model.policy.reward_latents(frame) for frame in frames)
+        batches.append((data, latents))
+        return critic_target(data)
+
+    model._critic_target = spy  # type: ignore[method-assign]
+    return batches
+
+
 @pytest.mark.parametrize("env_id", ["PixelGoalReacher-v0", "PixelGoalPointMass-v0", "PixelGoalFetchReach-v0"])
 def test_learn_pixel_goal_envs(env_id, tiny_policy_kwargs):
     env = gym.make(env_id, image_size=36, episode_length=5)
     model = make_model(env, tiny_policy_kwargs, learning_starts=10, replay_buffer_kwargs=dict(reward_fn="cosine_dense"))
+    batches = capture_critic_batches(model)
     model.learn(16)
-    assert model._n_updates > 0
-    assert "train/reward_correlation" in model.logger.name_to_value
+    assert len(batches) == model._n_updates > 0
+    # The critic learns from cosine_dense of the reward encoder's latents of (next frame, goal frame).
+    for data, (next_latents, goal_latents) in batches:
+        th.testing.assert_close(data.rewards.ravel(), cosine_dense(next_latents, goal_latents))
+    data = batches[-1][0]
+    assert model.logger.name_to_value["train/reward_mean"] == pytest.approx(data.rewards.mean().item())
 
 
 def test_learn_stock_her_buffer(tiny_policy_kwargs):
     model = make_model(bitflip_env(), tiny_policy_kwargs, replay_buffer_class=HerReplayBuffer)
+    batches = capture_critic_batches(model)
     model.learn(40)
-    assert model._n_updates > 0
+    assert len(batches) == model._n_updates > 0
+    # SB3's buffer labels with the env's compute_reward, which the critic then learns from.
+    data = batches[-1][0]
+    expected = model.get_env().env_method(
+        "compute_reward",
+        data.next_observations["achieved_goal"].numpy(),
+        data.observations["desired_goal"].numpy(),
+        None,
+        indices=[0],
+    )[0]
+    np.testing.assert_array_equal(data.rewards.numpy().ravel(), expected)
+    assert set(np.unique(expected)) <= {-1.0, 0.0}
+
+
+class _StepReward(gym.Wrapper):
+    """Rewards each step with minus a tenth of its index in the episode: a reward the critic can be checked against."""
+
+    def reset(self, **kwargs):
+        self.t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = self.env.step(action)
+        self.t += 1
+        return obs, -0.1 * self.t, terminated, truncated, info
 
 
 def test_cnn_policy_env_reward(tiny_policy_kwargs):
-    model = make_cnn_model(tiny_policy_kwargs)
+    env = _StepReward(FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True))
+    model = ContrastiveTD3(
+        "CnnPolicy", env, policy_kwargs=tiny_policy_kwargs, buffer_size=200, learning_starts=10, batch_size=8, seed=0
+    )
+    assert type(model.replay_buffer).__name__ == "ReplayBuffer"  # no goals: SB3's buffer, the env's reward
+    batches = capture_critic_batches(model)
     model.learn(20)
-    assert model._n_updates > 0
+    assert len(batches) == model._n_updates > 0
+    stored = model.replay_buffer.rewards[: model.replay_buffer.size()].ravel()
+    for data, _ in batches:
+        rewards = data.rewards.numpy().ravel()
+        assert np.isin(rewards, stored).all() and (rewards < 0).all()
 
 
 def test_n_envs(tiny_policy_kwargs):
@@ -75,8 +135,17 @@ def test_n_envs(tiny_policy_kwargs):
 
     env = make_vec_env(bitflip_env, n_envs=2)
     model = make_model(env, tiny_policy_kwargs)
+    batches = capture_critic_batches(model)
     model.learn(60)
-    assert model._n_updates > 0
+    buffer = model.replay_buffer
+    assert buffer.n_envs == 2 and model._n_updates > 0
+    # Both envs' episodes are stored, each in its own column, and the batches draw from both.
+    assert (buffer.ep_length[:, 0] > 0).any() and (buffer.ep_length[:, 1] > 0).any()
+    columns = [buffer.frames[: buffer.pos, env_idx].reshape(buffer.pos, -1) for env_idx in range(2)]
+    sampled = th.cat([data.observations["observation"] for data, _ in batches]).flatten(1).numpy()
+    in_column = [(sampled[:, None] == column[None]).all(-1).any(-1) for column in columns]
+    assert (in_column[0] | in_column[1]).all()
+    assert (in_column[0] & ~in_column[1]).any() and (in_column[1] & ~in_column[0]).any()
 
 
 def _grad_calls(model: ContrastiveTD3) -> list[int]:
