@@ -1,10 +1,10 @@
 """
-Run one row of the results tables (docs/benchmarks.md) by name, writing logs under ``runs/<row>/seed<k>/``.
+Run one row of the results tables (docs/benchmarks.md, docs/ablations.md) by name, writing logs under ``runs/<row>/seed<k>/``.
 Resumable: run the same command again after a crash and it continues from the last checkpoint.
 
 Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
 gradient updates); ``python benchmarks/reproduce.py --list`` shows the rows. Hyperparameters come from
-``zoo_configs/contrastive_td3.yml`` (the shipped config), with the row's overrides on top; every seed uses the same
+``sb3_pixgoal/zoo/contrastive_td3.yml`` (the shipped config), with the row's overrides on top; every seed uses the same
 values. The rows that need code outside the package run from ``experiments/reproduce.py``, with the same flags.
 """
 
@@ -28,12 +28,12 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.checkpoints import list_checkpoints
-from sb3_pixgoal.common.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
-from sb3_pixgoal.common.run_logs import wall_clock_seconds
-from sb3_pixgoal.common.training import build_or_resume, learn_to, run_callbacks, set_run_logger
-from sb3_pixgoal.contrastive_td3.contrastive_td3 import DEFAULT_NOISE_STD
-from sb3_pixgoal.zoo_config import (
+from sb3_pixgoal.contrastive_td3.arguments import DEFAULT_NOISE_STD
+from sb3_pixgoal.training.checkpoints import list_checkpoints
+from sb3_pixgoal.training.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
+from sb3_pixgoal.training.run_logs import wall_clock_seconds
+from sb3_pixgoal.training.runs import build_or_resume, learn_to, run_callbacks, set_run_logger
+from sb3_pixgoal.zoo.config import (
     apply_zoo_action_noise,
     linear_schedule,
     load_zoo_entry,
@@ -146,8 +146,9 @@ for _tau in (0.01,):
 # keeps the reward online throughout.
 ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_reward_encoder_at=None)
 # Gradient routing on point_mass (paper Figure 6): with the online reward, and as in the paper with the pretrained one
-# (without the contrastive loss nothing else shapes the online reward's latent space).
-for _routing in ("critic", "critic+contrastive", "critic+contrastive+actor", "critic+actor"):
+# (without the contrastive loss nothing else shapes the online reward's latent space). The routes through the actor
+# loss are experiments/reproduce.py's rows.
+for _routing in ("critic", "critic+contrastive"):
     ROWS[f"routing-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing)
     ROWS[f"routing_pretrained-{_routing}"] = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, pretrained=True)
 # Critic-only routing ships for reacher and FetchReach ("main-*"); these rows train the encoder with the contrastive
@@ -162,9 +163,9 @@ ROWS["pre_tanh_0.001-reacher"] = dict(env="PixelGoalReacher-v0", pre_tanh_coef=1
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
     """Paper III.F: fit the inverse model on random-policy data (``--updates`` steps), then the same evaluation."""
     from sb3_pixgoal.baselines import InverseModel
-    from sb3_pixgoal.common.callbacks import evaluate_goal_success
     from sb3_pixgoal.common.datasets import collect_dataset
-    from sb3_pixgoal.common.eval_sets import make_eval_pairs
+    from sb3_pixgoal.training.callbacks import evaluate_goal_success
+    from sb3_pixgoal.training.eval_sets import make_eval_pairs
 
     env = gym.make(env_id, **env_kwargs)
     dataset = collect_dataset(env, n_episodes=args.inverse_episodes, seed=args.seed, progress_bar=False)

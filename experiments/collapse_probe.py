@@ -25,7 +25,7 @@ from stable_baselines3.common.logger import configure
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.common.saturation import is_collapsed
-from sb3_pixgoal.zoo_config import apply_zoo_action_noise, load_zoo_entry
+from sb3_pixgoal.zoo.config import apply_zoo_action_noise, load_zoo_entry
 
 #: The statistics recorded, by their train/ names.
 SIGNALS = (

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sb3_pixgoal.common.run_logs import read_evaluations
 from sb3_pixgoal.common.saturation import is_collapsed
+from sb3_pixgoal.training.run_logs import read_evaluations
 
 #: Latents spread less than this over a batch count as collapsed: the shipped configs' runs that learn keep 0.6-0.8.
 LATENT_FLOOR = 0.05

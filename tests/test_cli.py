@@ -19,7 +19,7 @@ from sb3_pixgoal.cli import build_parser, main
 from sb3_pixgoal.cli.common import load_model
 from sb3_pixgoal.cli.plot import aggregate
 from sb3_pixgoal.common.datasets import load_dataset, save_dataset
-from sb3_pixgoal.common.eval_sets import make_eval_pairs, pairs_digest
+from sb3_pixgoal.training.eval_sets import make_eval_pairs, pairs_digest
 
 ENV_ID = "PixelGoalPointMass-v0"
 TINY = ["--image-size", "36", "--episode-length", "5"]
@@ -261,7 +261,7 @@ def test_pretrain_encoder(dataset: str, workdir: Path) -> None:
     env = gym.make(ENV_ID, image_size=36, episode_length=5)
     model = ContrastiveTD3("MultiInputPolicy", env, buffer_size=50, reward_encoder=str(path), device="cpu")
     with th.no_grad():
-        np.testing.assert_allclose(model.policy.encode_target(frames).numpy(), encoder(frames).numpy(), atol=1e-6)
+        np.testing.assert_allclose(model.policy.reward_latents(frames).numpy(), encoder(frames).numpy(), atol=1e-6)
 
 
 @pytest.mark.parametrize("source", ["encoder", "model"])
