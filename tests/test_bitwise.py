@@ -1,10 +1,12 @@
-"""The shipped reacher config trains bitwise as it did when ``tests/data/bitwise_reacher.json`` was recorded."""
+"""The shipped reacher config trains bitwise as it did when ``tests/data/bitwise_reacher.json`` was recorded: one
+record per setup that CI tests (the newest and the lowest mujoco of the tested range render other frames)."""
 
 import hashlib
 import json
 from pathlib import Path
 
 import gymnasium as gym
+import mujoco
 import pytest
 import torch as th
 from stable_baselines3.common.logger import KVWriter, Logger
@@ -31,8 +33,8 @@ class _TrainRows(KVWriter):
 
 def train_digest() -> dict[str, object]:
     """
-    :return: The sha256 of the trained policy's state dict and of the logged ``train/`` values, and the torch build
-        and CPU kernels they were computed with (other ones round differently).
+    :return: The sha256 of the trained policy's state dict and of the logged ``train/`` values, and the torch build,
+        CPU kernels and mujoco they were computed with (other ones round or render differently).
     """
     kwargs, env_kwargs = load_zoo_entry("PixelGoalReacher-v0")
     kwargs = kwargs | OVERRIDES
@@ -56,16 +58,23 @@ def train_digest() -> dict[str, object]:
         "n_updates": model._n_updates,
         "torch": th.__version__,
         "cpu_capability": th.backends.cpu.get_cpu_capability(),
+        "mujoco": mujoco.__version__,
     }
 
 
+SETUP = ("torch", "cpu_capability", "mujoco")
+
+
 def test_reacher_config_trains_bitwise_as_recorded():
-    reference = json.loads(REFERENCE.read_text())
     digest = train_digest()
-    if (digest["torch"], digest["cpu_capability"]) != (reference["torch"], reference["cpu_capability"]):
-        pytest.skip(f"reference recorded with torch {reference['torch']} on {reference['cpu_capability']} kernels")
-    assert digest == reference
+    setup = [digest[key] for key in SETUP]
+    matching = [record for record in json.loads(REFERENCE.read_text()) if [record[key] for key in SETUP] == setup]
+    if not matching:
+        pytest.skip(f"no reference recorded with {dict(zip(SETUP, setup, strict=True))}")
+    assert digest == matching[0]
 
 
-if __name__ == "__main__":  # record the reference: only from a commit whose training is the one to keep
-    REFERENCE.write_text(json.dumps(train_digest(), indent=2) + "\n")
+if __name__ == "__main__":  # add or replace this setup's record: only from a commit whose training is the one to keep
+    digest = train_digest()
+    records = [r for r in json.loads(REFERENCE.read_text()) if [r[k] for k in SETUP] != [digest[k] for k in SETUP]]
+    REFERENCE.write_text(json.dumps([*records, digest], indent=2) + "\n")
