@@ -56,7 +56,7 @@ def action_spread(actions: Actions, low: Bound = -1.0, high: Bound = 1.0) -> th.
     """
     half_range = (high - low) / 2
     if isinstance(actions, th.Tensor):
-        return (actions.std(dim=0) / half_range).mean()
+        return (actions.std(dim=0, correction=0) / half_range).mean()  # as numpy's, so train/ and eval/ agree
     return float(np.mean(np.asarray(actions).std(axis=0) / half_range))
 
 
