@@ -2,7 +2,7 @@
 Milliseconds per gradient update (batch 128, 64x64 frames, this CPU) and replay bytes per transition, in one run:
 
 (a) ContrastiveTD3 + EncoderHerReplayBuffer (one shared encoder, CURL loss, encoder rewards), in float32 and with
-    bfloat16 convolutions (``precision="bfloat16"``); the faster of the two is reported as the fastest precision;
+    bfloat16 convolutions (the encoder's ``precision="bfloat16"``); the faster of the two is reported as the fastest precision;
 (b) SB3 TD3 + HerReplayBuffer with MultiInputPolicy defaults (one NatureCNN per image key, per network);
 (c) SB3 TD3 + HerReplayBuffer given our encoder architecture (separate copies for actor and critic, SB3's way);
 plus (a) with the previous frame as a policy input (``previous_frame=True``: three frames per sample, not two).
@@ -254,7 +254,9 @@ def main() -> None:
     common = dict(buffer_size=args.buffer_size, learning_starts=10**9, seed=0, device="cpu")
     her = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(n_sampled_goal=4))
     ours = ContrastiveTD3("MultiInputPolicy", env(), **common)
-    ours_bf16 = ContrastiveTD3("MultiInputPolicy", env(), precision="bfloat16", **common)
+    ours_bf16 = ContrastiveTD3(
+        "MultiInputPolicy", env(), policy_kwargs=dict(features_extractor_kwargs=dict(precision="bfloat16")), **common
+    )
     ours_previous = ContrastiveTD3("MultiInputPolicy", env(previous_frame=True), **common)
     sb3_default = TD3("MultiInputPolicy", env(), **common, **her)
     sb3_same_encoder = TD3(

@@ -37,6 +37,7 @@ from sb3_pixgoal.zoo.config import (
     apply_zoo_action_noise,
     linear_schedule,
     load_zoo_entry,
+    merge_kwargs,
     parse_env_wrapper,
     read_zoo_entry,
 )
@@ -45,6 +46,15 @@ from sb3_pixgoal.zoo.config import (
 ENV_IDS = {"reacher": "PixelGoalReacher-v0", "point_mass": "PixelGoalPointMass-v0", "fetch_reach": "PixelGoalFetchReach-v0"}
 # The pose-copying envs (RoboYoga), evaluated on their 12 benchmark goals (--eval-protocol benchmark).
 POSE_ENV_IDS = {"walker_pose": "PixelGoalWalkerPose-v0", "quadruped_pose": "PixelGoalQuadrupedPose-v0"}
+
+
+def encoder_options(**options: Any) -> dict[str, Any]:
+    """
+    :param options: Options of the encoder (``augmentation_pad``, ``shared_translation``, ``precision``).
+    :return: The ``policy_kwargs`` that set them, on top of the zoo entry's.
+    """
+    return dict(features_extractor_kwargs=options)
+
 
 # Row name -> env id and overrides of the algorithm / buffer kwargs. Besides those, a row may set env_kwargs (on top of
 # the entry's), curriculum, baseline ("sb3_her" or "inverse") and pretrained; experiments/reproduce.py runs more rows.
@@ -77,23 +87,26 @@ for _short in ("reacher", "point_mass"):
 ROWS["previous_frame-target_actor-point_mass"] = dict(
     env="PixelGoalPointMass-v0",
     env_kwargs=dict(previous_frame=True),
-    shared_translation=True,
-    predict_with_target_actor=True,
+    policy_kwargs=dict(features_extractor_kwargs=dict(shared_translation=True), predict_with_target_actor=True),
 )
 # One translation offset for a sample's current and goal frames (the paper's are independent): their relative offset is
 # what the policy must resolve, and independent offsets blur it by up to 4 px, the size of the 0.03 m radius.
 # Point_mass ships it ("main-point_mass"); its row with independent offsets turns it off.
-ROWS["shared_translation-reacher"] = dict(env="PixelGoalReacher-v0", shared_translation=True)
-ROWS["independent_translation-point_mass"] = dict(env="PixelGoalPointMass-v0", shared_translation=False)
+ROWS["shared_translation-reacher"] = dict(env="PixelGoalReacher-v0", policy_kwargs=encoder_options(shared_translation=True))
+ROWS["independent_translation-point_mass"] = dict(
+    env="PixelGoalPointMass-v0", policy_kwargs=encoder_options(shared_translation=False)
+)
 # Act with TD3's Polyak-averaged actor: the misses are whole goals that flip between evaluations 2k updates apart.
 # With --diagnostics the online actor of the same runs is evaluated too (online_actor in evaluations.jsonl).
 # Point_mass ships it ("main-point_mass"); its online-actor row turns it off.
-ROWS["target_actor-reacher"] = dict(env="PixelGoalReacher-v0", predict_with_target_actor=True)
-ROWS["online_actor-point_mass"] = dict(env="PixelGoalPointMass-v0", predict_with_target_actor=False)
+ROWS["target_actor-reacher"] = dict(env="PixelGoalReacher-v0", policy_kwargs=dict(predict_with_target_actor=True))
+ROWS["online_actor-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_kwargs=dict(predict_with_target_actor=False))
 # Every learning rate (heads, encoder, bilinear W) linear to 0 at the last update (the zoo's lin_1e-3): the evaluations
 # of one point_mass seed swing by 0.1-0.2 between 2k updates at the constant 1e-3.
 ROWS["lr_linear-point_mass"] = dict(
-    env="PixelGoalPointMass-v0", learning_rate=linear_schedule(1e-3), contrastive_learning_rate=linear_schedule(1e-3)
+    env="PixelGoalPointMass-v0",
+    learning_rate=linear_schedule(1e-3),
+    policy_kwargs=dict(contrastive_lr=linear_schedule(1e-3)),
 )
 # Half the control period at the same episode duration (10 s): a bang-bang policy's overshoot into a wall, and its
 # limit cycle at a goal, scale with the distance covered per step (up to 0.02 m at action_repeat 10).
@@ -110,13 +123,15 @@ ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2
 ROWS["target_noise_0.1-point_mass"] = dict(env="PixelGoalPointMass-v0", target_policy_noise=0.1, target_noise_clip=0.25)
 # Half the translation: the contrastive loss makes a frame's latent invariant to shifts of up to 2 * pad pixels
 # between anchor and positive, 4 px at pad 2, about the success radius and the misses' resting error.
-ROWS["augmentation_pad_1-point_mass"] = dict(env="PixelGoalPointMass-v0", augmentation_pad=1)
+ROWS["augmentation_pad_1-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_kwargs=encoder_options(augmentation_pad=1))
 # Half the discount horizon (gamma 0.9, 10 steps of 0.2 s): near a goal a seed pins, the critic's value of resting
 # peaked 3-4 cm off it while the encoder reward peaks on it, and the dense reward already guides from afar.
 ROWS["gamma_0.9-point_mass"] = dict(env="PixelGoalPointMass-v0", gamma=0.9)
 # Critic-only routing with the shared translation and the target actor set here (like previous_frame-target_actor).
 ROWS["routing-critic-target_actor-point_mass"] = dict(
-    env="PixelGoalPointMass-v0", encoder_gradients="critic", shared_translation=True, predict_with_target_actor=True
+    env="PixelGoalPointMass-v0",
+    encoder_gradients="critic",
+    policy_kwargs=dict(features_extractor_kwargs=dict(shared_translation=True), predict_with_target_actor=True),
 )
 # Three critics, the target taking the minimum of all three (Maxmin Q-learning's pessimism, one step past TD3's twin
 # minimum): at every pinned wall goal the critic scores the actor's push into the wall above rest while its own
@@ -144,7 +159,7 @@ for _tau in (0.01,):
     ROWS[f"dropoff-encoder_tau_{_tau}-point_mass"] = dict(env="PixelGoalPointMass-v0", encoder_tau=_tau)
 # FetchReach's drop-off: the shipped config freezes the reward encoder at 5000 updates ("main-fetch_reach"); this row
 # keeps the reward online throughout.
-ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", freeze_reward_encoder_at=None)
+ROWS["online_reward-fetch_reach"] = dict(env="PixelGoalFetchReach-v0", policy_kwargs=dict(freeze_reward_encoder_at=None))
 # Gradient routing on point_mass (paper Figure 6): with the online reward, and as in the paper with the pretrained one
 # (without the contrastive loss nothing else shapes the online reward's latent space). The routes through the actor
 # loss are experiments/reproduce.py's rows.
@@ -155,9 +170,6 @@ for _routing in ("critic", "critic+contrastive"):
 # loss too.
 for _short in ("reacher", "fetch_reach"):
     ROWS[f"routing-critic+contrastive-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive")
-# A penalty on the actor's pre-tanh output, against the actor's collapse onto its bounds (docs/contrastive_td3.md,
-# "Dead seeds").
-ROWS["pre_tanh_0.001-reacher"] = dict(env="PixelGoalReacher-v0", pre_tanh_coef=1e-3)
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
@@ -342,12 +354,12 @@ def main(
     hyperparams, env_kwargs = load_zoo_entry(env_id)
     zoo_wrapper = read_zoo_entry(env_id).get("env_wrapper")
     env_kwargs = {**env_kwargs, **row.pop("env_kwargs", {})}
-    for key, value in row.items():
-        hyperparams[key] = {**hyperparams.get(key, {}), **value} if isinstance(value, dict) else value
+    hyperparams = merge_kwargs(hyperparams, row)
     out = Path(args.output) / args.row / f"seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     if pretrained:
-        hyperparams["reward_encoder"] = pretrain_reward_encoder(env_id, env_kwargs, args, out)
+        reward_encoder = pretrain_reward_encoder(env_id, env_kwargs, args, out)
+        hyperparams = merge_kwargs(hyperparams, dict(policy_kwargs=dict(reward_encoder=reward_encoder)))
     # Only keys that are set, so that the config.json of earlier runs still matches on resume.
     wrapper = dict(wrapping)
     if zoo_wrapper is not None:

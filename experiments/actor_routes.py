@@ -30,7 +30,7 @@ class ActorRoutedTD3(ContrastiveTD3):
             return super()._actor_features(images, features)
         # The encoder just stepped in place, so the actor needs a fresh pass to backpropagate into it.
         encoder = self.policy.encoder
-        return encoder.merge_latents(encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad)))
+        return encoder.merge_latents(encoder.pixel_encoder(encoder.translate(images, encoder.augmentation_pad)))
 
     def _actor_optimizers(self) -> list[th.optim.Optimizer]:
         optimizers = super()._actor_optimizers()

@@ -1,7 +1,8 @@
 """
 ContrastiveTD3 with the options of the ``action_l2_*`` and ``random_action_0.2-point_mass`` rows of docs/benchmarks.md
 ("Changes without a measured gain"): the action penalty of HER's DDPG, faded out or not, and HER's uniformly random
-exploration actions.
+exploration actions; and of the ``pre_tanh_0.001-reacher`` row ("Dead seeds"): a penalty on the actor's pre-tanh
+output.
 Their defaults are off, and then :class:`ActionPenaltyTD3` trains exactly as :class:`~sb3_pixgoal.ContrastiveTD3`.
 """
 
@@ -30,6 +31,9 @@ class ActionPenaltyTD3(ContrastiveTD3):
     :param action_l2_until: None keeps ``action_l2`` for the whole run. A number of gradient updates makes the weight
         fall linearly from ``action_l2`` to 0 at that update, after which the actor follows the critic alone (a
         constant penalty holds the policy where the critic's pull and the penalty balance).
+    :param pre_tanh_coef: Weight of the mean squared pre-tanh output of the actor in its loss. Where the critic's
+        gradient is small (a flat critic, or tanh saturated), it pulls the actor back from its bounds, where Adam
+        would otherwise drive it on until tanh's gradient vanishes. 0 turns it off.
     :param random_action_prob: Chance that an exploration step after ``learning_starts`` takes an action drawn
         uniformly from the action box instead of the policy's action plus ``action_noise``, HER's behaviour policy
         (``random_eps``). ``predict`` and evaluation are unchanged.
@@ -41,6 +45,7 @@ class ActionPenaltyTD3(ContrastiveTD3):
         *args: Any,
         action_l2: float = 0.0,
         action_l2_until: int | None = None,
+        pre_tanh_coef: float = 0.0,
         random_action_prob: float = 0.0,
         **kwargs: Any,
     ) -> None:
@@ -51,10 +56,13 @@ class ActionPenaltyTD3(ContrastiveTD3):
                 f"action_l2_until={action_l2_until} with action_l2={action_l2}: give a number of updates >= 1 and a "
                 "positive action_l2 to fade, or None for a constant penalty."
             )
+        if pre_tanh_coef < 0:
+            raise ValueError(f"pre_tanh_coef={pre_tanh_coef} must be >= 0 (0 turns the penalty off).")
         if not 0.0 <= random_action_prob <= 1.0:
             raise ValueError(f"random_action_prob={random_action_prob} is not a probability: give a value in [0, 1].")
         self.action_l2 = action_l2
         self.action_l2_until = action_l2_until
+        self.pre_tanh_coef = pre_tanh_coef
         self.random_action_prob = random_action_prob
         # (weight, penalty) of each actor update of the current train() call.
         self._action_l2_logs: list[tuple[float, th.Tensor]] = []
@@ -68,14 +76,16 @@ class ActionPenaltyTD3(ContrastiveTD3):
             return self.action_l2
         return self.action_l2 * max(0.0, 1.0 - self._n_updates / self.action_l2_until)
 
-    def _actor_loss(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        loss = super()._actor_loss(features, actions)
+    def _actor_loss(self, features: th.Tensor, pre_tanh: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        loss = super()._actor_loss(features, pre_tanh, actions)
         weight = self._action_l2_weight()
-        if weight == 0:
-            return loss
-        penalty = actions.pow(2).mean()
-        self._action_l2_logs.append((weight, penalty.detach()))
-        return loss + weight * penalty
+        if weight != 0:
+            penalty = actions.pow(2).mean()
+            self._action_l2_logs.append((weight, penalty.detach()))
+            loss = loss + weight * penalty
+        if self.pre_tanh_coef > 0:
+            loss = loss + self.pre_tanh_coef * pre_tanh.pow(2).mean()
+        return loss
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self._action_l2_logs = []
@@ -97,6 +107,13 @@ class ActionPenaltyTD3(ContrastiveTD3):
                 buffer_action[random] = np.random.uniform(-1.0, 1.0, (int(random.sum()), *buffer_action.shape[1:]))
                 action[random] = self.policy.unscale_action(buffer_action[random])
         return action, buffer_action
+
+    def _setup_model(self) -> None:
+        # Out of sight of ContrastiveTD3's check of old models, which refuses the penalty it no longer applies: here a
+        # model saved with ContrastiveTD3(pre_tanh_coef=...) resumes with it.
+        pre_tanh_coef = self.__dict__.pop("pre_tanh_coef", 0.0)
+        super()._setup_model()
+        self.pre_tanh_coef = pre_tanh_coef
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_action_l2_logs"]

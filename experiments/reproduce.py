@@ -40,6 +40,10 @@ for _routing in ("critic+contrastive", "critic"):
     ROWS[f"routing-{_routing}+actor"] = _kwargs
     ROWS[f"routing_pretrained-{_routing}+actor"] = dict(_kwargs, pretrained=True)
 
+# A penalty on the actor's pre-tanh output, against the actor's collapse onto its bounds (docs/contrastive_td3.md,
+# "Dead seeds").
+ROWS["pre_tanh_0.001-reacher"] = dict(env="PixelGoalReacher-v0", pre_tanh_coef=1e-3)
+
 
 class ExperimentTD3(ActionPenaltyTD3, ActorRoutedTD3):
     """Every experiment option of this folder in one class; with them all off it trains as ContrastiveTD3."""

@@ -7,6 +7,7 @@ from stable_baselines3.common.envs import BitFlippingEnv
 
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer, PixelEncoder
 from sb3_pixgoal.her.rewards import get_reward_fn
+from sb3_pixgoal.zoo.config import merge_kwargs
 
 
 @pytest.mark.parametrize("pad", [-1, 1.5])
@@ -15,7 +16,8 @@ def test_augmentation_pad(pad: float, tiny_policy_kwargs: dict) -> None:
         PixelEncoder((3, 36, 36), augmentation_pad=pad)
     env = gym.make("PixelGoalPointMass-v0", image_size=36)
     with pytest.raises(ValueError, match="augmentation_pad"):
-        ContrastiveTD3("MultiInputPolicy", env, augmentation_pad=pad, policy_kwargs=tiny_policy_kwargs, buffer_size=10)
+        policy_kwargs = merge_kwargs(tiny_policy_kwargs, dict(features_extractor_kwargs=dict(augmentation_pad=pad)))
+        ContrastiveTD3("MultiInputPolicy", env, policy_kwargs=policy_kwargs, buffer_size=10)
 
 
 def test_frames_too_small_for_the_encoder() -> None:
@@ -74,16 +76,19 @@ def test_batch_size_of_at_least_one(tiny_policy_kwargs: dict) -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs",
+    "policy_kwargs",
     [
-        dict(augmentation_pad=1, policy_kwargs=dict(features_extractor_kwargs=dict(augmentation_pad=1))),
-        dict(policy_kwargs=dict(features_extractor_kwargs=dict(shared_translation=True))),
-        dict(policy_kwargs=dict(features_extractor_kwargs=dict(precision="float32"))),
-        dict(policy_kwargs=dict(predict_with_target_actor=True)),
+        dict(augmentation_pad=1),
+        dict(shared_translation=True),
+        dict(precision="float32"),
+        dict(encoder_tau=0.1),
+        dict(contrastive_coef=0.5),
+        dict(encoder_gradients="critic"),
     ],
 )
-def test_an_encoder_option_has_one_home(kwargs: dict) -> None:
+def test_an_option_has_one_home(policy_kwargs: dict) -> None:
     env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
-    with pytest.raises(ValueError, match=r"given twice: set it as ContrastiveTD3's argument only") as error:
-        ContrastiveTD3("MultiInputPolicy", env, buffer_size=10, **kwargs)
+    fix = r"set it in policy_kwargs\['features_extractor_kwargs'\]|pass it to ContrastiveTD3, not in policy_kwargs"
+    with pytest.raises(ValueError, match=fix) as error:
+        ContrastiveTD3("MultiInputPolicy", env, buffer_size=10, policy_kwargs=policy_kwargs)
     assert "\n" not in str(error.value)

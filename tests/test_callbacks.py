@@ -157,8 +157,8 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
 def test_callback_evaluates_the_online_actor_of_a_target_actor_model(tmp_path, tiny_policy_kwargs):
     env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
     model = ContrastiveTD3(
-        "MultiInputPolicy", env, buffer_size=200, learning_starts=8, batch_size=8, policy_kwargs=tiny_policy_kwargs,
-        seed=0, device="cpu", predict_with_target_actor=True,
+        "MultiInputPolicy", env, buffer_size=200, learning_starts=8, batch_size=8, seed=0, device="cpu",
+        policy_kwargs={**tiny_policy_kwargs, "predict_with_target_actor": True},
     )  # fmt: skip
     callback = GoalSuccessEvalCallback(
         "PixelGoalPointMass-v0", eval_freq=12, n_pairs=2, env_kwargs=ENV_KWARGS, log_path=str(tmp_path),

@@ -162,8 +162,8 @@ def test_eval_a_policy_saved_alone(workdir: Path) -> None:
     env = gym.make(ENV_ID, image_size=36, episode_length=5)
     policy_kwargs = dict(net_arch=[32, 32], features_extractor_kwargs=dict(features_dim=16, n_filters=(8, 8), strides=(2, 2)))
     model = ContrastiveTD3(
-        "MultiInputPolicy", env, buffer_size=100, learning_starts=5, batch_size=8, policy_kwargs=policy_kwargs,
-        freeze_reward_encoder_at=3, predict_with_target_actor=True, seed=0,
+        "MultiInputPolicy", env, buffer_size=100, learning_starts=5, batch_size=8, seed=0,
+        policy_kwargs=dict(policy_kwargs, freeze_reward_encoder_at=3, predict_with_target_actor=True),
     )  # fmt: skip
     model.learn(12)
     model.save(workdir / "full.zip")
@@ -259,7 +259,7 @@ def test_pretrain_encoder(dataset: str, workdir: Path) -> None:
     assert encoder.features_dim == 16
     frames = th.as_tensor(load_dataset(dataset)["frames"][0])
     env = gym.make(ENV_ID, image_size=36, episode_length=5)
-    model = ContrastiveTD3("MultiInputPolicy", env, buffer_size=50, reward_encoder=str(path), device="cpu")
+    model = ContrastiveTD3("MultiInputPolicy", env, buffer_size=50, policy_kwargs=dict(reward_encoder=str(path)), device="cpu")
     with th.no_grad():
         np.testing.assert_allclose(model.policy.reward_latents(frames).numpy(), encoder(frames).numpy(), atol=1e-6)
 

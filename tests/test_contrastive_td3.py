@@ -20,22 +20,26 @@ from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
 from sb3_pixgoal.common.utils import foreach_polyak_update
 from sb3_pixgoal.contrastive_td3.arguments import ENCODER_GRADIENTS
 from sb3_pixgoal.her.rewards import cosine_dense
+from sb3_pixgoal.zoo.config import merge_kwargs
 
 
 def bitflip_env() -> BitFlippingEnv:
     return BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
 
 
-def make_model(env, policy_kwargs, **kwargs) -> ContrastiveTD3:
+def make_model(env, policy_kwargs, encoder=None, **kwargs) -> ContrastiveTD3:
+    """:param encoder: Encoder options, on top of ``policy_kwargs["features_extractor_kwargs"]``."""
     defaults = dict(buffer_size=500, learning_starts=20, batch_size=16, seed=0, device="cpu")
     defaults.update(kwargs)
+    policy_kwargs = merge_kwargs(policy_kwargs, dict(features_extractor_kwargs=encoder or {}))
     return ContrastiveTD3("MultiInputPolicy", env, policy_kwargs=policy_kwargs, **defaults)
 
 
-def make_cnn_model(policy_kwargs, **kwargs) -> ContrastiveTD3:
+def make_cnn_model(policy_kwargs, encoder=None, **kwargs) -> ContrastiveTD3:
     """CnnPolicy on a plain image env with an env reward (the paper's CURL baseline setting)."""
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, discrete=False, channel_first=True)
     defaults = dict(buffer_size=200, learning_starts=10, batch_size=8, seed=0, device="cpu")
+    policy_kwargs = merge_kwargs(policy_kwargs, dict(features_extractor_kwargs=encoder or {}))
     return ContrastiveTD3("CnnPolicy", env, policy_kwargs=policy_kwargs, **{**defaults, **kwargs})
 
 
@@ -238,7 +242,7 @@ def _trained_state(policy_kwargs, seed: int = 5, **kwargs) -> list[th.Tensor]:
     return [*model.policy.state_dict().values(), *moments]
 
 
-@pytest.mark.parametrize("kwargs", [{}, dict(shared_translation=True, encoder_gradients="critic+contrastive")])
+@pytest.mark.parametrize("kwargs", [{}, dict(encoder=dict(shared_translation=True), encoder_gradients="critic+contrastive")])
 def test_same_seed_gives_bitwise_identical_weights(tiny_policy_kwargs, kwargs):
     """CPU float32 training is bitwise reproducible: weights, EMA targets and Adam moments after 40 updates."""
     first, second = _trained_state(tiny_policy_kwargs, **kwargs), _trained_state(tiny_policy_kwargs, **kwargs)
@@ -339,15 +343,14 @@ def test_bad_options():
     with pytest.raises(ValueError, match="channel-last"):
         ContrastiveTD3("CnnPolicy", _SpaceEnv(_image((36, 36, 3))), buffer_size=100, device="cpu")
     with pytest.raises(ValueError, match="freeze_reward_encoder_at=0"):
-        ContrastiveTD3("MultiInputPolicy", bitflip_env(), freeze_reward_encoder_at=0, device="cpu")
+        ContrastiveTD3("MultiInputPolicy", bitflip_env(), policy_kwargs=dict(freeze_reward_encoder_at=0), device="cpu")
     with pytest.raises(ValueError, match="pass only one of them"):
-        ContrastiveTD3(
-            "MultiInputPolicy", bitflip_env(), freeze_reward_encoder_at=5, reward_encoder="encoder.pt", device="cpu"
-        )
+        both = dict(freeze_reward_encoder_at=5, reward_encoder="encoder.pt")
+        ContrastiveTD3("MultiInputPolicy", bitflip_env(), policy_kwargs=both, device="cpu")
 
 
 def test_bfloat16_precision_learns_with_float32_heads(tiny_policy_kwargs):
-    model = make_model(bitflip_env(), tiny_policy_kwargs, precision="bfloat16")
+    model = make_model(bitflip_env(), tiny_policy_kwargs, encoder=dict(precision="bfloat16"))
     assert model.policy.encoder.pixel_encoder.conv_dtype == th.bfloat16
     model.learn(40)
     assert model._n_updates > 0
@@ -383,7 +386,7 @@ def expected_critic_loss(policy: Any, data: Any, target: th.Tensor) -> float:
 
 def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
     """With rewards 0 and the buffer's discounts forced to 0 the TD target is 0: the loss is then mean(Q^2)."""
-    model = make_cnn_model(tiny_policy_kwargs, n_steps=3, augmentation_pad=0)
+    model = make_cnn_model(tiny_policy_kwargs, encoder=dict(augmentation_pad=0), n_steps=3)
     model.learn(20)
 
     def zero_target(data):
@@ -397,7 +400,7 @@ def test_n_step_returns_use_the_buffer_discounts(tiny_policy_kwargs):
 
 def test_target_takes_the_minimum_over_all_critics(tiny_policy_kwargs):
     """n_critics=3: every head regresses on r + gamma * min of the three target heads (no smoothing noise here)."""
-    model = make_cnn_model({**tiny_policy_kwargs, "n_critics": 3}, augmentation_pad=0, target_policy_noise=0.0)
+    model = make_cnn_model({**tiny_policy_kwargs, "n_critics": 3}, encoder=dict(augmentation_pad=0), target_policy_noise=0.0)
     model.learn(20)
     assert len(model.critic.q_networks) == len(model.critic_target.q_networks) == 3
     with th.no_grad():  # make the third target head the lowest, so a twin minimum would give another target
@@ -419,7 +422,7 @@ def test_normalize_images_must_stay_on(tiny_policy_kwargs):
 
 
 def test_shared_translation_reaches_the_extractor(tiny_policy_kwargs, tmp_path):
-    model = make_model(bitflip_env(), tiny_policy_kwargs, shared_translation=True)
+    model = make_model(bitflip_env(), tiny_policy_kwargs, encoder=dict(shared_translation=True))
     model.learn(40)
     assert model.policy.encoder.shared_translation and model._n_updates > 0
     model.save(tmp_path / "model")
@@ -427,7 +430,7 @@ def test_shared_translation_reaches_the_extractor(tiny_policy_kwargs, tmp_path):
 
 
 def test_predict_with_target_actor(tiny_policy_kwargs, tmp_path):
-    model = make_model(bitflip_env(), tiny_policy_kwargs, predict_with_target_actor=True)
+    model = make_model(bitflip_env(), {**tiny_policy_kwargs, "predict_with_target_actor": True})
     model.learn(60)
     policy = model.policy
     obs = model.env.reset()

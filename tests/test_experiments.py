@@ -198,7 +198,8 @@ def test_the_experiment_rows_are_their_own_and_listed(capsys):
     from experiments.reproduce import ENV_WRAPPERS, ROWS, main
 
     assert not set(ROWS) & set(BENCHMARK_ROWS)
-    options = {"env", "action_l2", "action_l2_until", "random_action_prob", "actor_trains_encoder", *ENV_WRAPPERS}
+    options = {"env", "action_l2", "action_l2_until", "pre_tanh_coef", "random_action_prob", "actor_trains_encoder"}
+    options |= set(ENV_WRAPPERS)
     options |= {"encoder_gradients", "pretrained"}
     assert all(set(row) <= options for row in ROWS.values())
     main(["--list"])

@@ -19,6 +19,9 @@ def test_a_0_1_0_checkpoint_resumes(tmp_path):
     env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
     model = load_latest_checkpoint(str(folder), env, ContrastiveTD3, device="cpu", run_id="old-run")
     assert model.num_timesteps == 40 and model._n_updates == 20
+    # Its algorithm attributes that are policy options now have moved into policy_kwargs.
+    assert not {"augmentation_pad", "encoder_learning_rate", "contrastive_learning_rate"} & vars(model).keys()
+    assert model.policy.encoder.augmentation_pad == 2 and model.policy.contrastive_lr == 1e-3
     buffer = model.replay_buffer
     assert isinstance(buffer, EncoderHerReplayBuffer) and buffer.size() == 40
     assert isinstance(buffer.labeller, LatentRewardLabeller) and buffer.labeller.reward_fn.keywords == {"eps": 0.9}

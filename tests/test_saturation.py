@@ -11,6 +11,7 @@ import torch as th
 from stable_baselines3.common.envs import BitFlippingEnv
 
 import sb3_pixgoal  # noqa: F401
+from experiments.knobs import ActionPenaltyTD3
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
 from sb3_pixgoal.common.saturation import (
@@ -25,10 +26,10 @@ from sb3_pixgoal.training.callbacks import evaluate_goal_success
 from sb3_pixgoal.training.eval_sets import make_eval_pairs
 
 
-def make_model(policy_kwargs: dict, **kwargs) -> ContrastiveTD3:
+def make_model(policy_kwargs: dict, algo_class: type[ContrastiveTD3] = ContrastiveTD3, **kwargs) -> ContrastiveTD3:
     env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
     defaults = dict(buffer_size=500, learning_starts=20, batch_size=16, seed=0, device="cpu")
-    return ContrastiveTD3("MultiInputPolicy", env, policy_kwargs=policy_kwargs, **{**defaults, **kwargs})
+    return algo_class("MultiInputPolicy", env, policy_kwargs=policy_kwargs, **{**defaults, **kwargs})
 
 
 def force_to_bounds(model: ContrastiveTD3) -> None:
@@ -148,7 +149,7 @@ def test_summary_flags_collapsed_runs(tmp_path: Path, capsys: pytest.CaptureFixt
 def test_the_pre_tanh_penalty_pulls_a_saturated_actor_back(tiny_policy_kwargs: dict) -> None:
     pre_tanh = {}
     for coef in (0.0, 1.0):
-        model = make_model(tiny_policy_kwargs, policy_delay=1, pre_tanh_coef=coef, learning_rate=0.01)
+        model = make_model(tiny_policy_kwargs, ActionPenaltyTD3, policy_delay=1, pre_tanh_coef=coef, learning_rate=0.01)
         model.learn(40)
         force_to_bounds(model)
         model.train(gradient_steps=1, batch_size=16)
@@ -159,4 +160,4 @@ def test_the_pre_tanh_penalty_pulls_a_saturated_actor_back(tiny_policy_kwargs: d
     # 1.3 here); the penalty pulls it back (by 7.7)
     assert pre_tanh[0.0][1] > pre_tanh[0.0][0] - 1 and pre_tanh[1.0][1] < pre_tanh[1.0][0] - 5
     with pytest.raises(ValueError, match="pre_tanh_coef"):
-        make_model(tiny_policy_kwargs, pre_tanh_coef=-0.1)
+        make_model(tiny_policy_kwargs, ActionPenaltyTD3, pre_tanh_coef=-0.1)

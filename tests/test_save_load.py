@@ -79,7 +79,7 @@ def test_pretrained_reward_encoder_is_frozen(tmp_path, tiny_policy_kwargs):
     donor.save_encoder(str(tmp_path / "encoder.pt"))
     saved = load_pixel_encoder(str(tmp_path / "encoder.pt"))
 
-    model = make_model(tiny_policy_kwargs, reward_encoder=str(tmp_path / "encoder.pt"))
+    model = make_model({**tiny_policy_kwargs, "reward_encoder": str(tmp_path / "encoder.pt")})
     online_before = [p.detach().clone() for p in model.policy.encoder.parameters()]
     model.learn(60)
     assert model._n_updates > 0
@@ -98,7 +98,7 @@ def test_freeze_reward_encoder_at(tmp_path, tiny_policy_kwargs):
     freeze_at = probe._n_updates  # the run below freezes at the very end of its first learn()
     assert freeze_at > 0
 
-    model = make_model(tiny_policy_kwargs, freeze_reward_encoder_at=freeze_at)
+    model = make_model({**tiny_policy_kwargs, "freeze_reward_encoder_at": freeze_at})
     frames = th.as_tensor(_observations()["observation"])
     assert not model.policy.reward_encoder_frozen
     th.testing.assert_close(model.policy.reward_latents(frames), model.policy.encoder_target.pixel_encoder(frames))

@@ -53,7 +53,7 @@ def test_train_reads_the_zoo_entry_and_writes_everything(tmp_path, capsys):
     assert model.replay_buffer_kwargs["reward_fn"] == zoo["replay_buffer_kwargs"]["reward_fn"]
     assert model.observation_space["observation"].shape == (3, 36, 36)
     # point_mass's entry acts with the target actor; the online one's evaluation is an opt-in diagnostic
-    assert zoo["predict_with_target_actor"] and model.policy.predict_with_target_actor
+    assert zoo["policy_kwargs"]["predict_with_target_actor"] and model.policy.predict_with_target_actor
 
     evaluations = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
     assert [e["timesteps"] for e in evaluations] == [12, 24] and all(e["n_episodes"] == 2 for e in evaluations)

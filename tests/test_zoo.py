@@ -97,9 +97,15 @@ def test_sampler_builds_model(using_her_replay_buffer: bool, tiny_policy_kwargs:
     trial = study.ask()
     her_kwargs = dict(goal_selection_strategy="future", n_sampled_goal=4, reward_fn="oracle")
     hyperparams = sample_contrastive_td3_params(
-        trial, 2, 1, dict(using_her_replay_buffer=using_her_replay_buffer, her_kwargs=her_kwargs)
+        trial, 2, 1, dict(using_her_replay_buffer=using_her_replay_buffer, her_kwargs=her_kwargs), tiny_policy_kwargs
     )
-    assert "policy_kwargs" not in hyperparams  # the configured (tiny) encoder survives the trial
+    # The sampled policy options go on top of the configured (tiny) policy, which survives the trial
+    policy_kwargs = hyperparams["policy_kwargs"]
+    assert policy_kwargs["net_arch"] == tiny_policy_kwargs["net_arch"]
+    assert policy_kwargs["features_extractor_kwargs"] == {
+        **tiny_policy_kwargs["features_extractor_kwargs"],
+        "augmentation_pad": trial.params["augmentation_pad"],
+    }
     buffer_kwargs = hyperparams["replay_buffer_kwargs"]
     assert buffer_kwargs["n_sampled_goal"] == trial.params["n_sampled_goal"]
     # With SB3's plain HerReplayBuffer there is no latent reward to tune: the configured one stays
@@ -111,16 +117,16 @@ def test_sampler_builds_model(using_her_replay_buffer: bool, tiny_policy_kwargs:
         "MultiInputPolicy",
         env,
         buffer_size=100,
-        policy_kwargs=tiny_policy_kwargs,
         replay_buffer_class=EncoderHerReplayBuffer,
         **hyperparams,
     )
     assert model.batch_size == trial.params["batch_size"]
     assert model.encoder_tau == trial.params["encoder_tau"]
-    assert model.augmentation_pad == trial.params["augmentation_pad"]
+    assert model.policy.encoder.augmentation_pad == trial.params["augmentation_pad"]
+    assert model.contrastive_lr_schedule(1) == pytest.approx(trial.params["contrastive_learning_rate"])
     assert model.replay_buffer.n_sampled_goal == trial.params["n_sampled_goal"]
     # The converter (used by --trial-id) gives the same hyperparameters, noise as rl-zoo3's noise_type/noise_std
-    converted = convert_contrastive_td3_params(trial.params, her_kwargs)
+    converted = convert_contrastive_td3_params(trial.params, her_kwargs, tiny_policy_kwargs)
     assert converted.pop("noise_type") == "normal"
     assert converted.pop("noise_std") == pytest.approx(float(hyperparams.pop("action_noise")._sigma[0]))
     assert converted == hyperparams

@@ -10,15 +10,16 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.zoo.config import (
-    SCHEDULE_KEYS,
+    POLICY_SCHEDULE_KEYS,
     apply_zoo_action_noise,
     linear_schedule,
     load_zoo_entry,
     load_zoo_env_wrapper,
+    merge_kwargs,
     parse_env_wrapper,
+    parse_policy_schedules,
     parse_schedule,
 )
-from sb3_pixgoal.zoo.launcher import PixGoalExperimentManager
 
 
 def test_parse_schedule() -> None:
@@ -33,7 +34,9 @@ def test_parse_schedule() -> None:
 
 def test_yaml_schedules_reach_every_optimizer(tmp_path: Path, tiny_policy_kwargs: dict) -> None:
     config = tmp_path / "config.yml"
-    config.write_text("BitFlip:\n  learning_rate: lin_1e-3\n  contrastive_learning_rate: lin_5e-4\n  n_timesteps: 40\n")
+    config.write_text(
+        "BitFlip:\n  learning_rate: lin_1e-3\n  policy_kwargs: \"dict(contrastive_lr='lin_5e-4')\"\n  n_timesteps: 40\n"
+    )
     entry, env_kwargs = load_zoo_entry("BitFlip", str(config))
     assert env_kwargs == {} and "n_timesteps" not in entry
     # The same repr as a row built with linear_schedule: benchmarks/reproduce.py compares configs by it on resume.
@@ -42,7 +45,7 @@ def test_yaml_schedules_reach_every_optimizer(tmp_path: Path, tiny_policy_kwargs
     env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
     model = ContrastiveTD3(
         "MultiInputPolicy", env, buffer_size=100, learning_starts=20, batch_size=8, seed=0, device="cpu",
-        policy_kwargs=tiny_policy_kwargs, **entry,
+        **merge_kwargs(entry, dict(policy_kwargs=tiny_policy_kwargs)),
     )  # fmt: skip
     # The encoder follows learning_rate, the bilinear head its own schedule.
     assert model.lr_schedule(0.5) == model.encoder_lr_schedule(0.5) == pytest.approx(5e-4)
@@ -58,12 +61,21 @@ def test_yaml_schedules_reach_every_optimizer(tmp_path: Path, tiny_policy_kwargs
     assert all(group["lr"] == 0.0 for optimizer in optimizers for group in optimizer.param_groups)
 
 
-def test_zoo_manager_parses_the_extra_learning_rates() -> None:
-    hyperparams = {key: "lin_2e-3" for key in SCHEDULE_KEYS}
-    processed = PixGoalExperimentManager._preprocess_schedules(hyperparams)
-    assert all(processed[key](0.5) == pytest.approx(1e-3) for key in SCHEDULE_KEYS)
-    with pytest.raises(ValueError, match="encoder_learning_rate"):
-        PixGoalExperimentManager._preprocess_schedules({"encoder_learning_rate": "fast"})
+def test_the_policy_learning_rates_take_schedules() -> None:
+    policy_kwargs = {**{key: "lin_2e-3" for key in POLICY_SCHEDULE_KEYS}, "net_arch": [8]}
+    parsed = parse_policy_schedules(policy_kwargs)
+    assert all(parsed[key](0.5) == pytest.approx(1e-3) for key in POLICY_SCHEDULE_KEYS) and parsed["net_arch"] == [8]
+    with pytest.raises(ValueError, match="encoder_lr"):
+        parse_policy_schedules({"encoder_lr": "fast"})
+
+
+@pytest.mark.parametrize("key", ["augmentation_pad", "contrastive_learning_rate", "predict_with_target_actor"])
+def test_an_entry_sets_policy_options_in_policy_kwargs(tmp_path: Path, key: str) -> None:
+    config = tmp_path / "config.yml"
+    config.write_text(f"BitFlip:\n  {key}: 1\n")
+    with pytest.raises(ValueError, match=rf"sets {key}, a policy option: write policy_kwargs: \"dict\(") as error:
+        load_zoo_entry("BitFlip", str(config))
+    assert "\n" not in str(error.value)
 
 
 def test_env_wrapper_reads_rl_zoo3s_three_forms() -> None:

@@ -74,7 +74,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "pretrain-encoder",
         help="Pretrain a contrastive (CURL) pixel encoder on a collected dataset.",
         description="Train a PixelEncoder with the CURL loss alone on the frames of a dataset (from `collect`) and "
-        "save it in the form ContrastiveTD3(reward_encoder=PATH) loads.",
+        "save it in the form ContrastiveTD3(policy_kwargs=dict(reward_encoder=PATH)) loads.",
     )
     parser.add_argument("dataset", help="Dataset .npz from `sb3-pixgoal collect`.")
     parser.add_argument("--updates", type=int, default=5000, help="Gradient steps.")

@@ -203,7 +203,7 @@ def resumed_run_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def _hyperparams(settings: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The run's zoo entry, then the flags given explicitly on top."""
-    from sb3_pixgoal.zoo.config import parse_zoo_entry
+    from sb3_pixgoal.zoo.config import merge_kwargs, parse_zoo_entry
 
     hyperparams, env_kwargs = parse_zoo_entry(settings["zoo_entry"])
     for key in ("learning_starts", "buffer_size", "batch_size"):
@@ -216,7 +216,7 @@ def _hyperparams(settings: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
         }
     policy_kwargs = _policy_kwargs(settings["policy_kwargs"])
     if policy_kwargs:
-        hyperparams["policy_kwargs"] = {**hyperparams.get("policy_kwargs", {}), **policy_kwargs}
+        hyperparams["policy_kwargs"] = merge_kwargs(hyperparams.get("policy_kwargs", {}), policy_kwargs)
     for key in ("image_size", "episode_length"):
         if settings[key] is not None:
             env_kwargs[key] = settings[key]

@@ -218,6 +218,11 @@ class GoalImageEncoder(BaseFeaturesExtractor):
         self.pixel_encoder = PixelEncoder(image_shape, features_dim, n_filters, strides, augmentation_pad, precision)
 
     @property
+    def augmentation_pad(self) -> int:
+        """The random-translation margin of :attr:`pixel_encoder`, in pixels."""
+        return self.pixel_encoder.augmentation_pad
+
+    @property
     def with_previous_frame(self) -> bool:
         """Whether the policy also sees the previous frame (``[z_t, z_{t-1}, z_goal]``)."""
         return self.image_keys == POLICY_IMAGE_KEYS_WITH_PREVIOUS
@@ -275,8 +280,8 @@ class GoalImageEncoder(BaseFeaturesExtractor):
 
 def save_pixel_encoder(encoder: PixelEncoder, path: str) -> None:
     """
-    Save a :class:`PixelEncoder` (architecture and weights) in the form that ``ContrastiveTD3(reward_encoder=path)``
-    loads as a frozen, pretrained reward encoder.
+    Save a :class:`PixelEncoder` (architecture and weights) in the form that
+    ``ContrastiveTD3(policy_kwargs=dict(reward_encoder=path))`` loads as a frozen, pretrained reward encoder.
 
     :param encoder: The encoder.
     :param path: Output file (``.pt``).

@@ -28,3 +28,17 @@ def env_id_of(env: GymEnv) -> str | None:
     """
     spec = env.get_attr("spec", indices=[0])[0] if isinstance(env, VecEnv) else getattr(env, "spec", None)
     return None if spec is None else spec.id
+
+
+def step_optimizers(loss: th.Tensor, optimizers: list[th.optim.Optimizer]) -> None:
+    """
+    One gradient step of several optimizers on one loss: zero every gradient, one backward, step each.
+
+    :param loss: The loss to minimise.
+    :param optimizers: The optimizers it steps, each over its own parameters.
+    """
+    for optimizer in optimizers:
+        optimizer.zero_grad()
+    loss.backward()
+    for optimizer in optimizers:
+        optimizer.step()

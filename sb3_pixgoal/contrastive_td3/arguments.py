@@ -19,15 +19,11 @@ def check_encoder_gradients(encoder_gradients: str) -> None:
         )
 
 
-def check_arguments(
-    batch_size: int,
-    pre_tanh_coef: float,
-    encoder_gradients: str,
-    reward_encoder: str | None,
-    freeze_reward_encoder_at: int | None,
-) -> None:
+def check_reward_encoder(reward_encoder: str | None, freeze_reward_encoder_at: int | None) -> None:
     """
-    :raises ValueError: At the first argument of ContrastiveTD3 that it cannot train with (see its docstring).
+    :param reward_encoder: The file of a frozen pretrained reward encoder, or None.
+    :param freeze_reward_encoder_at: The update at which the online reward freezes, or None.
+    :raises ValueError: If the update is below 1, or both are given.
     """
     if freeze_reward_encoder_at is not None and freeze_reward_encoder_at < 1:
         raise ValueError(
@@ -39,8 +35,12 @@ def check_arguments(
             "freeze_reward_encoder_at freezes the online reward encoder, but reward_encoder= loads a frozen one "
             "already: pass only one of them."
         )
+
+
+def check_arguments(batch_size: int, encoder_gradients: str) -> None:
+    """
+    :raises ValueError: At the first argument of ContrastiveTD3 that it cannot train with (see its docstring).
+    """
     if batch_size < 1:
         raise ValueError(f"batch_size={batch_size}: a gradient step needs a batch of at least 1 transition.")
-    if pre_tanh_coef < 0:
-        raise ValueError(f"pre_tanh_coef={pre_tanh_coef} must be >= 0 (0 turns the penalty off).")
     check_encoder_gradients(encoder_gradients)

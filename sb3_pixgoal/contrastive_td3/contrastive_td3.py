@@ -4,33 +4,35 @@ import io
 import pathlib
 from typing import Any, ClassVar, TypeVar
 
-import numpy as np
 import torch as th
 import torch.nn.functional as F
-from gymnasium import spaces
 from stable_baselines3 import TD3
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 
 from sb3_pixgoal.common.curl import duplicate_frames
-from sb3_pixgoal.common.encoders import (
-    check_goal_image_space,
-    check_image_space,
-    load_pixel_encoder,
-    save_pixel_encoder,
-)
+from sb3_pixgoal.common.encoders import save_pixel_encoder
 from sb3_pixgoal.common.saturation import SaturationMonitor, action_saturation, action_spread
-from sb3_pixgoal.common.utils import env_id_of, foreach_polyak_update
-from sb3_pixgoal.contrastive_td3.arguments import (
-    DEFAULT_NOISE_STD,
-    check_arguments,
-    check_encoder_gradients,
+from sb3_pixgoal.common.utils import foreach_polyak_update, step_optimizers
+from sb3_pixgoal.contrastive_td3.arguments import check_arguments, check_encoder_gradients
+from sb3_pixgoal.contrastive_td3.env_defaults import env_defaults
+from sb3_pixgoal.contrastive_td3.policies import (
+    CnnPolicy,
+    ContrastiveTD3Policy,
+    MultiInputPolicy,
+    check_policy_kwargs,
+    with_reward_encoder_kwargs,
 )
-from sb3_pixgoal.contrastive_td3.policies import CnnPolicy, ContrastiveTD3Policy, MultiInputPolicy, policy_kwargs_with
+from sb3_pixgoal.contrastive_td3.saved_models import (
+    OPTIMIZERS,
+    PARAMETER_LISTS,
+    adopt_saved_options,
+    buffer_mismatch,
+    replay_buffer_without_env,
+)
 from sb3_pixgoal.contrastive_td3.train_logs import LOGGED_STATS, TrainLogs, new_train_logs, record_train_logs
 from sb3_pixgoal.her.buffers import EncoderHerReplayBuffer, EncoderHerSamples
 
@@ -51,31 +53,16 @@ class ContrastiveTD3(TD3):
     polyak heads by ``tau`` and the encoder by ``encoder_tau``. The target features come from the EMA encoder on
     un-augmented frames, the very latents the buffer already computed for the reward, so they are reused.
 
-    Takes TD3's arguments (same order) with pixel-friendly defaults, then these keyword-only ones:
+    Takes TD3's arguments (same order) with pixel-friendly defaults, then three keyword-only ones: the update step's
+    options that no part of the policy holds. The parts the policy builds take theirs in ``policy_kwargs``, as SB3's
+    ``net_arch``: the encoder's ``augmentation_pad``, ``shared_translation``, ``precision`` (its kwargs), ``encoder_lr``,
+    ``contrastive_lr``, ``reward_encoder``, ``freeze_reward_encoder_at``, ``predict_with_target_actor``.
 
     :param encoder_tau: EMA rate of the target (momentum) encoder, applied every update.
-    :param encoder_learning_rate: Learning rate of the encoder (float or schedule); None uses ``learning_rate``.
-    :param contrastive_learning_rate: Learning rate of the bilinear head ``W``.
     :param contrastive_coef: Weight of the contrastive loss in the encoder's gradient.
-    :param pre_tanh_coef: Weight of the mean squared pre-tanh output of the actor in its loss. Where the critic's
-        gradient is small (a flat critic, or tanh saturated), it pulls the actor back from its bounds, where Adam
-        would otherwise drive it on until tanh's gradient vanishes. 0 turns it off.
-    :param augmentation_pad: Random translation margin in pixels (the encoder canvas is ``S + 2 * pad``).
-    :param shared_translation: One random offset for a sample's current and goal frames in the actor and critic
-        updates, instead of one each (see ``GoalImageEncoder``); the contrastive positives still get a new draw.
     :param encoder_gradients: Which losses train the encoder: one of ``ENCODER_GRADIENTS``.
         Default "critic": the critic loss alone trains the encoder (and so, through its EMA, the reward); the actor
         reads detached latents. "critic+contrastive" is CURL's routing (see docs/ablations.md, "Gradient routing").
-    :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
-        encoder saved by :meth:`save_encoder` / ``save_pixel_encoder``, frozen and used for rewards only.
-    :param freeze_reward_encoder_at: None keeps the rewards online for the whole run. A number of gradient updates
-        freezes them then: a copy of the EMA encoder labels every later reward (the paper's drop-off, section IV.B:
-        the online reward grows sharper as the contrastive loss keeps falling). The encoder goes on training.
-    :param precision: ``"float32"`` or ``"bfloat16"`` convolutions in the encoder (see ``PixelEncoder``); the
-        heads, latents, rewards and TD targets stay float32.
-    :param predict_with_target_actor: ``predict`` (evaluation, deployment) acts with the Polyak-averaged actor
-        (``tau``) and the momentum encoder instead of the online ones. SB3 collects rollouts through ``predict``, so
-        exploration follows it too; the updates are unchanged. See ``ContrastiveTD3Policy``.
 
     Other parameters are TD3's; when ``action_noise`` is None a Gaussian noise of std 0.1 is used, and when
     ``replay_buffer_class`` is None on a goal env the :class:`EncoderHerReplayBuffer` is used. The id of the
@@ -118,49 +105,17 @@ class ContrastiveTD3(TD3):
         _init_setup_model: bool = True,
         *,
         encoder_tau: float = 0.05,
-        encoder_learning_rate: float | Schedule | None = None,
-        contrastive_learning_rate: float | Schedule = 1e-3,
         contrastive_coef: float = 1.0,
-        pre_tanh_coef: float = 0.0,
-        augmentation_pad: int = 2,
-        shared_translation: bool = False,
         encoder_gradients: str = "critic",
-        reward_encoder: str | None = None,
-        precision: str = "float32",
-        freeze_reward_encoder_at: int | None = None,
-        predict_with_target_actor: bool = False,
     ) -> None:
-        check_arguments(batch_size, pre_tanh_coef, encoder_gradients, reward_encoder, freeze_reward_encoder_at)
-        self.env_id: str | None = None
-        if env is not None:
-            env = maybe_make_env(env, verbose)
-            self.env_id = env_id_of(env)
-            self._check_observation_space(env.observation_space, policy)  # before SB3 would silently transpose
-            if replay_buffer_class is None and isinstance(env.observation_space, spaces.Dict):
-                replay_buffer_class = EncoderHerReplayBuffer
-            if action_noise is None:
-                n_actions = env.action_space.shape[-1]
-                action_noise = NormalActionNoise(np.zeros(n_actions), DEFAULT_NOISE_STD * np.ones(n_actions))
-        # The one place where these options reach the policy: policy_kwargs giving them too is an error.
-        loaded = {} if reward_encoder is None else dict(reward_encoder_kwargs=load_pixel_encoder(reward_encoder).kwargs)
-        policy_kwargs = policy_kwargs_with(
-            policy_kwargs,
-            augmentation_pad=augmentation_pad,
-            shared_translation=shared_translation,
-            precision=precision,
-            predict_with_target_actor=predict_with_target_actor,
-            **loaded,
+        check_arguments(batch_size, encoder_gradients)
+        check_policy_kwargs(policy_kwargs)
+        env, self.env_id, replay_buffer_class, action_noise = env_defaults(
+            env, policy, verbose, replay_buffer_class, action_noise
         )
-
         self.encoder_tau = encoder_tau
-        self.encoder_learning_rate = encoder_learning_rate
-        self.contrastive_learning_rate = contrastive_learning_rate
         self.contrastive_coef = contrastive_coef
-        self.pre_tanh_coef = pre_tanh_coef
-        self.augmentation_pad = augmentation_pad
         self.encoder_gradients = encoder_gradients
-        self.reward_encoder = reward_encoder
-        self.freeze_reward_encoder_at = freeze_reward_encoder_at
         # Saved with the model (load() restores it over this one), so a resumed run warns at most once too.
         self.saturation_monitor = SaturationMonitor()
         super().__init__(  # TD3's arguments, in its order
@@ -169,38 +124,19 @@ class ContrastiveTD3(TD3):
             target_policy_noise, target_noise_clip, stats_window_size, tensorboard_log, policy_kwargs, verbose, seed,
             device, _init_setup_model=False,
         )  # fmt: skip
+        self.policy_kwargs = with_reward_encoder_kwargs(self.policy_kwargs)
         if _init_setup_model:
             self._setup_model()
 
-    @staticmethod
-    def _check_observation_space(observation_space: spaces.Space, policy: str | type[BasePolicy]) -> None:
-        if policy == "CnnPolicy" or policy is CnnPolicy:
-            check_image_space(observation_space, "observation_space")
-        else:
-            check_goal_image_space(observation_space)
-
     def _setup_model(self) -> None:
-        if (
-            self.env is None
-            and self.replay_buffer is None
-            and issubclass(self.replay_buffer_class or object, EncoderHerReplayBuffer)
-        ):
-            # load() without an env, to predict: this buffer needs no env (SB3's HER check would refuse).
-            self.replay_buffer = self.replay_buffer_class(
-                self.buffer_size,
-                self.observation_space,  # type: ignore[arg-type]
-                self.action_space,
-                env=None,
-                device=self.device,
-                n_envs=self.n_envs,
-                **self.replay_buffer_kwargs,
-            )
+        adopt_saved_options(self.__dict__)
+        if self.env is None and self.replay_buffer is None:
+            self.replay_buffer = replay_buffer_without_env(self)
         super()._setup_model()
         self.policy.env_id = self.env_id  # so that a policy saved alone names its env too
-        self.encoder_lr_schedule = FloatSchedule(
-            self.learning_rate if self.encoder_learning_rate is None else self.encoder_learning_rate
-        )
-        self.contrastive_lr_schedule = FloatSchedule(self.contrastive_learning_rate)
+        encoder_lr = self.policy.encoder_lr
+        self.encoder_lr_schedule = FloatSchedule(self.learning_rate if encoder_lr is None else encoder_lr)
+        self.contrastive_lr_schedule = FloatSchedule(self.policy.contrastive_lr)
         self._encoder_params = list(self.policy.encoder.parameters())
         self._encoder_target_params = list(self.policy.encoder_target.parameters())
         # Heads move by tau and the shared encoder by encoder_tau, once each (no 2 * tau double update).
@@ -209,7 +145,7 @@ class ContrastiveTD3(TD3):
             *self.actor_target.mu.parameters(),
             *(p for q in self.critic_target.q_networks for p in q.parameters()),
         ]
-        self.policy.setup_reward_encoder(self.reward_encoder, self.freeze_reward_encoder_at, self._n_updates)
+        self.policy.setup_reward_encoder(self._n_updates)
         self._attach_reward_encoder()
 
     def _attach_reward_encoder(self) -> None:
@@ -220,15 +156,10 @@ class ContrastiveTD3(TD3):
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         previous = self.replay_buffer
         super().load_replay_buffer(path, truncate_last_traj)
-        loaded = self.replay_buffer
-        assert loaded is not None
-        if loaded.observation_space != self.observation_space or loaded.action_space != self.action_space:
+        assert self.replay_buffer is not None
+        if mismatch := buffer_mismatch(self.replay_buffer, self.observation_space, self.action_space, path):
             self.replay_buffer = previous
-            raise ValueError(
-                f"The replay buffer {path} was filled with observations {loaded.observation_space} and actions "
-                f"{loaded.action_space}, but this model takes {self.observation_space} and {self.action_space}: "
-                "load the buffer saved with this model (same env and image size)."
-            )
+            raise ValueError(mismatch)
         self._attach_reward_encoder()
 
     def _update_learning_rates(self) -> None:
@@ -259,7 +190,7 @@ class ContrastiveTD3(TD3):
                 self._update_actor(images, features, logs)
                 foreach_polyak_update(self._head_params, self._head_target_params, self.tau)
             foreach_polyak_update(self._encoder_params, self._encoder_target_params, self.encoder_tau)
-            if self._n_updates == self.freeze_reward_encoder_at:
+            if self._n_updates == self.policy.freeze_reward_encoder_at:
                 self.policy.freeze_reward_encoder()
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
@@ -308,7 +239,7 @@ class ContrastiveTD3(TD3):
         """
         encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
         # CRUCIAL: obs and goal frames go through the shared encoder in ONE batched pass.
-        latents = encoder.pixel_encoder(encoder.translate(images, self.augmentation_pad))
+        latents = encoder.pixel_encoder(encoder.translate(images, encoder.augmentation_pad))
         features = encoder.merge_latents(latents)
         q_input = th.cat([features, data.actions], dim=1)
         q_values = [q_net(q_input) for q_net in self.critic.q_networks]
@@ -317,7 +248,7 @@ class ContrastiveTD3(TD3):
         loss = critic_loss
         if contrastive:
             with th.no_grad():
-                positives = encoder_target.pixel_encoder(encoder.translate(images, self.augmentation_pad))
+                positives = encoder_target.pixel_encoder(encoder.translate(images, encoder.augmentation_pad))
             contrastive_loss = self.policy.curl_head.loss(latents, positives, duplicate_frames(images))
             loss = loss + self.contrastive_coef * contrastive_loss
             logs["contrastive_loss"].append((self._n_updates, contrastive_loss.detach()))
@@ -326,12 +257,7 @@ class ContrastiveTD3(TD3):
         logs["target_q_mean"].append((self._n_updates, target_q.mean()))
         logs["latent_std"].append((self._n_updates, latents.detach().std(dim=0).mean()))
 
-        optimizers = [self.critic.optimizer, encoder.optimizer, self.policy.curl_head.optimizer]
-        for optimizer in optimizers:
-            optimizer.zero_grad()
-        loss.backward()
-        for optimizer in optimizers:
-            optimizer.step()
+        step_optimizers(loss, [self.critic.optimizer, encoder.optimizer, self.policy.curl_head.optimizer])
         return features
 
     def _actor_features(self, images: th.Tensor, features: th.Tensor) -> th.Tensor:
@@ -352,26 +278,20 @@ class ContrastiveTD3(TD3):
         # mu ends in tanh (SB3's squash_output): run it in two parts to see the pre-tanh output, the same arithmetic.
         pre_tanh = self.actor.mu[:-1](actor_features)
         actions = self.actor.mu[-1](pre_tanh)
-        actor_loss = self._actor_loss(actor_features, actions)
-        if self.pre_tanh_coef > 0:
-            actor_loss = actor_loss + self.pre_tanh_coef * pre_tanh.pow(2).mean()
+        actor_loss = self._actor_loss(actor_features, pre_tanh, actions)
         logs["actor_loss"].append((self._n_updates, actor_loss.detach()))
         logs["actor_pre_tanh_abs"].append((self._n_updates, pre_tanh.detach().abs().mean()))
         logs["actor_saturation"].append((self._n_updates, action_saturation(actions.detach())))
         logs["actor_spread"].append((self._n_updates, action_spread(actions.detach())))
-        optimizers = self._actor_optimizers()
-        for optimizer in optimizers:
-            optimizer.zero_grad()
-        actor_loss.backward()
-        for optimizer in optimizers:
-            optimizer.step()
+        step_optimizers(actor_loss, self._actor_optimizers())
 
-    def _actor_loss(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def _actor_loss(self, features: th.Tensor, pre_tanh: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
-        TD3's actor loss; a subclass may add terms to it.
+        TD3's actor loss; a subclass may add terms to it (experiments/knobs.py's penalties).
 
         :param features: The features the actor acted on.
-        :param actions: The actor's actions for them, in ``[-1, 1]``.
+        :param pre_tanh: The actor's outputs before its final tanh.
+        :param actions: The actor's actions for them, ``tanh(pre_tanh)``, in ``[-1, 1]``.
         :return: Minus the first critic's mean value of those actions.
         """
         return -self.critic.q_networks[0](th.cat([features, actions], dim=1)).mean()
@@ -396,16 +316,15 @@ class ContrastiveTD3(TD3):
 
     def save_encoder(self, path: str) -> None:
         """
-        Save the online pixel encoder in the form ``ContrastiveTD3(reward_encoder=path)`` loads.
+        Save the online pixel encoder in the form ``policy_kwargs=dict(reward_encoder=path)`` loads.
 
         :param path: Output file.
         """
         save_pixel_encoder(self.policy.encoder.pixel_encoder, path)
 
     def _excluded_save_params(self) -> list[str]:
-        parameter_lists = ["_encoder_params", "_encoder_target_params", "_head_params", "_head_target_params"]
-        return [*super()._excluded_save_params(), *parameter_lists]
+        return [*super()._excluded_save_params(), *PARAMETER_LISTS]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        return [*state_dicts, "policy.encoder.optimizer", "policy.curl_head.optimizer"], variables
+        return [*state_dicts, *OPTIMIZERS], variables

@@ -6,35 +6,75 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
 from sb3_pixgoal.common.curl import CurlHead
-from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder, load_pixel_encoder
+from sb3_pixgoal.common.encoders import (
+    GoalImageEncoder,
+    PixelEncoder,
+    check_goal_image_space,
+    check_image_space,
+    load_pixel_encoder,
+)
+from sb3_pixgoal.contrastive_td3.arguments import check_reward_encoder
 
-#: ContrastiveTD3 arguments that are options of its encoder (``features_extractor_kwargs``).
+#: Options of the encoder: they go in ``policy_kwargs["features_extractor_kwargs"]``.
 ENCODER_OPTIONS = ("augmentation_pad", "shared_translation", "precision")
+#: ContrastiveTD3's own options: they are its arguments, never policy options.
+ALGORITHM_OPTIONS = ("encoder_tau", "contrastive_coef", "encoder_gradients")
 
 
-def policy_kwargs_with(policy_kwargs: dict[str, Any] | None, **options: Any) -> dict[str, Any]:
+def check_policy_kwargs(policy_kwargs: dict[str, Any] | None) -> None:
     """
     :param policy_kwargs: The model's ``policy_kwargs``.
-    :param options: Policy options the algorithm takes as its own arguments; those of ``ENCODER_OPTIONS`` go to
-        ``features_extractor_kwargs``.
-    :return: A copy of ``policy_kwargs`` with the options set.
-    :raises ValueError: If ``policy_kwargs`` sets one of them too: each option has one home.
+    :raises ValueError: If it sets an option outside its one home (an encoder option beside the policy's own, or one
+        of ContrastiveTD3's own arguments), or reward encoder options the policy would refuse (checked before
+        ContrastiveTD3 reads the ``reward_encoder`` file).
     """
-    policy_kwargs = dict(policy_kwargs or {})
-    extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
-    for name, value in options.items():
-        home = extractor_kwargs if name in ENCODER_OPTIONS else policy_kwargs
-        if name in home:
-            raise ValueError(f"{name} is given twice: set it as ContrastiveTD3's argument only, not in policy_kwargs.")
-        home[name] = value
-    policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
+    policy_kwargs = policy_kwargs or {}
+    for name in policy_kwargs.keys() & {*ENCODER_OPTIONS, *ALGORITHM_OPTIONS}:
+        if name in ENCODER_OPTIONS:
+            raise ValueError(f"{name} is an encoder option: set it in policy_kwargs['features_extractor_kwargs'].")
+        raise ValueError(f"{name} is ContrastiveTD3's argument: pass it to ContrastiveTD3, not in policy_kwargs.")
+    check_reward_encoder(policy_kwargs.get("reward_encoder"), policy_kwargs.get("freeze_reward_encoder_at"))
+
+
+def check_observation_space(observation_space: spaces.Space, policy: str | type[BasePolicy]) -> None:
+    """
+    :param observation_space: The env's observation space.
+    :param policy: The policy (class or alias) that will read it.
+    :raises ValueError: If it is not an image Box for ``CnnPolicy``, or a Dict goal space of images for the others
+        (checked before SB3 would silently transpose it).
+    """
+    if policy == "CnnPolicy" or policy is CnnPolicy:
+        check_image_space(observation_space, "observation_space")
+    else:
+        check_goal_image_space(observation_space)
+
+
+def with_reward_encoder_kwargs(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param policy_kwargs: The model's ``policy_kwargs``.
+    :return: A copy, with the architecture of its ``reward_encoder`` file (``reward_encoder_kwargs``) where it names
+        one, so that the saved model loads without that file.
+    """
+    policy_kwargs = dict(policy_kwargs)
+    if policy_kwargs.get("reward_encoder") is not None and policy_kwargs.get("reward_encoder_kwargs") is None:
+        policy_kwargs["reward_encoder_kwargs"] = load_pixel_encoder(policy_kwargs["reward_encoder"]).kwargs
     return policy_kwargs
+
+
+def initial_value(value: float | Schedule | None) -> float | None:
+    """
+    :param value: A learning rate, a schedule of one, or None.
+    :return: Its value at the start of training (None stays None).
+    """
+    return None if value is None else FloatSchedule(value)(1)
 
 
 class ContrastiveTD3Policy(TD3Policy):
@@ -46,6 +86,10 @@ class ContrastiveTD3Policy(TD3Policy):
     routes to it (CURL: critic + contrastive). ``encoder_target`` is its EMA copy: it feeds the actor/critic targets,
     the CURL positives and (in online mode) the reward.
 
+    The options of the parts the policy builds are its own (``ContrastiveTD3(policy_kwargs=...)``): the encoder's
+    augmentation and precision (``features_extractor_kwargs``), each optimizer's learning rate, the reward encoder,
+    and which actor acts.
+
     :param observation_space: Dict goal space of images (``MultiInputPolicy``) or an image Box (``CnnPolicy``).
     :param action_space: Action space.
     :param lr_schedule: Learning rate schedule of the actor and critic heads.
@@ -53,8 +97,8 @@ class ContrastiveTD3Policy(TD3Policy):
     :param activation_fn: Activation function of the heads.
     :param features_extractor_class: Encoder class (must expose ``pixel_encoder``, ``stack_images``,
         ``merge_latents`` and ``translate`` like :class:`GoalImageEncoder`).
-    :param features_extractor_kwargs: Encoder options (``features_dim``, ``n_filters``, ``strides``,
-        ``augmentation_pad``).
+    :param features_extractor_kwargs: Encoder options (``features_dim``, ``n_filters``, ``strides``, and
+        ``augmentation_pad``, ``shared_translation``, ``precision``: see :class:`GoalImageEncoder`).
     :param normalize_images: Must stay True: SB3 then scales frames to [0, 1] when acting, as the encoder does with
         the uint8 frames of training.
     :param optimizer_class: Optimizer of every part.
@@ -63,10 +107,16 @@ class ContrastiveTD3Policy(TD3Policy):
         per-tensor loop (bitwise, for Adam on the CPU) in fewer kernels.
     :param n_critics: Number of critics.
     :param share_features_extractor: Must stay True: the encoder is always shared (see above).
-    :param encoder_lr: Initial learning rate of the encoder (the algorithm schedules it).
-    :param contrastive_lr: Initial learning rate of the bilinear ``W`` (the algorithm schedules it).
-    :param reward_encoder_kwargs: Architecture of a frozen, pretrained reward encoder, or None for online rewards.
-        ``ContrastiveTD3(freeze_reward_encoder_at=...)`` adds one later instead (see :meth:`freeze_reward_encoder`).
+    :param encoder_lr: Learning rate of the encoder (float or schedule, which the algorithm follows); None uses
+        ``lr_schedule``, the heads' ``learning_rate``.
+    :param contrastive_lr: Learning rate of the bilinear ``W`` (float or schedule).
+    :param reward_encoder: None for online rewards (the EMA of the encoder being trained), or the path of an
+        encoder saved by ``ContrastiveTD3.save_encoder`` / ``save_pixel_encoder``, frozen and used for rewards only.
+    :param freeze_reward_encoder_at: None keeps the rewards online for the whole run. A number of gradient updates
+        freezes them then: a copy of the EMA encoder labels every later reward (the paper's drop-off, section IV.B:
+        the online reward grows sharper as the contrastive loss keeps falling). The encoder goes on training.
+    :param reward_encoder_kwargs: Architecture of the frozen reward encoder (``ContrastiveTD3`` reads it from the
+        ``reward_encoder`` file, so that a saved model loads without that file), or None for online rewards.
     :param predict_with_target_actor: Act with TD3's Polyak-averaged actor and the momentum encoder instead of the
         online ones, in ``predict`` (evaluation, deployment, and SB3's rollouts, which call it: exploration follows
         the target actor too, plus the action noise). The updates themselves are unchanged.
@@ -88,8 +138,10 @@ class ContrastiveTD3Policy(TD3Policy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
         share_features_extractor: bool = True,
-        encoder_lr: float | None = None,
-        contrastive_lr: float = 1e-3,
+        encoder_lr: float | Schedule | None = None,
+        contrastive_lr: float | Schedule = 1e-3,
+        reward_encoder: str | None = None,
+        freeze_reward_encoder_at: int | None = None,
         reward_encoder_kwargs: dict[str, Any] | None = None,
         predict_with_target_actor: bool = False,
         env_id: str | None = None,
@@ -98,8 +150,11 @@ class ContrastiveTD3Policy(TD3Policy):
             raise ValueError("ContrastiveTD3Policy needs normalize_images=True (frames in [0, 1], as in training).")
         if not share_features_extractor:
             raise ValueError("ContrastiveTD3Policy always shares its encoder; leave share_features_extractor=True.")
+        check_reward_encoder(reward_encoder, freeze_reward_encoder_at)
         self.encoder_lr = encoder_lr
         self.contrastive_lr = contrastive_lr
+        self.reward_encoder_path = reward_encoder
+        self.freeze_reward_encoder_at = freeze_reward_encoder_at
         self.reward_encoder_kwargs = reward_encoder_kwargs
         self.predict_with_target_actor = predict_with_target_actor
         self.env_id = env_id
@@ -149,17 +204,20 @@ class ContrastiveTD3Policy(TD3Policy):
         self.critic.optimizer = self.optimizer_class(
             [p for q_net in self.critic.q_networks for p in q_net.parameters()], lr=initial_lr, **self.optimizer_kwargs
         )
-        encoder_lr = initial_lr if self.encoder_lr is None else self.encoder_lr
+        encoder_lr = initial_lr if self.encoder_lr is None else initial_value(self.encoder_lr)
         self.encoder.optimizer = self.optimizer_class(self.encoder.parameters(), lr=encoder_lr, **self.optimizer_kwargs)
         self.curl_head.optimizer = self.optimizer_class(
-            self.curl_head.parameters(), lr=self.contrastive_lr, **self.optimizer_kwargs
+            self.curl_head.parameters(), lr=initial_value(self.contrastive_lr), **self.optimizer_kwargs
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            encoder_lr=self.encoder_lr,
-            contrastive_lr=self.contrastive_lr,
+            # Their initial values, as SB3 saves a dummy lr_schedule: a policy loaded alone does not train.
+            encoder_lr=initial_value(self.encoder_lr),
+            contrastive_lr=initial_value(self.contrastive_lr),
+            reward_encoder=self.reward_encoder_path,
+            freeze_reward_encoder_at=self.freeze_reward_encoder_at,
             # An encoder added by freeze_reward_encoder_at too, so that a policy saved alone loads its state dict.
             reward_encoder_kwargs=None if self.reward_encoder is None else self.reward_encoder.kwargs,
             predict_with_target_actor=self.predict_with_target_actor,
@@ -184,15 +242,15 @@ class ContrastiveTD3Policy(TD3Policy):
             return self.reward_encoder(images)
         return self.encoder_target.pixel_encoder(images)
 
-    def setup_reward_encoder(self, path: str | None, freeze_at: int | None, n_updates: int) -> None:
+    def setup_reward_encoder(self, n_updates: int) -> None:
         """
-        Set up the reward encoder that ``ContrastiveTD3(reward_encoder=path, freeze_reward_encoder_at=freeze_at)`` asks
-        for, once the policy is built (``load()`` then restores the saved weights).
+        Set up the reward encoder that ``reward_encoder`` and ``freeze_reward_encoder_at`` ask for, once the policy is
+        built (``load()`` then restores the saved weights). The weights of ``reward_encoder`` are read if its file
+        still exists.
 
-        :param path: File of a frozen pretrained reward encoder (its weights are read if it still exists), or None.
-        :param freeze_at: The update at which the online reward freezes, or None.
         :param n_updates: Updates done so far (restored already inside ``load()``).
         """
+        path, freeze_at = self.reward_encoder_path, self.freeze_reward_encoder_at
         if path is not None and os.path.exists(path):
             assert self.reward_encoder is not None
             self.reward_encoder.load_state_dict(load_pixel_encoder(path).state_dict())

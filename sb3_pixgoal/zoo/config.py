@@ -42,7 +42,20 @@ def find_zoo_config() -> str:
 
 
 #: Entry keys that may hold a schedule string (``lin_<initial value>``).
-SCHEDULE_KEYS = ("learning_rate", "encoder_learning_rate", "contrastive_learning_rate")
+SCHEDULE_KEYS = ("learning_rate",)
+#: ``policy_kwargs`` keys that may hold one: the encoder's and the bilinear head's learning rates.
+POLICY_SCHEDULE_KEYS = ("encoder_lr", "contrastive_lr")
+#: Options of the policy, which an entry sets in its ``policy_kwargs`` -> where there.
+POLICY_OPTIONS = {
+    "augmentation_pad": "features_extractor_kwargs=dict(augmentation_pad=...)",
+    "shared_translation": "features_extractor_kwargs=dict(shared_translation=...)",
+    "precision": "features_extractor_kwargs=dict(precision=...)",
+    "encoder_learning_rate": "encoder_lr=...",
+    "contrastive_learning_rate": "contrastive_lr=...",
+    "reward_encoder": "reward_encoder=...",
+    "freeze_reward_encoder_at": "freeze_reward_encoder_at=...",
+    "predict_with_target_actor": "predict_with_target_actor=...",
+}
 #: Entry keys only rl-zoo3 understands; not ContrastiveTD3 arguments.
 ZOO_ONLY_KEYS = (
     "n_timesteps",
@@ -88,6 +101,29 @@ def parse_schedule(key: str, value: Any) -> Any:
         raise ValueError(f"{key}: {value!r} is not a number or a linear schedule; write e.g. 1e-3 or lin_1e-3.") from None
 
 
+def parse_policy_schedules(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param policy_kwargs: An entry's ``policy_kwargs``, evaluated.
+    :return: A copy with the learning rates of :data:`POLICY_SCHEDULE_KEYS` read by :func:`parse_schedule`.
+    """
+    return {key: parse_schedule(key, value) if key in POLICY_SCHEDULE_KEYS else value for key, value in policy_kwargs.items()}
+
+
+def merge_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param base: Keyword arguments, e.g. a zoo entry's.
+    :param overrides: Keyword arguments set on top of them.
+    :return: ``base`` updated by ``overrides``, dictionaries merged key by key at every depth (so that an override of
+        ``policy_kwargs["features_extractor_kwargs"]`` keeps the entry's other encoder options).
+    """
+    merged = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            value = merge_kwargs(merged[key], value)
+        merged[key] = value
+    return merged
+
+
 def read_zoo_entry(env_id: str, path: str | None = None) -> dict[str, Any]:
     """
     :param env_id: Registered env id (the entry's key).
@@ -101,6 +137,8 @@ def read_zoo_entry(env_id: str, path: str | None = None) -> dict[str, Any]:
     if env_id not in entries:
         raise ValueError(f"{path} has no entry for {env_id!r}; it has {sorted(entries)}: add one, or pass --config none.")
     entry = dict(entries[env_id])
+    for key in entry.keys() & POLICY_OPTIONS.keys():
+        raise ValueError(f'{path}: {env_id} sets {key}, a policy option: write policy_kwargs: "dict({POLICY_OPTIONS[key]})".')
     for key in ZOO_ENV_KEYS:
         if entry.get(key) not in (None, False):
             raise ValueError(
@@ -138,6 +176,8 @@ def parse_zoo_entry(raw: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]
     for key in SCHEDULE_KEYS:
         if key in entry:
             entry[key] = parse_schedule(key, entry[key])
+    if "policy_kwargs" in entry:
+        entry["policy_kwargs"] = parse_policy_schedules(entry["policy_kwargs"])
     entry.pop("replay_buffer_class", None)  # EncoderHerReplayBuffer, ContrastiveTD3's default on goal envs
     return entry, dict(entry.pop("env_kwargs", None) or {})
 

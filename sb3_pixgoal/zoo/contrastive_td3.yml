@@ -12,7 +12,8 @@ PixelGoalReacher-v0: &pixgoal-defaults
   gamma: 0.95
   tau: 0.01
   encoder_tau: 0.05
-  augmentation_pad: 2
+  # The policy's options (ContrastiveTD3Policy): the encoder's random-translation margin, in its kwargs
+  policy_kwargs: "dict(features_extractor_kwargs=dict(augmentation_pad=2))"
   # Critic only: no contrastive loss, so the encoder, and the momentum encoder that labels the rewards, follow the
   # critic alone. Reacher: 0.95 [0.93, 0.97] against 0.87 [0.84, 0.89] for critic+contrastive (docs/benchmarks.md,
   # "Gradient routing"); FetchReach too, point_mass keeps critic+contrastive below.
@@ -41,12 +42,11 @@ PixelGoalPointMass-v0:
   <<: *pixgoal-defaults
   # Critic+contrastive: critic only was not ahead at 20k updates here (docs/ablations.md, "Gradient routing").
   encoder_gradients: 'critic+contrastive'
-  # One translation offset for the current and goal frames: independent ones blur their relative position by up to
-  # 4 px, about the success radius (docs/ablations.md, "Components of the shipped configs").
-  shared_translation: True
-  # Act (and explore) with TD3's Polyak-averaged actor: the online actor's misses are whole goals that come and go
-  # between evaluations (docs/ablations.md, "Components of the shipped configs").
-  predict_with_target_actor: True
+  # shared_translation: one translation offset for the current and goal frames: independent ones blur their relative
+  # position by up to 4 px, about the success radius (docs/ablations.md, "Components of the shipped configs").
+  # predict_with_target_actor: act (and explore) with TD3's Polyak-averaged actor: the online actor's misses are whole
+  # goals that come and go between evaluations (docs/ablations.md, "Components of the shipped configs").
+  policy_kwargs: "dict(features_extractor_kwargs=dict(augmentation_pad=2, shared_translation=True), predict_with_target_actor=True)"
   # HER relabels 8 of 9 sampled goals with future ones (4 of 5 above): more resting states near a wall get the success
   # reward they earn. 0.92 [0.89, 0.94] on seeds 4-8, as 4 of 5 on the same seeds, 0.92 [0.90, 0.94]
   # (docs/ablations.md, "Components of the shipped configs").
@@ -59,7 +59,7 @@ PixelGoalFetchReach-v0:
   encoder_gradients: 'critic'
   # Its online reward sharpens after the policy is good and success then falls (docs/ablations.md, "The drop-off and
   # its fix"): the reward encoder is frozen where the online reward's mean success peaks.
-  freeze_reward_encoder_at: 5000
+  policy_kwargs: "dict(features_extractor_kwargs=dict(augmentation_pad=2), freeze_reward_encoder_at=5000)"
   # One native FetchReach step is already 20 physics substeps (0.04 s) and may move the gripper 5 cm.
   env_kwargs:
     image_size: 64

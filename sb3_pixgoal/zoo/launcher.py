@@ -7,6 +7,7 @@ Optuna sampler to ``HYPERPARAMS_SAMPLER``), fills in the flags this package alwa
 own ``train()`` / ``enjoy()``, so every zoo flag (``--optimize --storage --study-name``, ``-params``, ...) works.
 """
 
+import functools
 import os
 import random
 import sys
@@ -51,22 +52,26 @@ class PixGoalExperimentManager(ExperimentManager):
     which fails at the first evaluation.
     """
 
-    @staticmethod
-    def _preprocess_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
-        # rl-zoo3 reads lin_<value> for learning_rate only; ContrastiveTD3 has two more learning rates.
-        from sb3_pixgoal.zoo.config import SCHEDULE_KEYS, parse_schedule
-
-        hyperparams = ExperimentManager._preprocess_schedules(hyperparams)
-        for key in SCHEDULE_KEYS:
-            if key in hyperparams:
-                hyperparams[key] = parse_schedule(key, hyperparams[key])
-        return hyperparams
-
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, list[BaseCallback], Any]:
+        # rl-zoo3 reads lin_<value> for learning_rate only; the policy has two more learning rates.
+        from sb3_pixgoal.zoo.config import parse_policy_schedules
+
         processed = super()._preprocess_hyperparams(hyperparams)
+        if isinstance(processed[0].get("policy_kwargs"), dict):
+            processed[0]["policy_kwargs"] = parse_policy_schedules(processed[0]["policy_kwargs"])
         if self._eval_env_kwargs_args is None:
             self.eval_env_kwargs = self.env_kwargs
         return processed
+
+    def hyperparameters_optimization(self) -> None:
+        # rl-zoo3 replaces a configured dict by a sampled one: give the sampler the configured policy_kwargs to update.
+        configured = self._hyperparams.get("policy_kwargs") or {}
+        sampler = functools.partial(sample_contrastive_td3_params, policy_kwargs=configured)
+        hyperparams_opt.HYPERPARAMS_SAMPLER[ALGO_NAME] = sampler
+        try:
+            super().hyperparameters_optimization()
+        finally:
+            hyperparams_opt.HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_contrastive_td3_params
 
     def create_callbacks(self) -> None:
         """
