@@ -15,16 +15,10 @@ from typing import Any
 
 from sb3_pixgoal.cli.common import add_progress_argument
 from sb3_pixgoal.cli.final_outputs import final_outputs, missing_outputs, write_final_outputs
+from sb3_pixgoal.cli.run_folder import check_output_folder, remove_run_files
 
 #: Env steps of a run without ``--timesteps`` whose zoo entry gives no ``n_timesteps``.
 DEFAULT_TIMESTEPS = 1500
-#: What a training run writes into its output folder (of ``checkpoints/``, ``--overwrite`` deletes the checkpoints'
-#: files alone). The run lock, ``run.lock``, is not among them: it outlives every run.
-RUN_FILES = (
-    "args.json", "checkpoints", "model.zip", "best_model.zip", "progress.csv", "evaluations.jsonl", "summary.json",
-    "rollouts.png", "log.txt", "progress.json",
-)  # fmt: skip
-TENSORBOARD_PREFIX = "events.out.tfevents."
 #: Parsed arguments that are not settings of the run.
 NOT_SAVED = ("func", "resume", "overwrite", "no_progress", "debug", "command")
 #: Defaults of the flags whose parser default is None, so that what was typed can be told from what was not.
@@ -57,76 +51,6 @@ def run_identity(settings: dict[str, Any]) -> str:
     """
     defining = {key: value for key, value in settings.items() if key not in ("timesteps", "output", "run_id")}
     return hashlib.sha256(json.dumps(defining, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def run_files(folder: Path) -> list[str]:
-    """
-    :param folder: An output folder.
-    :return: The names in it that a training run writes (none: the folder holds no run), files that a kill left half
-        written (``.tmp-*``) included.
-    """
-    from sb3_pixgoal.training.checkpoints import TMP_PREFIX
-
-    if not folder.is_dir():
-        return []
-    return sorted(
-        name for name in os.listdir(folder) if name in RUN_FILES or name.startswith((TENSORBOARD_PREFIX, TMP_PREFIX))
-    )
-
-
-def is_run_folder(folder: Path) -> bool:
-    """
-    :param folder: An output folder.
-    :return: Whether it holds a run of ``sb3-pixgoal train``: its ``args.json`` is a run record, with a ``run_id``.
-    """
-    try:
-        settings = json.loads((folder / "args.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(settings, dict) and isinstance(settings.get("run_id"), str)
-
-
-def check_output_folder(folder: Path, overwrite: bool) -> None:
-    """
-    :param folder: The ``--output`` of a new run.
-    :param overwrite: Whether ``--overwrite`` was given.
-    :raises FileExistsError: If the folder holds a run and ``overwrite`` is False, or holds names that a run writes
-        but no run (files that ``--overwrite`` must not delete).
-    """
-    found = run_files(folder)
-    if not found:
-        return
-    if not is_run_folder(folder):
-        raise FileExistsError(
-            f"{folder} holds {', '.join(found)} but no sb3-pixgoal run (no args.json with a run_id), so even "
-            "--overwrite leaves it alone: give another --output, or move those files away."
-        )
-    if not overwrite:
-        raise FileExistsError(
-            f"{folder} already holds a run ({', '.join(found)}): continue it with "
-            f"`sb3-pixgoal train --resume {folder}`, or pass --overwrite to replace it."
-        )
-
-
-def remove_run_files(folder: Path) -> None:
-    """
-    Delete what a run wrote in its folder (``--overwrite``), and nothing else: in ``checkpoints/``, only the
-    checkpoints' files; a folder is deleted only once it is empty.
-
-    :param folder: A run folder (see :func:`is_run_folder`).
-    """
-    from sb3_pixgoal.training.checkpoints import MANIFEST, TMP_PREFIX
-
-    for name in run_files(folder):
-        path = folder / name
-        if name == "checkpoints" and path.is_dir():
-            for file in path.iterdir():
-                if file.is_file() and (file.name == MANIFEST or file.name.startswith(("rl_model_", TMP_PREFIX))):
-                    file.unlink()
-            with contextlib.suppress(OSError):  # not empty: it holds files no run wrote
-                path.rmdir()
-        elif not path.is_dir():
-            path.unlink()
 
 
 def typed_flags(args: argparse.Namespace) -> list[str]:
