@@ -270,3 +270,14 @@ def test_the_pose_rows_take_the_benchmark_protocol_and_only_they(capsys, tmp_pat
             main([*argv, "--output", str(tmp_path)])
         assert message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # refused before the run folder is made
+
+
+def test_a_model_with_the_pre_tanh_penalty_resumes_with_it_alone(tiny_policy_kwargs, tmp_path):
+    model = make_model(tiny_policy_kwargs, pre_tanh_coef=0.5)
+    model.learn(30)
+    model.save(tmp_path / "model")
+    loaded = ActionPenaltyTD3.load(tmp_path / "model", env=bitflip_env(), device="cpu")
+    assert loaded.pre_tanh_coef == 0.5
+    # ContrastiveTD3 has no such penalty: it refuses the model instead of training it without one.
+    with pytest.raises(ValueError, match=r"pre_tanh_coef > 0: load and resume it with .*ActionPenaltyTD3"):
+        ContrastiveTD3.load(tmp_path / "model", env=bitflip_env(), device="cpu")

@@ -27,6 +27,22 @@ from sb3_pixgoal.contrastive_td3.arguments import check_reward_encoder
 ENCODER_OPTIONS = ("augmentation_pad", "shared_translation", "precision")
 #: ContrastiveTD3's own options: they are its arguments, never policy options.
 ALGORITHM_OPTIONS = ("encoder_tau", "contrastive_coef", "encoder_gradients")
+#: ContrastiveTD3's arguments before 1.0 that are policy options now -> their name there (an encoder option's in
+#: ``features_extractor_kwargs``).
+FORMER_ARGUMENTS = {
+    **{name: name for name in ENCODER_OPTIONS},
+    "encoder_learning_rate": "encoder_lr",
+    "contrastive_learning_rate": "contrastive_lr",
+    **{name: name for name in ("reward_encoder", "freeze_reward_encoder_at", "predict_with_target_actor")},
+}
+
+
+def policy_kwargs_entry(option: str) -> str:
+    """
+    :param option: A policy option, or an encoder option.
+    :return: How ``policy_kwargs`` sets it, e.g. ``features_extractor_kwargs=dict(augmentation_pad=...)``.
+    """
+    return f"features_extractor_kwargs=dict({option}=...)" if option in ENCODER_OPTIONS else f"{option}=..."
 
 
 def check_policy_kwargs(policy_kwargs: dict[str, Any] | None) -> None:

@@ -8,20 +8,13 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from sb3_pixgoal.contrastive_td3.policies import ENCODER_OPTIONS, FORMER_ARGUMENTS
 from sb3_pixgoal.her.buffers import EncoderHerReplayBuffer
 
 #: Not saved: rebuilt from the policy by ``_setup_model``.
 PARAMETER_LISTS = ("_encoder_params", "_encoder_target_params", "_head_params", "_head_target_params")
 #: Saved as state dicts, beside SB3's actor and critic optimizers.
 OPTIMIZERS = ("policy.encoder.optimizer", "policy.curl_head.optimizer")
-
-#: Attributes of models saved before 1.0, which were algorithm arguments -> the policy option that holds them now.
-POLICY_OPTIONS = {
-    "encoder_learning_rate": "encoder_lr",
-    "contrastive_learning_rate": "contrastive_lr",
-    "reward_encoder": "reward_encoder",
-    "freeze_reward_encoder_at": "freeze_reward_encoder_at",
-}
 
 
 def adopt_saved_options(attributes: dict[str, Any]) -> None:
@@ -33,13 +26,12 @@ def adopt_saved_options(attributes: dict[str, Any]) -> None:
     :raises ValueError: If the model trained with a penalty that is no longer ContrastiveTD3's (``pre_tanh_coef``).
     """
     policy_kwargs = attributes["policy_kwargs"] = dict(attributes.get("policy_kwargs") or {})
-    for name, option in POLICY_OPTIONS.items():
-        if name in attributes:
-            policy_kwargs.setdefault(option, attributes.pop(name))
-    if "augmentation_pad" in attributes:  # a copy of features_extractor_kwargs' own
-        extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
+    extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
+    for name, option in FORMER_ARGUMENTS.items():
+        if name in attributes:  # the saved policy_kwargs may hold it already (augmentation_pad does)
+            (extractor_kwargs if option in ENCODER_OPTIONS else policy_kwargs).setdefault(option, attributes.pop(name))
+    if extractor_kwargs:
         policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
-        extractor_kwargs.setdefault("augmentation_pad", attributes.pop("augmentation_pad"))
     if attributes.pop("pre_tanh_coef", 0.0) > 0:
         raise ValueError(
             "This model trained with pre_tanh_coef > 0: load and resume it with experiments/knobs.py's ActionPenaltyTD3."

@@ -15,6 +15,8 @@ import yaml
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.utils import LinearSchedule
 
+from sb3_pixgoal.contrastive_td3.policies import FORMER_ARGUMENTS, policy_kwargs_entry
+
 #: File name of the shipped zoo config.
 CONFIG_NAME = "contrastive_td3.yml"
 #: Environment variable that points to another default config.
@@ -45,17 +47,6 @@ def find_zoo_config() -> str:
 SCHEDULE_KEYS = ("learning_rate",)
 #: ``policy_kwargs`` keys that may hold one: the encoder's and the bilinear head's learning rates.
 POLICY_SCHEDULE_KEYS = ("encoder_lr", "contrastive_lr")
-#: Options of the policy, which an entry sets in its ``policy_kwargs`` -> where there.
-POLICY_OPTIONS = {
-    "augmentation_pad": "features_extractor_kwargs=dict(augmentation_pad=...)",
-    "shared_translation": "features_extractor_kwargs=dict(shared_translation=...)",
-    "precision": "features_extractor_kwargs=dict(precision=...)",
-    "encoder_learning_rate": "encoder_lr=...",
-    "contrastive_learning_rate": "contrastive_lr=...",
-    "reward_encoder": "reward_encoder=...",
-    "freeze_reward_encoder_at": "freeze_reward_encoder_at=...",
-    "predict_with_target_actor": "predict_with_target_actor=...",
-}
 #: Entry keys only rl-zoo3 understands; not ContrastiveTD3 arguments.
 ZOO_ONLY_KEYS = (
     "n_timesteps",
@@ -137,8 +128,9 @@ def read_zoo_entry(env_id: str, path: str | None = None) -> dict[str, Any]:
     if env_id not in entries:
         raise ValueError(f"{path} has no entry for {env_id!r}; it has {sorted(entries)}: add one, or pass --config none.")
     entry = dict(entries[env_id])
-    for key in entry.keys() & POLICY_OPTIONS.keys():
-        raise ValueError(f'{path}: {env_id} sets {key}, a policy option: write policy_kwargs: "dict({POLICY_OPTIONS[key]})".')
+    for key in entry.keys() & FORMER_ARGUMENTS.keys():
+        fix = policy_kwargs_entry(FORMER_ARGUMENTS[key])
+        raise ValueError(f'{path}: {env_id} sets {key}, a policy option: write policy_kwargs: "dict({fix})".')
     for key in ZOO_ENV_KEYS:
         if entry.get(key) not in (None, False):
             raise ValueError(
