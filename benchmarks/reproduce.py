@@ -105,6 +105,10 @@ ROWS["action_repeat_5_gamma_0.975-point_mass"] = dict(
 # Two env steps per gradient update: the same 20k updates learn from 800 episodes instead of 400 (more goals, more
 # wall visits), at the cost of the extra env steps.
 ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
+# Two and four agent steps per update on reacher: an update costs about 100 ms here and an agent step 1-3 ms, so more
+# experience per update costs little wall clock.
+for _freq in (2, 4):
+    ROWS[f"train_freq_{_freq}-reacher"] = dict(env="PixelGoalReacher-v0", train_freq=_freq)
 # Half TD3's target policy smoothing (0.2, clip 0.5): the critic's target averages over the next action, which
 # flattens Q in the action where the last centimetres to a goal need a precise one.
 ROWS["target_noise_0.1-point_mass"] = dict(env="PixelGoalPointMass-v0", target_policy_noise=0.1, target_noise_clip=0.25)
@@ -155,9 +159,14 @@ for _routing in ("critic", "critic+contrastive"):
 # loss too.
 for _short in ("reacher", "fetch_reach"):
     ROWS[f"routing-critic+contrastive-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive")
-# A penalty on the actor's pre-tanh output, against the actor's collapse onto its bounds (docs/contrastive_td3.md,
-# "Dead seeds").
-ROWS["pre_tanh_0.001-reacher"] = dict(env="PixelGoalReacher-v0", pre_tanh_coef=1e-3)
+# Reacher's entry without its penalty on the actor's pre-tanh output (docs/contrastive_td3.md, "Dead seeds").
+ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", pre_tanh_coef=0.0)
+#: Reacher's rows that train its entry's pre-tanh penalty; its other rows were measured without it (their runs in
+#: results/runs) and turn it off.
+PENALISED_REACHER_ROWS = ("main-reacher", "train_freq_2-reacher", "train_freq_4-reacher")
+for _name, _row in ROWS.items():
+    if _row["env"] == "PixelGoalReacher-v0" and _name not in PENALISED_REACHER_ROWS and "baseline" not in _row:
+        _row.setdefault("pre_tanh_coef", 0.0)
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:

@@ -59,7 +59,7 @@ class ContrastiveTD3(TD3):
     :param contrastive_coef: Weight of the contrastive loss in the encoder's gradient.
     :param pre_tanh_coef: Weight of the mean squared pre-tanh output of the actor in its loss. Where the critic's
         gradient is small (a flat critic, or tanh saturated), it pulls the actor back from its bounds, where Adam
-        would otherwise drive it on until tanh's gradient vanishes. 0 turns it off.
+        would otherwise drive it on until tanh's gradient vanishes (reacher's measured config). 0 turns it off.
     :param augmentation_pad: Random translation margin in pixels (the encoder canvas is ``S + 2 * pad``).
     :param shared_translation: One random offset for a sample's current and goal frames in the actor and critic
         updates, instead of one each (see ``GoalImageEncoder``); the contrastive positives still get a new draw.
@@ -121,7 +121,7 @@ class ContrastiveTD3(TD3):
         encoder_learning_rate: float | Schedule | None = None,
         contrastive_learning_rate: float | Schedule = 1e-3,
         contrastive_coef: float = 1.0,
-        pre_tanh_coef: float = 0.0,
+        pre_tanh_coef: float = 1e-3,
         augmentation_pad: int = 2,
         shared_translation: bool = False,
         encoder_gradients: str = "critic",

@@ -17,6 +17,10 @@ PixelGoalReacher-v0: &pixgoal-defaults
   # critic alone. Reacher: 0.95 [0.93, 0.97] against 0.87 [0.84, 0.89] for critic+contrastive (docs/benchmarks.md,
   # "Gradient routing"); FetchReach too, point_mass keeps critic+contrastive below.
   encoder_gradients: 'critic'
+  # The mean squared pre-tanh output of the actor in its loss, x 0.001: it holds the actor off its bounds while the
+  # critic has no signal, where a seed's actor could otherwise stay at one constant action (docs/contrastive_td3.md,
+  # "Dead seeds").
+  pre_tanh_coef: 0.001
   replay_buffer_class: "__import__('sb3_pixgoal').EncoderHerReplayBuffer"
   # cosine_sqrt_dense, not the paper's cosine_dense: it does not flatten out at the goal (docs/benchmarks.md,
   # "Reward functions")
@@ -41,6 +45,8 @@ PixelGoalPointMass-v0:
   <<: *pixgoal-defaults
   # Critic+contrastive: critic only was not ahead at 20k updates here (docs/ablations.md, "Gradient routing").
   encoder_gradients: 'critic+contrastive'
+  # Measured without the pre-tanh penalty.
+  pre_tanh_coef: 0.0
   # One translation offset for the current and goal frames: independent ones blur their relative position by up to
   # 4 px, about the success radius (docs/ablations.md, "Components of the shipped configs").
   shared_translation: True
@@ -60,6 +66,8 @@ PixelGoalFetchReach-v0:
   # Its online reward sharpens after the policy is good and success then falls (docs/ablations.md, "The drop-off and
   # its fix"): the reward encoder is frozen where the online reward's mean success peaks.
   freeze_reward_encoder_at: 5000
+  # Measured without the pre-tanh penalty.
+  pre_tanh_coef: 0.0
   # One native FetchReach step is already 20 physics substeps (0.04 s) and may move the gripper 5 cm.
   env_kwargs:
     image_size: 64
@@ -74,6 +82,8 @@ PixelGoalFetchReach-v0:
 PixelGoalWalkerPose-v0: &pose-defaults
   <<: *pixgoal-defaults
   n_timesteps: 101000
+  # Measured without the pre-tanh penalty.
+  pre_tanh_coef: 0.0
   env_kwargs:
     image_size: 64
     episode_length: 500
