@@ -82,7 +82,7 @@ def test_batch_size_of_at_least_one(tiny_policy_kwargs: dict) -> None:
         dict(shared_translation=True),
         dict(precision="float32"),
         dict(encoder_tau=0.1),
-        dict(contrastive_coef=0.5),
+        dict(pre_tanh_coef=0.01),
         dict(encoder_gradients="critic"),
     ],
 )

@@ -188,8 +188,8 @@ def test_gradient_routing(encoder_gradients, tiny_policy_kwargs):
 def test_contrastive_loss_reaches_encoder(tiny_policy_kwargs):
     """The same update with and without the contrastive term moves the encoder differently."""
     deltas = []
-    for coef in (0.0, 1.0):
-        model = make_model(bitflip_env(), tiny_policy_kwargs, contrastive_coef=coef, encoder_gradients="critic+contrastive")
+    for encoder_gradients in ("critic", "critic+contrastive"):
+        model = make_model(bitflip_env(), tiny_policy_kwargs, encoder_gradients=encoder_gradients)
         model.learn(30)
         th.manual_seed(1)
         np.random.seed(1)

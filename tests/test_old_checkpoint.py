@@ -22,6 +22,7 @@ def test_a_0_1_0_checkpoint_resumes(tmp_path):
     # Its algorithm attributes that are policy options now have moved into policy_kwargs.
     assert not {"augmentation_pad", "encoder_learning_rate", "contrastive_learning_rate"} & vars(model).keys()
     assert model.policy.encoder.augmentation_pad == 2 and model.policy.contrastive_lr == 1e-3
+    assert model.pre_tanh_coef == 0.0  # it trained without the penalty, which 0.1.0 did not have
     buffer = model.replay_buffer
     assert isinstance(buffer, EncoderHerReplayBuffer) and buffer.size() == 40
     assert isinstance(buffer.labeller, LatentRewardLabeller) and buffer.labeller.reward_fn.keywords == {"eps": 0.9}

@@ -39,7 +39,7 @@ def _observations(n: int = 8) -> dict[str, np.ndarray]:
 
 
 def test_save_load_same_actions_and_continue(tmp_path, tiny_policy_kwargs):
-    model = make_model(tiny_policy_kwargs, encoder_tau=0.1, contrastive_coef=0.5)
+    model = make_model(tiny_policy_kwargs, encoder_tau=0.1, pre_tanh_coef=0.5)
     model.learn(50)
     obs = _observations()
     actions, _ = model.predict(obs, deterministic=True)
@@ -47,7 +47,7 @@ def test_save_load_same_actions_and_continue(tmp_path, tiny_policy_kwargs):
 
     loaded = ContrastiveTD3.load(tmp_path / "model.zip", env=bitflip_env(), device="cpu")
     assert np.array_equal(actions, loaded.predict(obs, deterministic=True)[0])
-    assert loaded.encoder_tau == 0.1 and loaded.contrastive_coef == 0.5
+    assert loaded.encoder_tau == 0.1 and loaded.pre_tanh_coef == 0.5
     assert _same_weights(model.policy, loaded.policy)
     # The optimizers come back too, and the shared encoder is still one module.
     assert loaded.policy.actor.features_extractor is loaded.policy.encoder

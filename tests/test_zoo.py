@@ -248,4 +248,4 @@ def test_optuna_two_workers_share_sqlite(tmp_path: Path) -> None:
     pids = {str(worker.pid) for worker in workers}
     assert {trial.user_attrs["worker"].rsplit(":", 1)[1] for trial in trials} == pids
     assert all(sum(t.user_attrs["worker"].endswith(f":{pid}") for t in trials) == 2 for pid in pids)
-    assert {"learning_rate", "encoder_tau", "reward_fn", "n_sampled_goal", "contrastive_coef"} <= set(trials[0].params)
+    assert {"learning_rate", "encoder_tau", "reward_fn", "n_sampled_goal", "pre_tanh_coef"} <= set(trials[0].params)

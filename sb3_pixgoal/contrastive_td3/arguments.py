@@ -37,10 +37,12 @@ def check_reward_encoder(reward_encoder: str | None, freeze_reward_encoder_at: i
         )
 
 
-def check_arguments(batch_size: int, encoder_gradients: str) -> None:
+def check_arguments(batch_size: int, pre_tanh_coef: float, encoder_gradients: str) -> None:
     """
     :raises ValueError: At the first argument of ContrastiveTD3 that it cannot train with (see its docstring).
     """
     if batch_size < 1:
         raise ValueError(f"batch_size={batch_size}: a gradient step needs a batch of at least 1 transition.")
+    if pre_tanh_coef < 0:
+        raise ValueError(f"pre_tanh_coef={pre_tanh_coef} must be >= 0 (0 turns the penalty off).")
     check_encoder_gradients(encoder_gradients)

@@ -59,7 +59,9 @@ class ContrastiveTD3(TD3):
     ``contrastive_lr``, ``reward_encoder``, ``freeze_reward_encoder_at``, ``predict_with_target_actor``.
 
     :param encoder_tau: EMA rate of the target (momentum) encoder, applied every update.
-    :param contrastive_coef: Weight of the contrastive loss in the encoder's gradient.
+    :param pre_tanh_coef: Weight of the mean squared pre-tanh output of the actor in its loss. Where the critic's
+        gradient is small (a flat critic, or tanh saturated), it pulls the actor back from its bounds, where Adam
+        would otherwise drive it on until tanh's gradient vanishes (reacher's measured config). 0 turns it off.
     :param encoder_gradients: Which losses train the encoder: one of ``ENCODER_GRADIENTS``.
         Default "critic": the critic loss alone trains the encoder (and so, through its EMA, the reward); the actor
         reads detached latents. "critic+contrastive" is CURL's routing (see docs/ablations.md, "Gradient routing").
@@ -105,16 +107,18 @@ class ContrastiveTD3(TD3):
         _init_setup_model: bool = True,
         *,
         encoder_tau: float = 0.05,
-        contrastive_coef: float = 1.0,
+        pre_tanh_coef: float = 1e-3,
         encoder_gradients: str = "critic",
     ) -> None:
-        check_arguments(batch_size, encoder_gradients)
+        check_arguments(batch_size, pre_tanh_coef, encoder_gradients)
         check_policy_kwargs(policy_kwargs)
         env, self.env_id, replay_buffer_class, action_noise = env_defaults(
             env, policy, verbose, replay_buffer_class, action_noise
         )
         self.encoder_tau = encoder_tau
-        self.contrastive_coef = contrastive_coef
+        # load() builds with _init_setup_model=False, then restores the saved attributes: a model saved without
+        # pre_tanh_coef (0.1.0) trained without the penalty.
+        self.pre_tanh_coef = pre_tanh_coef if _init_setup_model else 0.0
         self.encoder_gradients = encoder_gradients
         # Saved with the model (load() restores it over this one), so a resumed run warns at most once too.
         self.saturation_monitor = SaturationMonitor()
@@ -250,7 +254,7 @@ class ContrastiveTD3(TD3):
             with th.no_grad():
                 positives = encoder_target.pixel_encoder(encoder.translate(images, encoder.augmentation_pad))
             contrastive_loss = self.policy.curl_head.loss(latents, positives, duplicate_frames(images))
-            loss = loss + self.contrastive_coef * contrastive_loss
+            loss = loss + contrastive_loss
             logs["contrastive_loss"].append((self._n_updates, contrastive_loss.detach()))
         logs["critic_loss"].append((self._n_updates, critic_loss.detach()))
         logs["q_mean"].append((self._n_updates, q_values[0].detach().mean()))
@@ -278,20 +282,21 @@ class ContrastiveTD3(TD3):
         # mu ends in tanh (SB3's squash_output): run it in two parts to see the pre-tanh output, the same arithmetic.
         pre_tanh = self.actor.mu[:-1](actor_features)
         actions = self.actor.mu[-1](pre_tanh)
-        actor_loss = self._actor_loss(actor_features, pre_tanh, actions)
+        actor_loss = self._actor_loss(actor_features, actions)
+        if self.pre_tanh_coef > 0:
+            actor_loss = actor_loss + self.pre_tanh_coef * pre_tanh.pow(2).mean()
         logs["actor_loss"].append((self._n_updates, actor_loss.detach()))
         logs["actor_pre_tanh_abs"].append((self._n_updates, pre_tanh.detach().abs().mean()))
         logs["actor_saturation"].append((self._n_updates, action_saturation(actions.detach())))
         logs["actor_spread"].append((self._n_updates, action_spread(actions.detach())))
         step_optimizers(actor_loss, self._actor_optimizers())
 
-    def _actor_loss(self, features: th.Tensor, pre_tanh: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def _actor_loss(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
         TD3's actor loss; a subclass may add terms to it (experiments/knobs.py's penalties).
 
         :param features: The features the actor acted on.
-        :param pre_tanh: The actor's outputs before its final tanh.
-        :param actions: The actor's actions for them, ``tanh(pre_tanh)``, in ``[-1, 1]``.
+        :param actions: The actor's actions for them, in ``[-1, 1]``.
         :return: Minus the first critic's mean value of those actions.
         """
         return -self.critic.q_networks[0](th.cat([features, actions], dim=1)).mean()
@@ -305,14 +310,7 @@ class ContrastiveTD3(TD3):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfContrastiveTD3:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
 
     def save_encoder(self, path: str) -> None:
         """

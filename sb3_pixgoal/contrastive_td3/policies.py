@@ -26,7 +26,7 @@ from sb3_pixgoal.contrastive_td3.arguments import check_reward_encoder
 #: Options of the encoder: they go in ``policy_kwargs["features_extractor_kwargs"]``.
 ENCODER_OPTIONS = ("augmentation_pad", "shared_translation", "precision")
 #: ContrastiveTD3's own options: they are its arguments, never policy options.
-ALGORITHM_OPTIONS = ("encoder_tau", "contrastive_coef", "encoder_gradients")
+ALGORITHM_OPTIONS = ("encoder_tau", "pre_tanh_coef", "encoder_gradients")
 #: ContrastiveTD3's arguments before 1.0 that are policy options now -> their name there (an encoder option's in
 #: ``features_extractor_kwargs``).
 FORMER_ARGUMENTS = {

@@ -23,7 +23,8 @@ def adopt_saved_options(attributes: dict[str, Any]) -> None:
     that it loads, predicts and resumes as it did.
 
     :param attributes: The model's ``__dict__`` after SB3's ``load`` restored the saved data into it.
-    :raises ValueError: If the model trained with a penalty that is no longer ContrastiveTD3's (``pre_tanh_coef``).
+    :raises ValueError: If the model weighted its contrastive loss other than by 1 (``contrastive_coef``, no longer an
+        option).
     """
     policy_kwargs = attributes["policy_kwargs"] = dict(attributes.get("policy_kwargs") or {})
     extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
@@ -32,9 +33,10 @@ def adopt_saved_options(attributes: dict[str, Any]) -> None:
             (extractor_kwargs if option in ENCODER_OPTIONS else policy_kwargs).setdefault(option, attributes.pop(name))
     if extractor_kwargs:
         policy_kwargs["features_extractor_kwargs"] = extractor_kwargs
-    if attributes.pop("pre_tanh_coef", 0.0) > 0:
+    if attributes.pop("contrastive_coef", 1.0) != 1.0:
         raise ValueError(
-            "This model trained with pre_tanh_coef > 0: load and resume it with experiments/knobs.py's ActionPenaltyTD3."
+            "This model weighted its contrastive loss by contrastive_coef != 1, which ContrastiveTD3 no longer takes: "
+            "load it with sb3_pixgoal 0.1.0 to resume it."
         )
 
 

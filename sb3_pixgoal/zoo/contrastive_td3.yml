@@ -18,6 +18,10 @@ PixelGoalReacher-v0: &pixgoal-defaults
   # critic alone. Reacher: 0.95 [0.93, 0.97] against 0.87 [0.84, 0.89] for critic+contrastive (docs/benchmarks.md,
   # "Gradient routing"); FetchReach too, point_mass keeps critic+contrastive below.
   encoder_gradients: 'critic'
+  # The mean squared pre-tanh output of the actor in its loss, x 0.001: it holds the actor off its bounds while the
+  # critic has no signal, where a seed's actor could otherwise stay at one constant action (docs/contrastive_td3.md,
+  # "Dead seeds").
+  pre_tanh_coef: 0.001
   replay_buffer_class: "__import__('sb3_pixgoal').EncoderHerReplayBuffer"
   # cosine_sqrt_dense, not the paper's cosine_dense: it does not flatten out at the goal (docs/benchmarks.md,
   # "Reward functions")
@@ -47,6 +51,8 @@ PixelGoalPointMass-v0:
   # predict_with_target_actor: act (and explore) with TD3's Polyak-averaged actor: the online actor's misses are whole
   # goals that come and go between evaluations (docs/ablations.md, "Components of the shipped configs").
   policy_kwargs: "dict(features_extractor_kwargs=dict(augmentation_pad=2, shared_translation=True), predict_with_target_actor=True)"
+  # Measured without the pre-tanh penalty.
+  pre_tanh_coef: 0.0
   # HER relabels 8 of 9 sampled goals with future ones (4 of 5 above): more resting states near a wall get the success
   # reward they earn. 0.92 [0.89, 0.94] on seeds 4-8, as 4 of 5 on the same seeds, 0.92 [0.90, 0.94]
   # (docs/ablations.md, "Components of the shipped configs").
@@ -60,6 +66,8 @@ PixelGoalFetchReach-v0:
   # Its online reward sharpens after the policy is good and success then falls (docs/ablations.md, "The drop-off and
   # its fix"): the reward encoder is frozen where the online reward's mean success peaks.
   policy_kwargs: "dict(features_extractor_kwargs=dict(augmentation_pad=2), freeze_reward_encoder_at=5000)"
+  # Measured without the pre-tanh penalty.
+  pre_tanh_coef: 0.0
   # One native FetchReach step is already 20 physics substeps (0.04 s) and may move the gripper 5 cm.
   env_kwargs:
     image_size: 64
@@ -74,6 +82,8 @@ PixelGoalFetchReach-v0:
 PixelGoalWalkerPose-v0: &pose-defaults
   <<: *pixgoal-defaults
   n_timesteps: 101000
+  # Measured without the pre-tanh penalty.
+  pre_tanh_coef: 0.0
   env_kwargs:
     image_size: 64
     episode_length: 500

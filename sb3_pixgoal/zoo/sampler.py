@@ -92,7 +92,7 @@ def sample_contrastive_td3_params(
         "batch_size": trial.suggest_categorical("batch_size", [32, 64, 128, 256]),
         "gamma": trial.suggest_categorical("gamma", [0.9, 0.95, 0.98, 0.99]),
         "noise_std": trial.suggest_float("noise_std", 0.05, 0.5),
-        "contrastive_coef": trial.suggest_float("contrastive_coef", 0.1, 10.0, log=True),
+        "pre_tanh_coef": trial.suggest_categorical("pre_tanh_coef", [0.0, 1e-4, 1e-3, 1e-2]),
         # Small pads only: a shift larger than the success radius blurs what "reached" means (see DESIGN.md)
         "augmentation_pad": trial.suggest_categorical("augmentation_pad", [0, 1, 2, 4]),
         "encoder_gradients": trial.suggest_categorical("encoder_gradients", list(ENCODER_GRADIENTS)),
