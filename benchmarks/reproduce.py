@@ -61,13 +61,18 @@ def encoder_options(**options: Any) -> dict[str, Any]:
 ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in {**ENV_IDS, **POSE_ENV_IDS}.items()}
 for _short in ("reacher", "point_mass"):
     ROWS[f"oracle-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="oracle"))
+# Reacher's reward rows compare on its config with CURL's routing (reference: routing-critic+contrastive-reacher).
 for _eps in (0.95, 0.97, 0.99):
     ROWS[f"reward-cosine_sparse_{_eps}"] = dict(
-        env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn="cosine_sparse", reward_eps=_eps)
+        env="PixelGoalReacher-v0",
+        encoder_gradients="critic+contrastive",
+        replay_buffer_kwargs=dict(reward_fn="cosine_sparse", reward_eps=_eps),
     )
 # The shipped reward is cosine_sqrt_dense ("main-reacher"); cosine_dense is the paper's dense reward.
 for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
-    ROWS[f"reward-{_fn}"] = dict(env="PixelGoalReacher-v0", replay_buffer_kwargs=dict(reward_fn=_fn))
+    ROWS[f"reward-{_fn}"] = dict(
+        env="PixelGoalReacher-v0", encoder_gradients="critic+contrastive", replay_buffer_kwargs=dict(reward_fn=_fn)
+    )
 # The final-step precision study: the paper's cosine_dense, which flattens out at the goal, on the other envs.
 for _short in ("point_mass", "fetch_reach"):
     ROWS[f"reward-cosine_dense-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="cosine_dense"))
@@ -79,7 +84,7 @@ for _short, _env in ENV_IDS.items():
     ROWS[f"baseline-inverse-{_short}"] = dict(env=_env, baseline="inverse")
 # Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper III.B, IV.B, Figures 7-8).
 for _short in ("reacher", "point_mass"):
-    ROWS[f"pretrained-{_short}"] = dict(env=ENV_IDS[_short], pretrained=True)
+    ROWS[f"pretrained-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive", pretrained=True)
 # The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
 for _short in ("reacher", "point_mass"):
     ROWS[f"previous_frame-{_short}"] = dict(env=ENV_IDS[_short], env_kwargs=dict(previous_frame=True))

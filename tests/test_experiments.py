@@ -243,6 +243,9 @@ def test_the_collapse_table_reads_a_run_folder(tmp_path):
     row = collapse_row(tmp_path)
     assert row["latents_collapsed_until"] == 799 and row["actor_collapsed_at"] == [500]
     assert row["success_rate"] == 0.4 and row["last_three"] == pytest.approx(0.7 / 3)
+    early = collapse_row(tmp_path, until=600)
+    assert early["latents_collapsed_until"] == 399 and early["actor_collapsed_at"] == [500]
+    assert early["success_rate"] == 0.0 and early["last_three"] == 0.0
 
 
 @pytest.mark.parametrize("name", PROBES)
