@@ -44,6 +44,8 @@ def test_mean_and_iqm_with_intervals(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert 0.0 <= group["mean_ci"][0] < 0.56 < group["mean_ci"][1] <= 1.0
     assert 0.0 <= group["iqm_ci"][0] < 0.6 < group["iqm_ci"][1] <= 1.0
     assert result["score"] == "mean of the last 3 evaluations"
+    # How far each run trained: agent steps and gradient updates, apart (2 agent steps per update here).
+    assert group["agent_steps"] == [1000] * 5 and group["updates"] == [500] * 5
     # Scored by a file that `eval` wrote in each run instead: three seeds at 0.9 have no spread at all.
     for seed in range(3):
         (tmp_path / "main" / f"seed{seed}" / "test.json").write_text(json.dumps(dict(success_rate=0.9)))

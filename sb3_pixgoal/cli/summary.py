@@ -68,6 +68,16 @@ def run_actions(evaluations: list[dict], args: argparse.Namespace) -> tuple[floa
     return saturation, spread
 
 
+def run_experience(run: Path) -> tuple[int | None, int | None]:
+    """
+    :param run: A run folder.
+    :return: The agent steps (env steps) and gradient updates of its last logged evaluation, as the run trained to;
+        None for a count the run's evaluations do not log.
+    """
+    last = read_evaluations(run)[-1]
+    return last.get("timesteps"), last.get("n_updates")
+
+
 def summary(args: argparse.Namespace) -> dict:
     """
     Score each run, then aggregate each group over its runs (seeds) with rliable: the mean and the interquartile
@@ -78,7 +88,7 @@ def summary(args: argparse.Namespace) -> dict:
         for ``success_rate`` of runs scored on an env's fixed goals, ``success_by_goal``, the mean over runs of each
         goal's success. ``collapsed_runs`` lists the runs whose actor gave one constant action at the bounds in those
         evaluations (:func:`~sb3_pixgoal.common.saturation.is_collapsed`: a dead seed), each also named in a warning on
-        stderr.
+        stderr. ``agent_steps`` and ``updates`` give, per run, how far it trained (:func:`run_experience`).
     """
     if args.last < 1:
         raise ValueError(f"--last must be >= 1, got {args.last}.")
@@ -100,9 +110,12 @@ def summary(args: argparse.Namespace) -> dict:
                     f"{COLLAPSE_DOCS}.",
                     file=sys.stderr,
                 )
+        experience = [run_experience(run) for run in runs]
         groups[label] = dict(
             runs=[str(run) for run in runs],
             scores=scores,
+            agent_steps=[steps for steps, _ in experience],
+            updates=[updates for _, updates in experience],
             **aggregate_with_intervals(scores, reps=args.reps, seed=args.seed),
             collapsed_runs=collapsed,
         )

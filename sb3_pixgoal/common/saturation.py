@@ -81,7 +81,8 @@ def collapse_message(saturation: float, spread: float, n_updates: int, window: i
         f"The actor gave one constant action (spread {spread:.1%} of the half-range) with {saturation:.0%} of its "
         f"components at the bounds on every training batch of the last {window} actor updates (update {n_updates}): "
         "it has collapsed and learns nothing until the critic regains signal. The likely cause is collapsed latents, "
-        f"which leave the rewards no spread (train/latent_std, train/reward_std near 0). See {COLLAPSE_DOCS}."
+        "which leave the rewards no spread (train/latent_std, train/reward_std near 0); pre_tanh_coef > 0 (1e-3 by "
+        f"default) holds the actor off the bounds meanwhile. See {COLLAPSE_DOCS}."
     )
 
 
