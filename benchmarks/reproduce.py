@@ -13,7 +13,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -304,12 +304,27 @@ def steps_per_update(model: Any) -> float:
     return model.train_freq.frequency / gradient_steps
 
 
+def wrap_env(
+    env: gym.Env, wrapping: Mapping[str, Any], env_wrappers: Mapping[str, Callable[[gym.Env, Any], gym.Env]]
+) -> gym.Env:
+    """
+    :param env: An env.
+    :param wrapping: Row keys of ``env_wrappers`` -> the row's values, in the order they wrap.
+    :param env_wrappers: Row keys -> a function of (env, the row's value) that returns the wrapped env.
+    :return: ``env`` wrapped by each.
+    """
+    for key, value in wrapping.items():
+        env = env_wrappers[key](env, value)
+    return env
+
+
 def main(
     argv: list[str] | None = None,
     rows: Mapping[str, dict[str, Any]] = ROWS,
     algo_class: type[ContrastiveTD3] = ContrastiveTD3,
     env_wrappers: Mapping[str, Callable[[gym.Env, Any], gym.Env]] | None = None,
     description: str | None = __doc__,
+    eval_wrapped: Collection[str] = (),
 ) -> None:
     """
     Run the row named on the command line.
@@ -320,6 +335,8 @@ def main(
     :param env_wrappers: Further row keys, each -> a function of (training env, the row's value) that returns the
         wrapped env. They wrap it last, in this order, and config.json records them beside the hyperparameters.
     :param description: The ``--help`` text.
+    :param eval_wrapped: The keys of ``env_wrappers`` whose wrapper changes the observations: it wraps the
+        evaluation envs too, in the same order, so that the policy is scored on what it was trained on.
     """
     env_wrappers = env_wrappers or {}
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -405,8 +422,8 @@ def main(
     if curriculum:
         env = GoalPoolWrapper(env, pool_ratio=0.5)
         callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
-    for key, value in wrapping.items():
-        env = env_wrappers[key](env, value)
+    env = wrap_env(env, wrapping, env_wrappers)
+    eval_wrapping = {key: value for key, value in wrapping.items() if key in eval_wrapped}
 
     def build() -> Any:
         if baseline == "sb3_her":
@@ -427,6 +444,7 @@ def main(
         eval_env=env_id,
         eval_freq=math.ceil(args.eval_freq * env_steps_per_update),
         env_kwargs=env_kwargs,
+        env_wrapper=lambda eval_env: wrap_env(eval_env, eval_wrapping, env_wrappers),
         critic_probes=args.diagnostics,
         other_actor=args.diagnostics,
         **eval_set_kwargs(args),

@@ -1,6 +1,7 @@
 """Success-rate evaluation on a fixed, seeded set of (start, goal) pairs (paper III.D), judged on the true state."""
 
 import os
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -168,6 +169,8 @@ class GoalSuccessEvalCallback(BaseCallback):
     :param n_starts: Starts of the ``"paper"`` (paper: 10) and ``"benchmark"`` protocols.
     :param n_goals: Goals of the ``"paper"`` protocol (paper: 10).
     :param env_kwargs: Keyword arguments of ``gym.make`` when ``eval_env`` is an id.
+    :param env_wrapper: Wraps each env made here (from the id, or the copies of an env made from its spec), e.g. to
+        give the policy the observations it was trained on.
     :param n_parallel: Episodes run in lockstep (batched policy calls).
     :param best_model_save_path: Folder for ``best_model.zip`` (None: not saved).
     :param log_path: Folder for ``evaluations.jsonl``, one line per evaluation (None: not written).
@@ -188,6 +191,7 @@ class GoalSuccessEvalCallback(BaseCallback):
         n_starts: int = 10,
         n_goals: int = 10,
         env_kwargs: dict[str, Any] | None = None,
+        env_wrapper: Callable[[gym.Env], gym.Env] | None = None,
         n_parallel: int = 10,
         best_model_save_path: str | None = None,
         log_path: str | None = None,
@@ -200,10 +204,13 @@ class GoalSuccessEvalCallback(BaseCallback):
         super().__init__(verbose)
         self.critic_probes = critic_probes
         self.other_actor = other_actor
+        wrap = env_wrapper or (lambda env: env)
         if isinstance(eval_env, str):
-            self.envs = [gym.make(eval_env, **(env_kwargs or {})) for _ in range(n_parallel)]
+            self.envs = [wrap(gym.make(eval_env, **(env_kwargs or {}))) for _ in range(n_parallel)]
         else:
-            copies = [gym.make(eval_env.spec, **(env_kwargs or {})) for _ in range(n_parallel - 1)] if eval_env.spec else []
+            copies = (
+                [wrap(gym.make(eval_env.spec, **(env_kwargs or {}))) for _ in range(n_parallel - 1)] if eval_env.spec else []
+            )
             self.envs = [eval_env, *copies]
         self.pairs = make_eval_pairs(self.envs[0], eval_set, protocol, n_pairs, n_starts, n_goals)
         self.goals = distinct_goals(self.pairs)
