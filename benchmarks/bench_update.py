@@ -4,8 +4,7 @@ Milliseconds per gradient update (batch 128, 64x64 frames, this CPU) and replay 
 (a) ContrastiveTD3 + EncoderHerReplayBuffer (one shared encoder, CURL loss, encoder rewards), in float32 and with
     bfloat16 convolutions (the encoder's ``precision="bfloat16"``); the faster of the two is reported as the fastest precision;
 (b) SB3 TD3 + HerReplayBuffer with MultiInputPolicy defaults (one NatureCNN per image key, per network);
-(c) SB3 TD3 + HerReplayBuffer given our encoder architecture (separate copies for actor and critic, SB3's way);
-plus (a) with the previous frame as a policy input (``previous_frame=True``: three frames per sample, not two).
+(c) SB3 TD3 + HerReplayBuffer given our encoder architecture (separate copies for actor and critic, SB3's way).
 
 For (a) in float32 it also reports where an update's time goes (wall time per phase, each call counted in the
 outermost phase it runs in: the reward labelling inside ``sample`` counts as sampling), the FLOPs of one update
@@ -248,8 +247,8 @@ def main() -> None:
     th.set_num_threads(args.threads)
     reused = reuse_freed_memory() if args.allocator == "reuse" else False
 
-    def env(**kwargs: bool) -> gym.Env:
-        return gym.make(args.env, image_size=64, **kwargs)
+    def env() -> gym.Env:
+        return gym.make(args.env, image_size=64)
 
     common = dict(buffer_size=args.buffer_size, learning_starts=10**9, seed=0, device="cpu")
     her = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(n_sampled_goal=4))
@@ -257,7 +256,6 @@ def main() -> None:
     ours_bf16 = ContrastiveTD3(
         "MultiInputPolicy", env(), policy_kwargs=dict(features_extractor_kwargs=dict(precision="bfloat16")), **common
     )
-    ours_previous = ContrastiveTD3("MultiInputPolicy", env(previous_frame=True), **common)
     sb3_default = TD3("MultiInputPolicy", env(), **common, **her)
     sb3_same_encoder = TD3(
         "MultiInputPolicy",
@@ -275,7 +273,6 @@ def main() -> None:
         ours=ours,
         sb3_same_encoder=sb3_same_encoder,
         ours_bfloat16=ours_bf16,
-        ours_previous_frame=ours_previous,
         sb3_default=sb3_default,
     )
     for model in models.values():
