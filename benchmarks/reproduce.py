@@ -85,15 +85,6 @@ for _short, _env in ENV_IDS.items():
 # Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper III.B, IV.B, Figures 7-8).
 for _short in ("reacher", "point_mass"):
     ROWS[f"pretrained-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive", pretrained=True)
-# The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
-for _short in ("reacher", "point_mass"):
-    ROWS[f"previous_frame-{_short}"] = dict(env=ENV_IDS[_short], env_kwargs=dict(previous_frame=True))
-# The same with the shared translation and the target actor set here, so the row keeps its meaning if the entry changes.
-ROWS["previous_frame-target_actor-point_mass"] = dict(
-    env="PixelGoalPointMass-v0",
-    env_kwargs=dict(previous_frame=True),
-    policy_kwargs=dict(features_extractor_kwargs=dict(shared_translation=True), predict_with_target_actor=True),
-)
 # One translation offset for a sample's current and goal frames (the paper's are independent): their relative offset is
 # what the policy must resolve, and independent offsets blur it by up to 4 px, the size of the 0.03 m radius.
 # Point_mass ships it ("main-point_mass"); its row with independent offsets turns it off.
@@ -136,7 +127,8 @@ ROWS["augmentation_pad_1-point_mass"] = dict(env="PixelGoalPointMass-v0", policy
 # Half the discount horizon (gamma 0.9, 10 steps of 0.2 s): near a goal a seed pins, the critic's value of resting
 # peaked 3-4 cm off it while the encoder reward peaks on it, and the dense reward already guides from afar.
 ROWS["gamma_0.9-point_mass"] = dict(env="PixelGoalPointMass-v0", gamma=0.9)
-# Critic-only routing with the shared translation and the target actor set here (like previous_frame-target_actor).
+# Critic-only routing with the shared translation and the target actor set here, so the row keeps its meaning if the
+# entry changes.
 ROWS["routing-critic-target_actor-point_mass"] = dict(
     env="PixelGoalPointMass-v0",
     encoder_gradients="critic",

@@ -20,10 +20,12 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+# Beside this script: the env a model that takes the previous frame needs.
+from previous_frame import takes_previous_frame, with_previous_frame
+
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli.evaluate import ACTORS, choose_actor
-from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
 from sb3_pixgoal.training.callbacks import rollout_episode
 from sb3_pixgoal.training.eval_sets import make_eval_pairs
 from sb3_pixgoal.zoo.config import load_zoo_entry
@@ -127,9 +129,7 @@ def main() -> None:
     _, env_kwargs = load_zoo_entry(args.env)
     model = ContrastiveTD3.load(args.model, device="cpu")
     choose_actor(model, args.actor)
-    # a model trained with previous_frame=True needs an env that provides that frame
-    env_kwargs["previous_frame"] = PREVIOUS_FRAME_KEY in model.observation_space.spaces
-    env = StateRecorder(gym.make(args.env, **env_kwargs))
+    env = StateRecorder(with_previous_frame(gym.make(args.env, **env_kwargs), takes_previous_frame(model)))
     radius = env.unwrapped.distance_threshold
     episodes = []
     if args.start_at_goal:

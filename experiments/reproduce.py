@@ -1,7 +1,7 @@
 """
 Run one row of docs/benchmarks.md or docs/ablations.md that needs code outside the package (``knobs.py``,
-``actor_routes.py``, ``wall_goals.py`` beside this script) through ``benchmarks/reproduce.py``: the same flags, zoo
-entry, training sequence and ``runs/<row>/seed<k>/`` folders.
+``actor_routes.py``, ``wall_goals.py``, ``previous_frame.py`` beside this script) through ``benchmarks/reproduce.py``:
+the same flags, zoo entry, training sequence and ``runs/<row>/seed<k>/`` folders.
 
 Usage, from the repository root (neither benchmarks/ nor experiments/ is installed):
 ``python -m experiments.reproduce ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
@@ -16,6 +16,7 @@ from benchmarks.reproduce import ENV_IDS
 from benchmarks.reproduce import main as run_row
 from experiments.actor_routes import ActorRoutedTD3
 from experiments.knobs import ActionPenaltyTD3
+from experiments.previous_frame import PreviousFrameTD3, with_previous_frame
 from experiments.wall_goals import WallBandGoalWrapper
 
 # Row name -> env id and overrides of the algorithm / buffer kwargs, as in benchmarks/reproduce.py.
@@ -39,9 +40,19 @@ for _routing in ("critic+contrastive", "critic"):
     _kwargs = dict(env="PixelGoalPointMass-v0", encoder_gradients=_routing, actor_trains_encoder=True)
     ROWS[f"routing-{_routing}+actor"] = _kwargs
     ROWS[f"routing_pretrained-{_routing}+actor"] = dict(_kwargs, pretrained=True)
+# The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
+for _short in ("reacher", "point_mass"):
+    ROWS[f"previous_frame-{_short}"] = dict(env=ENV_IDS[_short], previous_frame=True)
+ROWS["previous_frame-reacher"]["pre_tanh_coef"] = 0.0  # as benchmarks/reproduce.py's reacher rows but its entry's
+# The same with the shared translation and the target actor set here, so the row keeps its meaning if the entry changes.
+ROWS["previous_frame-target_actor-point_mass"] = dict(
+    env="PixelGoalPointMass-v0",
+    previous_frame=True,
+    policy_kwargs=dict(features_extractor_kwargs=dict(shared_translation=True), predict_with_target_actor=True),
+)
 
 
-class ExperimentTD3(ActionPenaltyTD3, ActorRoutedTD3):
+class ExperimentTD3(ActionPenaltyTD3, ActorRoutedTD3, PreviousFrameTD3):
     """Every experiment option of this folder in one class; with them all off it trains as ContrastiveTD3."""
 
 
@@ -55,14 +66,18 @@ def wall_band_goals(env: gym.Env, ratio: float) -> gym.Env:
 
 
 #: Row keys that wrap the training env -> the function that does it.
-ENV_WRAPPERS = {"wall_goal_ratio": wall_band_goals}
+ENV_WRAPPERS = {"wall_goal_ratio": wall_band_goals, "previous_frame": with_previous_frame}
+#: The keys of ENV_WRAPPERS that change the observations, and so wrap the evaluation envs too.
+EVAL_WRAPPED = ("previous_frame",)
 
 
 def main(argv: list[str] | None = None) -> None:
     """
     :param argv: Command-line arguments; None reads ``sys.argv``.
     """
-    run_row(argv, rows=ROWS, algo_class=ExperimentTD3, env_wrappers=ENV_WRAPPERS, description=__doc__)
+    run_row(
+        argv, rows=ROWS, algo_class=ExperimentTD3, env_wrappers=ENV_WRAPPERS, description=__doc__, eval_wrapped=EVAL_WRAPPED
+    )
 
 
 if __name__ == "__main__":

@@ -21,12 +21,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym
 import numpy as np
 
-# Beside this script: the distance to point_mass's walls.
+# Beside this script: the env a model that takes the previous frame needs, and the distance to point_mass's walls.
+from previous_frame import takes_previous_frame, with_previous_frame
 from wall_goals import stop_lines, wall_distance
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
 from sb3_pixgoal.zoo.config import load_zoo_entry
 
 
@@ -60,8 +60,7 @@ def main() -> None:
 
     _, env_kwargs = load_zoo_entry(args.env)
     model = ContrastiveTD3.load(args.model, device="cpu")
-    env_kwargs["previous_frame"] = PREVIOUS_FRAME_KEY in model.observation_space.spaces
-    env = gym.make(args.env, **env_kwargs)
+    env = with_previous_frame(gym.make(args.env, **env_kwargs), takes_previous_frame(model))
     if env.unwrapped.state_dim != 2:
         raise SystemExit(f"{args.env} has a {env.unwrapped.state_dim}-d state; this probe needs (x, y): point_mass.")
     low, high = stop_lines(env)

@@ -200,7 +200,7 @@ def test_the_experiment_rows_are_their_own_and_listed(capsys):
     assert not set(ROWS) & set(BENCHMARK_ROWS)
     options = {"env", "action_l2", "action_l2_until", "random_action_prob", "actor_trains_encoder"}
     options |= set(ENV_WRAPPERS)
-    options |= {"encoder_gradients", "pretrained"}
+    options |= {"encoder_gradients", "pretrained", "policy_kwargs", "pre_tanh_coef"}
     assert all(set(row) <= options for row in ROWS.values())
     main(["--list"])
     assert capsys.readouterr().out.split() == list(ROWS)

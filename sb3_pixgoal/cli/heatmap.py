@@ -8,7 +8,6 @@ import numpy as np
 import torch as th
 
 from sb3_pixgoal.cli.common import add_encoder_arguments, add_progress_argument, encoder_from_args
-from sb3_pixgoal.common.encoders import PREVIOUS_FRAME_KEY
 
 
 def latent_distances(latents: th.Tensor, goal_latent: th.Tensor) -> dict[str, np.ndarray]:
@@ -25,8 +24,8 @@ def latent_distances(latents: th.Tensor, goal_latent: th.Tensor) -> dict[str, np
 def policy_actions(model: Any, frames: np.ndarray, goal_frame: np.ndarray, batch_size: int = 256) -> np.ndarray:
     """
     :param model: A loaded model with SB3's ``predict``.
-    :param frames: ``(N, C, H, W)`` current frames (the mass at rest, so also the previous frames if the model
-        takes them).
+    :param frames: ``(N, C, H, W)`` current frames, the mass at rest: any image key of the model's space beyond
+        the goal env's gets them too, as every frame of a scene at rest is the same.
     :param goal_frame: ``(C, H, W)`` goal image.
     :param batch_size: Frames per ``predict`` call.
     :return: ``(N, act_dim)`` deterministic actions towards ``goal_frame``.
@@ -35,9 +34,8 @@ def policy_actions(model: Any, frames: np.ndarray, goal_frame: np.ndarray, batch
     for start in range(0, len(frames), batch_size):
         batch = frames[start : start + batch_size]
         goals = np.repeat(goal_frame[None], len(batch), axis=0)
-        obs = {"observation": batch, "achieved_goal": batch, "desired_goal": goals}
-        if PREVIOUS_FRAME_KEY in model.observation_space.spaces:
-            obs[PREVIOUS_FRAME_KEY] = batch  # at rest: the frame before is the same
+        obs = {key: batch for key in model.observation_space.spaces}
+        obs["desired_goal"] = goals
         actions.append(model.predict(obs, deterministic=True)[0])
     return np.concatenate(actions)
 

@@ -1,7 +1,7 @@
 """The paper's pixel encoder (conv + LayerNorm) and the goal-image features extractor that shares it."""
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import torch as th
 from gymnasium import spaces
@@ -10,12 +10,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from sb3_pixgoal.common.augmentations import center_translate, random_offsets, random_translate, translate_by
-from sb3_pixgoal.common.observation_keys import (
-    GOAL_KEYS,
-    POLICY_IMAGE_KEYS,
-    POLICY_IMAGE_KEYS_WITH_PREVIOUS,
-    PREVIOUS_FRAME_KEY,
-)
+from sb3_pixgoal.common.observation_keys import GOAL_KEYS, POLICY_IMAGE_KEYS
 
 PRECISIONS = {"float32": th.float32, "bfloat16": th.bfloat16}
 
@@ -40,12 +35,13 @@ def check_image_space(space: spaces.Space, name: str) -> tuple[int, int, int]:
     return space.shape  # type: ignore[return-value]
 
 
-def check_goal_image_space(observation_space: spaces.Space) -> tuple[int, int, int]:
+def check_goal_image_space(observation_space: spaces.Space, extra_keys: Sequence[str] = ()) -> tuple[int, int, int]:
     """
-    Check a pixel goal-env observation space: a Dict of three (four with ``previous_observation``) same-shape
-    channel-first uint8 images.
+    Check a pixel goal-env observation space: a Dict of same-shape channel-first uint8 images, with the keys
+    :data:`GOAL_KEYS` and no others but ``extra_keys``.
 
     :param observation_space: The env's observation space.
+    :param extra_keys: Further image keys the caller reads where the space has them (a subclass's frames).
     :return: The common image shape ``(C, H, W)``.
     """
     if not isinstance(observation_space, spaces.Dict):
@@ -56,12 +52,12 @@ def check_goal_image_space(observation_space: spaces.Space) -> tuple[int, int, i
     missing = [key for key in GOAL_KEYS if key not in observation_space.spaces]
     if missing:
         raise ValueError(f"Observation space is missing keys {missing}; a goal env provides {GOAL_KEYS}.")
-    keys = [*GOAL_KEYS, PREVIOUS_FRAME_KEY] if PREVIOUS_FRAME_KEY in observation_space.spaces else GOAL_KEYS
+    keys = [*GOAL_KEYS, *(key for key in extra_keys if key in observation_space.spaces)]
     unknown = sorted(set(observation_space.spaces) - set(keys))
     if unknown:
         raise ValueError(
-            f"Observation space has keys {unknown} the policy would not use; it takes {GOAL_KEYS} and optionally "
-            f"{PREVIOUS_FRAME_KEY!r}. Drop them (e.g. gymnasium.wrappers.FilterObservation)."
+            f"Observation space has keys {unknown} the policy would not use; it takes {(*GOAL_KEYS, *extra_keys)}. "
+            "Drop them (e.g. gymnasium.wrappers.FilterObservation)."
         )
     shapes = {key: check_image_space(observation_space[key], f"observation_space['{key}']") for key in keys}
     if len(set(shapes.values())) != 1:
@@ -173,8 +169,8 @@ class PixelEncoder(nn.Module):
 class GoalImageEncoder(BaseFeaturesExtractor):
     """
     Features extractor that embeds the current frame and the goal frame with ONE shared :class:`PixelEncoder`,
-    in a single batched pass, and concatenates the two latents. ``achieved_goal`` is not a policy input. If the
-    space has ``previous_observation``, its latent goes between the two (``[z_t, z_{t-1}, z_goal]``).
+    in a single batched pass, and concatenates the two latents. ``achieved_goal`` is not a policy input; a subclass
+    encodes more frames of the space by setting :attr:`policy_image_keys`.
 
     On a plain image ``Box`` space (the ``CnnPolicy``) it embeds the single frame.
 
@@ -184,10 +180,13 @@ class GoalImageEncoder(BaseFeaturesExtractor):
     :param strides: Stride of each convolution.
     :param augmentation_pad: Margin of the random-translation canvas, in pixels.
     :param precision: Arithmetic of the convolutions, see :class:`PixelEncoder`.
-    :param shared_translation: Translate all frames of a sample (current, previous, goal) by one offset instead of
+    :param shared_translation: Translate all frames of a sample (current, goal) by one offset instead of
         one offset each (the paper's Algorithm 1). Where the goal is, relative to the current frame, is what the
         policy acts on; independent offsets blur it by up to ``2 * pad`` pixels, about the success radius.
     """
+
+    #: The frames of a Dict space that the policy encodes, in the order of the features.
+    policy_image_keys: ClassVar[tuple[str, ...]] = POLICY_IMAGE_KEYS
 
     def __init__(
         self,
@@ -206,9 +205,8 @@ class GoalImageEncoder(BaseFeaturesExtractor):
             )
         self.shared_translation = shared_translation
         if isinstance(observation_space, spaces.Dict):
-            image_shape = check_goal_image_space(observation_space)
-            with_previous = PREVIOUS_FRAME_KEY in observation_space.spaces
-            self.image_keys: tuple[str, ...] | None = POLICY_IMAGE_KEYS_WITH_PREVIOUS if with_previous else POLICY_IMAGE_KEYS
+            image_shape = check_goal_image_space(observation_space, [k for k in self.policy_image_keys if k not in GOAL_KEYS])
+            self.image_keys: tuple[str, ...] | None = self.policy_image_keys
         else:
             image_shape = check_image_space(observation_space, "observation_space")
             self.image_keys = None
@@ -221,11 +219,6 @@ class GoalImageEncoder(BaseFeaturesExtractor):
     def augmentation_pad(self) -> int:
         """The random-translation margin of :attr:`pixel_encoder`, in pixels."""
         return self.pixel_encoder.augmentation_pad
-
-    @property
-    def with_previous_frame(self) -> bool:
-        """Whether the policy also sees the previous frame (``[z_t, z_{t-1}, z_goal]``)."""
-        return self.image_keys == POLICY_IMAGE_KEYS_WITH_PREVIOUS
 
     def stack_images(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         """
@@ -250,28 +243,18 @@ class GoalImageEncoder(BaseFeaturesExtractor):
 
     def translate(self, images: th.Tensor, pad: int, generator: th.Generator | None = None) -> th.Tensor:
         """
-        Random translation (paper Algorithm 1) of frames stacked by :meth:`stack_images`. Each frame gets its own
-        offset, except that a sample's previous frame shares the offset of its current frame: the motion between
-        the two is the velocity signal, which independent offsets of up to ``2 * pad`` pixels would drown. With
-        ``shared_translation`` the goal frame shares it too.
+        Random translation (paper Algorithm 1) of frames stacked by :meth:`stack_images`: each frame gets its own
+        offset, or with ``shared_translation`` all frames of a sample share one.
 
         :param images: ``(K * B, C, H, W)`` frames in the order of :meth:`stack_images`.
         :param pad: Maximum shift in pixels.
         :param generator: Optional torch generator for the offsets.
         :return: ``(K * B, C, H + 2 * pad, W + 2 * pad)`` translated frames, same order.
         """
-        if self.image_keys is None or pad == 0:
+        if self.image_keys is None or pad == 0 or not self.shared_translation:
             return random_translate(images, pad, generator)
         n_frames = len(self.image_keys)
-        batch = images.shape[0] // n_frames
-        if self.shared_translation:
-            offsets = random_offsets(batch, pad, images.device, generator).repeat(1, n_frames)
-        elif self.with_previous_frame:
-            current = random_offsets(batch, pad, images.device, generator)
-            others = random_offsets((n_frames - 2) * batch, pad, images.device, generator)
-            offsets = th.cat([current, current, others], dim=1)
-        else:
-            return random_translate(images, pad, generator)
+        offsets = random_offsets(images.shape[0] // n_frames, pad, images.device, generator).repeat(1, n_frames)
         return translate_by(images, pad, offsets)
 
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:

@@ -77,6 +77,7 @@ class ContrastiveTD3(TD3):
         "CnnPolicy": CnnPolicy,
     }
     policy: ContrastiveTD3Policy
+    extra_image_keys: ClassVar[tuple[str, ...]] = ()  # env image keys beyond the goal env's that a subclass reads
 
     def __init__(
         self,
@@ -113,7 +114,7 @@ class ContrastiveTD3(TD3):
         check_arguments(batch_size, pre_tanh_coef, encoder_gradients)
         check_policy_kwargs(policy_kwargs)
         env, self.env_id, replay_buffer_class, action_noise = env_defaults(
-            env, policy, verbose, replay_buffer_class, action_noise
+            env, policy, verbose, replay_buffer_class, action_noise, self.extra_image_keys
         )
         self.encoder_tau = encoder_tau
         # load() builds with _init_setup_model=False, then restores the saved attributes: a model saved without
@@ -207,16 +208,11 @@ class ContrastiveTD3(TD3):
     @th.no_grad()
     def _critic_target(self, data: EncoderHerSamples | ReplayBufferSamples) -> th.Tensor:
         """TD3's target: the target critics' minimum at the target actor's smoothed next action, from the EMA encoder."""
-        encoder, encoder_target = self.policy.encoder, self.policy.encoder_target
-        next_latents = getattr(data, "next_latents", None)
-        if not self.policy.reward_encoder_frozen and next_latents is not None:
+        if not self.policy.reward_encoder_frozen and getattr(data, "next_latents", None) is not None:
             # The buffer labelled the reward with these very EMA latents of (next frame, goal): reuse them.
-            middle = []  # the next step's previous frame is this step's frame
-            if encoder.with_previous_frame:
-                middle = [encoder_target.pixel_encoder(data.observations["observation"])]
-            next_features = th.cat([next_latents, *middle, data.goal_latents], dim=1)
+            next_features = self._next_features_from_latents(data)
         else:
-            next_features = encoder_target(data.next_observations)
+            next_features = self.policy.encoder_target(data.next_observations)
         noise = (th.randn_like(data.actions) * self.target_policy_noise).clamp(-self.target_noise_clip, self.target_noise_clip)
         next_actions = (self.actor_target.mu(next_features) + noise).clamp(-1, 1)
         next_q_input = th.cat([next_features, next_actions], dim=1)
@@ -225,6 +221,10 @@ class ContrastiveTD3(TD3):
         # n-step buffers (CnnPolicy with n_steps > 1) return summed rewards and their gamma ** k.
         discounts = data.discounts if getattr(data, "discounts", None) is not None else self.gamma
         return data.rewards + (1 - data.dones) * discounts * next_q
+
+    def _next_features_from_latents(self, data: EncoderHerSamples) -> th.Tensor:
+        """:return: The target features of the next observations, from the buffer's latents of (next frame, goal)."""
+        return th.cat([data.next_latents, data.goal_latents], dim=1)
 
     def _update_critic_and_encoder(
         self,

@@ -1,5 +1,6 @@
 """What ContrastiveTD3 takes from its training env: its id, a check of its spaces, the default buffer and noise."""
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -31,6 +32,7 @@ def env_defaults(
     verbose: int,
     replay_buffer_class: type[ReplayBuffer] | None,
     action_noise: ActionNoise | None,
+    extra_image_keys: Sequence[str] = (),
 ) -> EnvDefaults:
     """
     :param env: The training env (or its id), or None (``load()`` without an env).
@@ -38,6 +40,7 @@ def env_defaults(
     :param verbose: Verbosity, for SB3's ``maybe_make_env``.
     :param replay_buffer_class: The buffer asked for; None is :class:`~sb3_pixgoal.EncoderHerReplayBuffer` on a goal env.
     :param action_noise: The exploration noise asked for; None is Gaussian with std ``DEFAULT_NOISE_STD``.
+    :param extra_image_keys: Image keys beyond the goal env's that the algorithm reads where the env has them.
     :return: The env, its id (``env.spec.id``, None for an env made without ``gym.make``), and the two arguments.
     :raises ValueError: If the policy cannot read the env's observations (before SB3 would silently transpose them).
     """
@@ -45,7 +48,7 @@ def env_defaults(
         return EnvDefaults(None, None, replay_buffer_class, action_noise)
     env = maybe_make_env(env, verbose)
     assert env is not None
-    check_observation_space(env.observation_space, policy)
+    check_observation_space(env.observation_space, policy, extra_image_keys)
     if replay_buffer_class is None and isinstance(env.observation_space, spaces.Dict):
         replay_buffer_class = EncoderHerReplayBuffer
     if action_noise is None:

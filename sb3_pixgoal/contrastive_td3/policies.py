@@ -2,6 +2,7 @@
 
 import inspect
 import os
+from collections.abc import Sequence
 from typing import Any
 
 import torch as th
@@ -60,17 +61,20 @@ def check_policy_kwargs(policy_kwargs: dict[str, Any] | None) -> None:
     check_reward_encoder(policy_kwargs.get("reward_encoder"), policy_kwargs.get("freeze_reward_encoder_at"))
 
 
-def check_observation_space(observation_space: spaces.Space, policy: str | type[BasePolicy]) -> None:
+def check_observation_space(
+    observation_space: spaces.Space, policy: str | type[BasePolicy], extra_image_keys: Sequence[str] = ()
+) -> None:
     """
     :param observation_space: The env's observation space.
     :param policy: The policy (class or alias) that will read it.
+    :param extra_image_keys: Image keys beyond the goal env's that are read where the space has them.
     :raises ValueError: If it is not an image Box for ``CnnPolicy``, or a Dict goal space of images for the others
         (checked before SB3 would silently transpose it).
     """
     if policy == "CnnPolicy" or policy is CnnPolicy:
         check_image_space(observation_space, "observation_space")
     else:
-        check_goal_image_space(observation_space)
+        check_goal_image_space(observation_space, extra_image_keys)
 
 
 def with_reward_encoder_kwargs(policy_kwargs: dict[str, Any]) -> dict[str, Any]:

@@ -14,7 +14,7 @@ from gymnasium.error import ResetNeeded
 farama_notifications.notifications.pop("gymnasium_robotics", None)
 from gymnasium_robotics.core import GoalEnv  # noqa: E402
 
-from sb3_pixgoal.common.observation_keys import GOAL_KEYS, PREVIOUS_FRAME_KEY  # noqa: E402
+from sb3_pixgoal.common.observation_keys import GOAL_KEYS  # noqa: E402
 
 #: Smallest image side SB3 treats as an image (``NatureCNN`` needs 36x36).
 MIN_IMAGE_SIZE = 36
@@ -44,9 +44,6 @@ class PixelGoalEnv(GoalEnv):
     :param pixel_threshold: Fraction of changed pixels below which :meth:`compute_reward` counts a frame as
         reaching the goal image (None: the env's calibrated default).
     :param render_mode: None or ``"rgb_array"`` (returns the current frame, channel-last).
-    :param previous_frame: Add ``previous_observation``, the frame one step before ``observation`` (the first frame
-        itself right after reset), so that the policy can see velocities; the paper leaves "concatenating the
-        encodings of multiple frames" for when "the velocity information becomes necessary".
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 5}
@@ -64,7 +61,6 @@ class PixelGoalEnv(GoalEnv):
         distance_threshold: float | None = None,
         pixel_threshold: float | None = None,
         render_mode: str | None = None,
-        previous_frame: bool = False,
     ) -> None:
         if int(image_size) != image_size or image_size < MIN_IMAGE_SIZE:
             raise ValueError(
@@ -91,16 +87,13 @@ class PixelGoalEnv(GoalEnv):
         self.distance_threshold = float(self.default_distance_threshold if distance_threshold is None else distance_threshold)
         self.pixel_threshold = float(self.default_pixel_threshold if pixel_threshold is None else pixel_threshold)
         self.render_mode = render_mode
-        self.previous_frame = bool(previous_frame)
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.dt))}
 
         image = spaces.Box(0, 255, (3, self.image_size, self.image_size), np.uint8)
-        keys = [*GOAL_KEYS] + [PREVIOUS_FRAME_KEY] * self.previous_frame
-        self.observation_space = spaces.Dict({key: image for key in keys})
+        self.observation_space = spaces.Dict({key: image for key in GOAL_KEYS})
         self.action_space = spaces.Box(-1.0, 1.0, (self.act_dim,), np.float32)
 
         self._frame = np.zeros(image.shape, np.uint8)
-        self._previous = self._frame
         self._goal_frame = np.zeros(image.shape, np.uint8)
         self._goal_state = np.zeros(self.state_dim)
         self._elapsed_steps = 0
@@ -163,7 +156,6 @@ class PixelGoalEnv(GoalEnv):
         start = options.get("start_state")
         self._set_state(self._sample_state() if start is None else self._check_state("start_state", start))
         self._frame = self._render_frame()
-        self._previous = self._frame
         self._elapsed_steps = 0
         self._reset_done = True
         return self._get_obs(), self._get_info()
@@ -184,7 +176,7 @@ class PixelGoalEnv(GoalEnv):
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action contains NaN or inf: {action}; check the policy output")
         self._simulate(np.clip(action, -1.0, 1.0))
-        self._previous, self._frame = self._frame, self._render_frame()
+        self._frame = self._render_frame()
         self._elapsed_steps += 1
 
         obs, info = self._get_obs(), self._get_info()
@@ -196,10 +188,7 @@ class PixelGoalEnv(GoalEnv):
     def _get_obs(self) -> dict[str, np.ndarray]:
         # Separate copies: callers (buffers, wrappers) may keep or modify what they get.
         frame, goal = self._frame, self._goal_frame
-        obs = {"observation": frame.copy(), "achieved_goal": frame.copy(), "desired_goal": goal.copy()}
-        if self.previous_frame:
-            obs[PREVIOUS_FRAME_KEY] = self._previous.copy()
-        return obs
+        return {"observation": frame.copy(), "achieved_goal": frame.copy(), "desired_goal": goal.copy()}
 
     def _get_info(self) -> dict[str, Any]:
         state = self._get_state()

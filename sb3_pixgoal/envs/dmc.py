@@ -57,8 +57,6 @@ class DMCPixelGoalEnv(PixelGoalDMCEnv):
     :param distance_threshold: Success radius on the true state (default 0.03).
     :param pixel_threshold: Changed-pixel fraction threshold of :meth:`compute_reward` (None: calibrated default).
     :param render_mode: None or ``"rgb_array"``.
-    :param previous_frame: Add the previous frame as ``previous_observation`` (see
-        :class:`~sb3_pixgoal.envs.base.PixelGoalEnv`).
     :param kwargs: Further options of :class:`~sb3_pixgoal.envs.wrapper.PixelGoalDMCEnv`, over this env's own.
     """
 
@@ -77,7 +75,6 @@ class DMCPixelGoalEnv(PixelGoalDMCEnv):
         distance_threshold: float | None = None,
         pixel_threshold: float | None = None,
         render_mode: str | None = None,
-        previous_frame: bool = False,
         **kwargs: Any,
     ) -> None:
         env = dm_control_env((self.domain, self.task_name))
@@ -98,7 +95,6 @@ class DMCPixelGoalEnv(PixelGoalDMCEnv):
             distance_threshold=distance_threshold,
             pixel_threshold=pixel_threshold,
             render_mode=render_mode,
-            previous_frame=previous_frame,
             **{**options, **kwargs},
         )
 

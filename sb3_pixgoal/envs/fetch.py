@@ -61,7 +61,6 @@ class PixelGoalFetchReachEnv(PixelGoalEnv):
     :param distance_threshold: Success radius on the gripper position (default 0.05 m).
     :param pixel_threshold: Changed-pixel fraction threshold of :meth:`compute_reward` (None: calibrated default).
     :param render_mode: None or ``"rgb_array"``.
-    :param previous_frame: Add the previous frame as ``previous_observation`` (see :class:`PixelGoalEnv`).
     """
 
     act_dim = 4
@@ -82,15 +81,12 @@ class PixelGoalFetchReachEnv(PixelGoalEnv):
         distance_threshold: float | None = None,
         pixel_threshold: float | None = None,
         render_mode: str | None = None,
-        previous_frame: bool = False,
     ) -> None:
         self._fetch = _FetchReach()
         self.model: mujoco.MjModel = self._fetch.model
         self.data: mujoco.MjData = self._fetch.data
         self.dt = action_repeat * self._fetch.n_substeps * float(self.model.opt.timestep)
-        super().__init__(
-            image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode, previous_frame
-        )
+        super().__init__(image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode)
 
         # Hide the goal marker and the mocap's green cross-hair (both would give the goal away), and colour the
         # gripper red on a dark table so it stands out at 64x64.

@@ -87,7 +87,6 @@ class PixelGoalDMCEnv(PixelGoalEnv):
     :param geom_style: Visual-only geom styles, ``name -> (radius or None, rgba)``, for contrast in small frames.
     :param pixel_threshold: Changed-pixel fraction of :meth:`compute_reward` (default 0.02).
     :param render_mode: None or ``"rgb_array"``.
-    :param previous_frame: Add the previous frame as ``previous_observation``.
     :param goal_settle_steps: Control steps with a zero action between setting a goal state and rendering it (the
         goal state stays the one set), so that a pose held by contacts looks as it will when reached.
     :param sample_state_fn: ``sample_state_fn(physics, random)`` draws a state into ``physics`` with ``random``, the
@@ -114,7 +113,6 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         geom_style: dict[str, tuple[float | None, tuple[float, float, float, float]]] | None = None,
         pixel_threshold: float | None = None,
         render_mode: str | None = None,
-        previous_frame: bool = False,
         goal_settle_steps: int = 0,
         sample_state_fn: SampleStateFn | None = None,
     ) -> None:
@@ -137,9 +135,7 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         self.state_dim = int(np.asarray(self._state_fn(self.physics)).size)
         self._n_sub_steps = round(env.control_timestep() / self.physics.timestep())
         self.dt = action_repeat * env.control_timestep()
-        super().__init__(
-            image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode, previous_frame
-        )
+        super().__init__(image_size, action_repeat, episode_length, distance_threshold, pixel_threshold, render_mode)
         self.goal_states = None if goal_states is None else [self._check_state("goal_states", g) for g in goal_states]
         if self.goal_states is not None and (not self.goal_states or self._set_state_fn is None):
             raise ValueError("goal_states needs at least one state, and a set_state_fn with a custom state_fn.")

@@ -6,7 +6,7 @@ HER: https://arxiv.org/abs/1707.01495
 """
 
 import warnings
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -22,7 +22,7 @@ except ImportError:  # optional, as in SB3
     psutil = None
 
 from sb3_pixgoal.common.encoders import check_goal_image_space
-from sb3_pixgoal.common.observation_keys import GOAL_KEYS, PREVIOUS_FRAME_KEY
+from sb3_pixgoal.common.observation_keys import GOAL_KEYS
 from sb3_pixgoal.her.labellers import (
     EncodeFn,
     RewardBatch,
@@ -45,7 +45,7 @@ class EncoderHerSamples(NamedTuple):
     ``next_observations``), and ``desired_goal`` is the same tensor in both dicts: do not modify them in place.
 
     :param observations: uint8 frames ``(B, C, H, W)`` for ``observation``, ``achieved_goal``, ``desired_goal``
-        (and ``previous_observation`` if the observation space has it)
+        (and a subclass's :attr:`~EncoderHerReplayBuffer.extra_image_keys`)
     :param actions: Actions ``(B, action_dim)``
     :param next_observations: Same keys as ``observations``, for the next step (goal unchanged)
     :param dones: ``done * (1 - timeout)``, shape ``(B, 1)``
@@ -110,9 +110,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     in growable slot arrays whose slots are reused once their episode is overwritten in the ring.
     Next observations, achieved goals and relabelled goals are indices into those frames. This needs
     ``achieved_goal == observation`` and a ``desired_goal`` constant within an episode, both checked in ``add()``.
-    With ``previous_observation`` (``PixelGoalEnv(previous_frame=True)``) nothing more is stored: the previous
-    frame is the ring's frame one step earlier, or the first frame itself at an episode's first step, which
-    ``add()`` checks the env agrees with.
+    A subclass may rebuild further frames of each sample from the ring (:attr:`extra_image_keys`,
+    :meth:`_gather_extra_frames`).
     An observation that does not continue the previous ``next_obs`` of an unfinished episode (an env reset the
     buffer was not told about, e.g. a second ``learn()``) truncates that episode, with a warning.
 
@@ -153,6 +152,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
 
     env: VecEnv | None
     labeller: RewardLabeller
+    #: Image keys of the observation space beyond :data:`GOAL_KEYS` that a subclass rebuilds, one sampled frame each
+    extra_image_keys: ClassVar[tuple[str, ...]] = ()
     #: Arrays indexed by ring position (first axis ``buffer_size``)
     _RING_ARRAYS = (
         "frames", "actions", "rewards", "dones", "timeouts", "ep_slot", "infos", "ep_start", "ep_length", "next_states",
@@ -176,8 +177,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         reward_eps: float | None = None,
         distance_threshold: float | None = None,
     ):
-        self.frame_shape = check_goal_image_space(observation_space)
-        self.previous_frame = PREVIOUS_FRAME_KEY in observation_space.spaces
+        self.frame_shape = check_goal_image_space(observation_space, self.extra_image_keys)
         if optimize_memory_usage:
             raise ValueError("EncoderHerReplayBuffer already stores each frame once: use optimize_memory_usage=False")
         # Skip DictReplayBuffer.__init__: it would allocate obs and next_obs arrays for every key
@@ -412,20 +412,6 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
                 "next_obs['desired_goal'] differs from obs['desired_goal']: the goal must be constant in an episode."
             )
 
-    def _check_previous_frames(self, obs: dict[str, np.ndarray], next_obs: dict[str, np.ndarray], frame: np.ndarray) -> None:
-        """Check ``previous_observation`` is what :meth:`sample` rebuilds: the frame before, or the first frame."""
-        if not np.array_equal(self._as_frames(next_obs, PREVIOUS_FRAME_KEY, "next_obs"), frame):
-            raise ValueError(
-                f"next_obs[{PREVIOUS_FRAME_KEY!r}] differs from obs['observation']: it must be the frame one step "
-                "before the next observation (EncoderHerReplayBuffer rebuilds it from the stored frames)."
-            )
-        starting = self._current_slot < 0
-        if not np.array_equal(self._as_frames(obs, PREVIOUS_FRAME_KEY, "obs")[starting], frame[starting]):
-            raise ValueError(
-                f"At the first step of an episode obs[{PREVIOUS_FRAME_KEY!r}] must be the first frame itself, as "
-                "PixelGoalEnv(previous_frame=True) makes it (there is no frame before it to store)."
-            )
-
     def add(  # type: ignore[override]
         self,
         obs: dict[str, np.ndarray],
@@ -451,8 +437,6 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         if not self._states_decided:
             self._decide_states(infos)
         self._check_continuity(frame, goal)
-        if self.previous_frame:
-            self._check_previous_frames(obs, next_obs, frame)
 
         # Overwriting an old episode invalidates all of it (not only the overwritten step) and frees its slot
         for env_idx in range(self.n_envs):
@@ -648,23 +632,30 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
 
     def _gather_frames(self, idx: _Transitions) -> tuple[np.ndarray, th.Tensor]:
         """
-        :return: The frames ``[obs, next_obs, goal(, previous obs)]`` of the transitions, on the host (a numpy view)
+        :return: The frames ``[obs, next_obs, goal, *extra]`` of the transitions, on the host (a numpy view)
             and on the buffer's device (still uint8: a quarter of the bytes of float frames), in ONE copy;
             ``[next_obs, goal]`` is contiguous for the reward encoder.
         """
         batch_indices, env_indices, t, slots, n_real = idx.batch_indices, idx.env_indices, idx.t, idx.slots, idx.n_real
         batch_size = len(batch_indices)
-        frames_host = th.empty((3 + self.previous_frame, batch_size, *self.frame_shape), dtype=th.uint8, pin_memory=self._pin)
+        n_planes = 3 + len(self.extra_image_keys)
+        frames_host = th.empty((n_planes, batch_size, *self.frame_shape), dtype=th.uint8, pin_memory=self._pin)
         frames = frames_host.numpy()
         flat_indices = batch_indices * self.n_envs + env_indices
         np.take(self.frames.reshape(-1, *self.frame_shape), flat_indices, axis=0, out=frames[0], mode="clip")
-        if self.previous_frame:
-            previous = np.where(t > 0, (batch_indices - 1) % self.buffer_size, batch_indices) * self.n_envs + env_indices
-            np.take(self.frames.reshape(-1, *self.frame_shape), previous, axis=0, out=frames[3], mode="clip")
+        self._gather_extra_frames(idx, frames[3:])
         self._gather_next_frames(batch_indices, env_indices, t, slots, frames[1])
         frames[2, :n_real] = self.goal_frames[slots[:n_real]]
         self._gather_next_frames(idx.goal_batch_indices, env_indices[n_real:], idx.goal_t, slots[n_real:], frames[2, n_real:])
         return frames, self.to_device(frames_host)
+
+    def _gather_extra_frames(self, idx: _Transitions, out: np.ndarray) -> None:
+        """
+        Write the frames of :attr:`extra_image_keys` into ``out``; a subclass that sets them implements it.
+
+        :param idx: The sampled transitions.
+        :param out: ``(len(extra_image_keys), B, C, H, W)``, in the order of :attr:`extra_image_keys`.
+        """
 
     def _assemble(self, idx: _Transitions, frames: th.Tensor, labels: RewardLabels) -> EncoderHerSamples:
         """
@@ -675,8 +666,6 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         dones = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
         observations = {"observation": obs_th, "achieved_goal": obs_th, "desired_goal": goal_th}
         next_observations = {"observation": next_obs_th, "achieved_goal": next_obs_th, "desired_goal": goal_th}
-        if self.previous_frame:
-            observations[PREVIOUS_FRAME_KEY], next_observations[PREVIOUS_FRAME_KEY] = frames[3], obs_th
         return EncoderHerSamples(
             observations=observations,
             actions=self.to_device(th.from_numpy(self.actions[batch_indices, env_indices])),

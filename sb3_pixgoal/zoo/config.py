@@ -136,7 +136,7 @@ def read_zoo_entry(env_id: str, path: str | None = None) -> dict[str, Any]:
             raise ValueError(
                 f"{path}: {env_id} sets {key}: {entry[key]!r}, which only rl-zoo3 applies; `sb3-pixgoal train` and "
                 f"benchmarks/reproduce.py would train without it. Run `python -m sb3_pixgoal.zoo train`, or remove "
-                f"{key} (for velocities from pixels, set previous_frame: True in env_kwargs instead of frame_stack)."
+                f"{key}."
             )
     return entry
 
