@@ -3,7 +3,8 @@ Markdown table of every run under ``runs/`` (one row per ``runs/<row>/``): seeds
 evaluation, final, last-3-evaluation mean and best eval success rate (mean over seeds), updates to first reach 90%
 and wall-clock time (summed over resumed segments); the JSON also gives, per seed, the updates and wall-clock
 seconds until the mean of the last three evaluations first reaches 0.9 (``last_3_updates_to_90``,
-``last_3_wall_clock_to_90_s``).
+``last_3_wall_clock_to_90_s``), the agent steps until then (``last_3_agent_steps_to_90``), and the wall clock per
+1000 gradient updates (``wall_clock_per_1k_updates_s``), which compares runs taken beside other jobs.
 
 With ``--curves ROW [ROW ...]``, instead: each seed's success rate at every evaluation (gradient updates rounded
 to the thousand; the closing evaluation one update after a periodic one is dropped), and per row the mean and
@@ -44,6 +45,15 @@ WINDOW_KEYS = {
 }
 
 
+#: Figures of :func:`run_summary` listed per seed in the JSON.
+PER_SEED_KEYS = (
+    "last_3_updates_to_90",
+    "last_3_agent_steps_to_90",
+    "last_3_wall_clock_to_90_s",
+    "wall_clock_per_1k_updates_s",
+)
+
+
 def run_summary(folder: Path) -> dict | None:
     """Figures of one seed folder, or None if it has no evaluation yet."""
     if not (folder / "evaluations.jsonl").exists():
@@ -70,11 +80,15 @@ def run_summary(folder: Path) -> dict | None:
         best=max(e["success_rate"] for e in evaluations),
         updates_to_90=min(reached) if reached else None,
         last_3_updates_to_90=last_3_at_90 and last_3_at_90["n_updates"],
+        last_3_agent_steps_to_90=last_3_at_90 and last_3_at_90["timesteps"],
         last_3_wall_clock_to_90_s=wall_clock_seconds(folder, last_3_at_90["timesteps"])
         if last_3_at_90 and has_progress
         else None,
         episodes=evaluations[-1]["n_episodes"],
         wall_clock_s=wall_clock,
+        wall_clock_per_1k_updates_s=wall_clock * 1000 / evaluations[-1]["n_updates"]
+        if wall_clock and evaluations[-1]["n_updates"]
+        else None,
     )
 
 
@@ -178,7 +192,7 @@ def main() -> None:
             **mean,
             updates_to_90=to_90,
             wall_clock_s=clocks,
-            **{key: [s[key] for s in seeds] for key in ("last_3_updates_to_90", "last_3_wall_clock_to_90_s")},
+            **{key: [s[key] for s in seeds] for key in PER_SEED_KEYS},
         )
         print(
             f"| {row.name} | {len(seeds)} | {mean['updates']:.0f} | {seeds[0]['episodes']} | {mean['final']:.2f} | "
