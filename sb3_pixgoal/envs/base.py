@@ -15,6 +15,7 @@ farama_notifications.notifications.pop("gymnasium_robotics", None)
 from gymnasium_robotics.core import GoalEnv  # noqa: E402
 
 from sb3_pixgoal.common.observation_keys import GOAL_KEYS  # noqa: E402
+from sb3_pixgoal.common.true_state import DistanceFn, SuccessFn, state_distance, state_success  # noqa: E402
 
 #: Smallest image side SB3 treats as an image (``NatureCNN`` needs 36x36).
 MIN_IMAGE_SIZE = 36
@@ -32,6 +33,11 @@ class PixelGoalEnv(GoalEnv):
     ``(3, S, S)``; ``achieved_goal`` is the current frame and ``desired_goal`` a rendering of a random valid
     state, fixed for the episode. The true state lives in ``info`` (``state``, ``goal_state``, ``distance``,
     ``is_success``) for evaluation only. Episodes truncate after ``episode_length`` steps and never terminate.
+
+    ``info["distance"]`` is :attr:`distance_fn` of (state, goal state), by default the L2 norm of their difference,
+    and ``info["is_success"]`` is ``distance < distance_threshold``, unless a subclass sets :attr:`success_fn`,
+    which then decides success alone (see :class:`~sb3_pixgoal.envs.wrapper.PixelGoalDMCEnv`).
+    :meth:`compute_distance` and :meth:`compute_success` give both on batches of states.
 
     Subclasses implement :meth:`_sample_state`, :meth:`_set_state`, :meth:`_get_state`, :meth:`_simulate`
     and :meth:`_render_frame`, and set ``act_dim``, ``state_dim``, ``default_distance_threshold``,
@@ -52,6 +58,12 @@ class PixelGoalEnv(GoalEnv):
     default_distance_threshold: float
     default_pixel_threshold: float
     dt: float
+    #: The distance of ``info["distance"]``, vectorised (None: the L2 norm of state minus goal state).
+    distance_fn: DistanceFn | None = None
+    #: Success on one state, deciding ``is_success`` where set (None: ``distance < distance_threshold``).
+    success_fn: SuccessFn | None = None
+    #: Distance at which ``reward_fn="oracle_dense"`` reaches -1 (None: the env has none; the buffer then needs one).
+    distance_scale: float | None = None
 
     def __init__(
         self,
@@ -191,14 +203,31 @@ class PixelGoalEnv(GoalEnv):
         return {"observation": frame.copy(), "achieved_goal": frame.copy(), "desired_goal": goal.copy()}
 
     def _get_info(self) -> dict[str, Any]:
-        state = self._get_state()
-        distance = float(np.linalg.norm(state - self._goal_state))
-        return {
-            "state": state,
-            "goal_state": self._goal_state.copy(),
-            "distance": distance,
-            "is_success": bool(distance < self.distance_threshold),
-        }
+        state, goal_state = self._get_state(), self._goal_state.copy()
+        if self.distance_fn is None:
+            distance = float(np.linalg.norm(state - goal_state))
+        else:
+            distance = float(self.compute_distance(state[None], goal_state[None])[0])
+        success = distance < self.distance_threshold if self.success_fn is None else self.success_fn(state, goal_state)
+        return {"state": state, "goal_state": goal_state, "distance": distance, "is_success": bool(success)}
+
+    def compute_distance(self, states: np.ndarray, goal_states: np.ndarray) -> np.ndarray:
+        """
+        :param states: True states ``(N, state_dim)``, as ``info["state"]``.
+        :param goal_states: Goal states ``(N, state_dim)``.
+        :return: ``info["distance"]`` of each pair, ``(N,)``.
+        """
+        return state_distance(np.asarray(states, np.float64), np.asarray(goal_states, np.float64), self.distance_fn)
+
+    def compute_success(self, states: np.ndarray, goal_states: np.ndarray) -> np.ndarray:
+        """
+        :param states: True states ``(N, state_dim)``, as ``info["state"]``.
+        :param goal_states: Goal states ``(N, state_dim)``.
+        :return: ``info["is_success"]`` of each pair, ``(N,)`` bool.
+        """
+        states, goal_states = np.asarray(states, np.float64), np.asarray(goal_states, np.float64)
+        distance = self.compute_distance(states, goal_states)
+        return state_success(states, goal_states, distance, self.distance_threshold, self.success_fn)
 
     def changed_pixel_fraction(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
         """

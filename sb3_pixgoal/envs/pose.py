@@ -3,7 +3,9 @@
 Each env holds the benchmark's 12 goal poses in ``benchmark_goals`` (in the env's state units), held out for
 evaluation: training goals are random poses drawn by the task's own ``initialize_episode``. A goal image is the
 pose set at rest, one control step with a zero action, then rendered. Success is the benchmark's: the largest
-joint error below 0.7 over the joints it measures, with the symmetries of the body.
+joint error below 0.7 over the joints it measures, with the symmetries of the body. That error is the env's
+distance (``info["distance"]``, ``distance_fn``) and 0.7 its ``distance_threshold``, so that ``is_success`` is
+``distance < distance_threshold``.
 """
 
 from typing import Any
@@ -11,10 +13,13 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from sb3_pixgoal.common.true_state import DistanceFn
 from sb3_pixgoal.envs.wrapper import PixelGoalDMCEnv, PixelGoalWrapper
 
 #: The benchmark's success threshold on the largest joint error (radians, and metres for heights).
 POSE_THRESHOLD = 0.7
+#: Scale of the dense oracle reward: the largest error of an angle on the circle (the measured joints stay within it).
+POSE_DISTANCE_SCALE = float(np.pi)
 #: The benchmark's frames, action repeat and episode length (1,000 control steps: 500 agent steps).
 POSE_ENV_OPTIONS: dict[str, Any] = dict(image_size=64, action_repeat=2, episode_length=500, goal_settle_steps=1)
 
@@ -53,21 +58,21 @@ WALKER_GOALS = np.array(
 )
 
 
-def walker_pose_error(state: np.ndarray, goal: np.ndarray) -> float:
+def walker_pose_error(state: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """
-    :param state: A walker state (its 9 qpos).
-    :param goal: A goal state.
+    :param state: Walker states (their 9 qpos), ``(..., 9)``.
+    :param goal: Goal states, ``(..., 9)``.
     :return: The largest error over the measured joints (the torso rotation on the circle), for the better of the
-        goal and the goal with its legs swapped.
+        goal and the goal with its legs swapped, ``(...)``.
     """
+    state, goal = np.asarray(state, np.float64), np.asarray(goal, np.float64)
 
-    def error(target: np.ndarray) -> float:
-        difference = np.abs(np.asarray(state) - target)[WALKER_MEASURED]
-        difference[1] = shortest_angle(difference[1])
-        return float(difference.max())
+    def error(target: np.ndarray) -> np.ndarray:
+        difference = np.abs(state - target)[..., WALKER_MEASURED]
+        difference[..., 1] = shortest_angle(difference[..., 1])
+        return difference.max(axis=-1)
 
-    goal = np.asarray(goal)
-    return min(error(goal), error(goal[WALKER_LEGS_SWAPPED]))
+    return np.minimum(error(goal), error(goal[..., WALKER_LEGS_SWAPPED]))
 
 
 def walker_pose_success(state: np.ndarray, goal: np.ndarray) -> bool:
@@ -76,7 +81,7 @@ def walker_pose_success(state: np.ndarray, goal: np.ndarray) -> bool:
     :param goal: A goal state.
     :return: Whether :func:`walker_pose_error` is below 0.7.
     """
-    return walker_pose_error(state, goal) < POSE_THRESHOLD
+    return bool(walker_pose_error(state, goal) < POSE_THRESHOLD)
 
 
 # Quadruped: qpos = (x, y, z, orientation quaternion, 4 x (yaw, pitch, knee, ankle)); the state leaves out x and y.
@@ -145,33 +150,36 @@ QUADRUPED_GOALS = np.stack(
 
 def quadruped_features(state: np.ndarray) -> np.ndarray:
     """
-    :param state: A quadruped state ``(z, quaternion, 16 leg joints)``.
-    :return: ``(z, XYZ Euler angles, 16 leg joints)``, the quaternion read as the benchmark reads it.
+    :param state: Quadruped states ``(..., 21)``: ``(z, quaternion, 16 leg joints)``.
+    :return: ``(..., 20)``: ``(z, XYZ Euler angles, 16 leg joints)``, the quaternion read as the benchmark reads it.
     """
     state = np.asarray(state, dtype=np.float64)
-    return np.concatenate([state[:1], Rotation.from_quat(state[1:5]).as_euler("XYZ"), state[5:]])
+    euler = Rotation.from_quat(state[..., 1:5].reshape(-1, 4)).as_euler("XYZ").reshape(*state.shape[:-1], 3)
+    return np.concatenate([state[..., :1], euler, state[..., 5:]], axis=-1)
 
 
-def quadruped_pose_error(state: np.ndarray, goal: np.ndarray) -> float:
+def quadruped_pose_error(state: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """
-    :param state: A quadruped state.
-    :param goal: A goal state; a benchmark goal of :data:`QUADRUPED_YAW_ONLY_GOALS` is measured on
+    :param state: Quadruped states, ``(..., 21)``.
+    :param goal: Goal states, ``(..., 21)``; a benchmark goal of :data:`QUADRUPED_YAW_ONLY_GOALS` is measured on
         :data:`QUADRUPED_YAW_FEATURES` only, any other goal on all features.
     :return: The largest feature error (angles on the circle), for the best of the four rotations of the body by a
-        quarter turn with its legs renumbered around it.
+        quarter turn with its legs renumbered around it, ``(...)``.
     """
+    goal = np.asarray(goal, dtype=np.float64)
     goal_features = quadruped_features(goal)
-    row = next((k for k, benchmark in enumerate(QUADRUPED_GOALS) if np.allclose(goal, benchmark)), None)
-    measured = QUADRUPED_YAW_FEATURES if row in QUADRUPED_YAW_ONLY_GOALS else slice(None)
+    # np.allclose per benchmark row: the goals differ, so at most one matches
+    matches = np.isclose(goal[..., None, :], QUADRUPED_GOALS).all(axis=-1)
+    yaw_only = matches[..., list(QUADRUPED_YAW_ONLY_GOALS)].any(axis=-1)
     features, errors = quadruped_features(state), []
     for _ in range(4):
         difference = np.abs(features - goal_features)
-        difference[1:4] = shortest_angle(difference[1:4])
-        errors.append(float(difference[measured].max()))
+        difference[..., 1:4] = shortest_angle(difference[..., 1:4])
+        errors.append(np.where(yaw_only, difference[..., QUADRUPED_YAW_FEATURES].max(axis=-1), difference.max(axis=-1)))
         features = features.copy()
-        features[1] += 1.57  # a quarter turn, as the benchmark counts it
-        features[-16:] = np.roll(features[-16:], 12)  # legs 0, 1, 2, 3 -> 1, 2, 3, 0
-    return min(errors)
+        features[..., 1] += 1.57  # a quarter turn, as the benchmark counts it
+        features[..., -16:] = np.roll(features[..., -16:], 12, axis=-1)  # legs 0, 1, 2, 3 -> 1, 2, 3, 0
+    return np.min(errors, axis=0)
 
 
 def quadruped_pose_success(state: np.ndarray, goal: np.ndarray) -> bool:
@@ -180,7 +188,7 @@ def quadruped_pose_success(state: np.ndarray, goal: np.ndarray) -> bool:
     :param goal: A goal state.
     :return: Whether :func:`quadruped_pose_error` is below 0.7.
     """
-    return quadruped_pose_error(state, goal) < POSE_THRESHOLD
+    return bool(quadruped_pose_error(state, goal) < POSE_THRESHOLD)
 
 
 def _quadruped_state(physics: Any) -> np.ndarray:
@@ -192,15 +200,21 @@ def _set_quadruped_state(physics: Any, state: np.ndarray) -> None:
     physics.data.qpos[2:] = state
 
 
+def _pose_distance(error: DistanceFn) -> dict[str, Any]:
+    """:return: The env options that make the benchmark's error the distance, with its threshold and scale."""
+    return dict(distance_fn=error, distance_threshold=POSE_THRESHOLD, distance_scale=POSE_DISTANCE_SCALE)
+
+
 def make_walker_pose(**kwargs: Any) -> PixelGoalDMCEnv:
     """
-    ``PixelGoalWalkerPose-v0``: dm_control walker, its 9 ``qpos`` as the state, the benchmark's success.
+    ``PixelGoalWalkerPose-v0``: dm_control walker, its 9 ``qpos`` as the state, the benchmark's error
+    (:func:`walker_pose_error`) as the distance and its threshold, 0.7.
 
     :param kwargs: Options of :class:`~sb3_pixgoal.envs.wrapper.PixelGoalDMCEnv` over the benchmark's.
     :return: The env, with ``benchmark_goals``.
     """
     env = PixelGoalWrapper(
-        ("walker", "walk"), **{"camera": 0, **POSE_ENV_OPTIONS, "success_fn": walker_pose_success, **kwargs}
+        ("walker", "walk"), **{"camera": 0, **POSE_ENV_OPTIONS, **_pose_distance(walker_pose_error), **kwargs}
     )
     env.benchmark_goals = WALKER_GOALS.copy()
     return env
@@ -209,12 +223,13 @@ def make_walker_pose(**kwargs: Any) -> PixelGoalDMCEnv:
 def make_quadruped_pose(**kwargs: Any) -> PixelGoalDMCEnv:
     """
     ``PixelGoalQuadrupedPose-v0``: dm_control quadruped, its ``qpos`` without x and y as the state, the benchmark's
-    rotation-invariant success.
+    rotation-invariant error (:func:`quadruped_pose_error`) as the distance and its threshold, 0.7.
 
     :param kwargs: Options of :class:`~sb3_pixgoal.envs.wrapper.PixelGoalDMCEnv` over the benchmark's.
     :return: The env, with ``benchmark_goals``.
     """
-    options = dict(camera=2, state_fn=_quadruped_state, set_state_fn=_set_quadruped_state, success_fn=quadruped_pose_success)
+    options = dict(camera=2, state_fn=_quadruped_state, set_state_fn=_set_quadruped_state)
+    options.update(_pose_distance(quadruped_pose_error))
     env = PixelGoalWrapper(("quadruped", "walk"), **{**options, **POSE_ENV_OPTIONS, **kwargs})
     env.benchmark_goals = QUADRUPED_GOALS.copy()
     return env

@@ -5,6 +5,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_pixgoal.common.true_state import DistanceFn, SuccessFn
 from sb3_pixgoal.envs.base import PixelGoalEnv
 from sb3_pixgoal.envs.render import FastRenderer, gl_error, hide_geom, mujoco  # mujoco via render.py: it checks GL
 
@@ -12,11 +13,9 @@ from sb3_pixgoal.envs.render import FastRenderer, gl_error, hide_geom, mujoco  #
 StateFn = Callable[[Any], np.ndarray]
 #: ``set_state_fn(physics, state)``: put the physics in a state of ``state_fn``'s units.
 SetStateFn = Callable[[Any, np.ndarray], None]
-#: ``success_fn(state, goal_state) -> bool``.
-SuccessFn = Callable[[np.ndarray, np.ndarray], bool]
 #: ``sample_state_fn(physics, random)``: draw a random state into ``physics`` with the ``np.random.Generator`` ``random``.
 SampleStateFn = Callable[[Any, np.random.Generator], None]
-#: Success radius on the default state (joint positions, radians and metres) when neither it nor a success_fn is given.
+#: Success radius on the default state's L2 distance (joint positions, radians and metres) when none is given.
 DEFAULT_DISTANCE_THRESHOLD = 0.1
 #: Changed-pixel fraction of the env's own sparse pixel reward (the encoder labels the rewards ContrastiveTD3 uses).
 DEFAULT_PIXEL_THRESHOLD = 0.02
@@ -79,8 +78,14 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         free joints' translation.
     :param set_state_fn: Puts ``physics`` in a state of ``state_fn``'s units; needed with a ``state_fn`` for
         ``goal_states`` and the ``reset`` options (the default state has its own).
-    :param success_fn: ``success_fn(state, goal_state) -> bool``; default: the distance below ``distance_threshold``.
-    :param distance_threshold: Success radius on the L2 distance of the states (default 0.1).
+    :param success_fn: ``success_fn(state, goal_state) -> bool``, which then decides ``info["is_success"]`` alone:
+        ``distance < distance_threshold`` need not agree with it. Prefer a ``distance_fn`` with its
+        ``distance_threshold``, so that they agree; default: the distance below ``distance_threshold``.
+    :param distance_threshold: Success radius on the distance (default 0.1).
+    :param distance_fn: ``info["distance"]``, vectorised: ``distance_fn(states, goal_states) -> distances`` over
+        leading axes (``(..., D), (..., D) -> (...)``); picklable (module-level), as the replay buffer keeps it for
+        the oracle reward. Default: the L2 norm of state minus goal state.
+    :param distance_scale: Distance at which ``reward_fn="oracle_dense"`` reaches -1 (None: none set).
     :param goal_states: A fixed list of goal states (of ``state_fn``'s units), drawn from uniformly; None draws goals as
         starts are drawn.
     :param hide_geoms: Geoms not drawn (the task's target markers, which would give the goal away).
@@ -115,7 +120,11 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         render_mode: str | None = None,
         goal_settle_steps: int = 0,
         sample_state_fn: SampleStateFn | None = None,
+        distance_fn: DistanceFn | None = None,
+        distance_scale: float | None = None,
     ) -> None:
+        if distance_scale is not None and not (np.isfinite(distance_scale) and distance_scale > 0):
+            raise ValueError(f"distance_scale={distance_scale}: the dense oracle's scale must be > 0 (None: none).")
         if goal_settle_steps < 0:
             raise ValueError(f"goal_settle_steps={goal_settle_steps} must be >= 0.")
         self.goal_settle_steps = goal_settle_steps
@@ -127,7 +136,9 @@ class PixelGoalDMCEnv(PixelGoalEnv):
         self._kept_qpos = ~free_joint_translation(self.model)
         self._state_fn: StateFn = state_fn or self._joint_positions
         self._set_state_fn = set_state_fn or (self._set_joint_positions if state_fn is None else None)
-        self._success_fn = success_fn
+        self.success_fn = success_fn
+        self.distance_fn = distance_fn
+        self.distance_scale = None if distance_scale is None else float(distance_scale)
         self._sample_state_fn = sample_state_fn
         minimum, maximum = (np.asarray(bound, np.float64) for bound in (env.action_spec().minimum, env.action_spec().maximum))
         self._action_low, self._action_high = (np.broadcast_to(bound, env.action_spec().shape) for bound in (minimum, maximum))
@@ -219,12 +230,6 @@ class PixelGoalDMCEnv(PixelGoalEnv):
             self.physics.step(self._n_sub_steps)
             self.task.after_step(self.physics)
         return self._render_frame()
-
-    def _get_info(self) -> dict[str, Any]:
-        info = super()._get_info()
-        if self._success_fn is not None:
-            info["is_success"] = bool(self._success_fn(info["state"], info["goal_state"]))
-        return info
 
     def close(self) -> None:
         """Free the renderer."""
