@@ -23,8 +23,10 @@ except ImportError:  # optional, as in SB3
 
 from sb3_pixgoal.common.encoders import check_goal_image_space
 from sb3_pixgoal.common.observation_keys import GOAL_KEYS
+from sb3_pixgoal.common.true_state import state_distance, state_success
 from sb3_pixgoal.her.labellers import (
     EncodeFn,
+    OracleDenseRewardLabeller,
     RewardBatch,
     RewardLabeller,
     RewardLabels,
@@ -80,17 +82,26 @@ class _Transitions(NamedTuple):
     goal_batch_indices: np.ndarray
 
 
-def _lookup_distance_threshold(env: Any) -> float | None:
+def _lookup_env_attr(env: Any, name: str) -> Any:
     """
     :param env: A VecEnv, a gymnasium env or None
-    :return: The env's ``distance_threshold`` attribute, or None if it has none
+    :param name: An attribute of the (first, unwrapped) env
+    :return: Its value, or None if the env has none
     """
     if env is None:
         return None
     if isinstance(env, VecEnv):
         # has_attr first: a failing get_attr kills a SubprocVecEnv worker
-        return float(env.get_attr("distance_threshold", indices=[0])[0]) if env.has_attr("distance_threshold") else None
-    value = getattr(getattr(env, "unwrapped", env), "distance_threshold", None)
+        return env.get_attr(name, indices=[0])[0] if env.has_attr(name) else None
+    return getattr(getattr(env, "unwrapped", env), name, None)
+
+
+def _lookup_distance_threshold(env: Any) -> float | None:
+    """
+    :param env: A VecEnv, a gymnasium env or None
+    :return: The env's ``distance_threshold`` attribute, or None if it has none
+    """
+    value = _lookup_env_attr(env, "distance_threshold")
     return None if value is None else float(value)
 
 
@@ -118,11 +129,16 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     Rewards of real and relabelled transitions come from its ``labeller``
     (:mod:`sb3_pixgoal.her.labellers`): by default ``reward_fn`` applied to the reward encoder's latents of
     (next frame, goal frame), attached with :meth:`set_reward_latents` before sampling.
-    ``reward_fn="oracle"`` uses true states instead, ``reward_fn="env"`` behaves like SB3's HerReplayBuffer.
+    ``reward_fn="oracle"`` is the env's true success as 0 / -1 instead, ``reward_fn="oracle_dense"`` minus the env's
+    distance over ``distance_scale``, clipped to ``[-1, 0]``; ``reward_fn="env"`` behaves like SB3's HerReplayBuffer.
 
     True states: if the first ``add()`` has ``"state"`` (state after the step, i.e. of the next frame) and
-    ``"goal_state"`` in every info, both are stored; they feed the oracle reward and the agreement
-    statistics in each batch's ``reward_stats``.
+    ``"goal_state"`` in every info, both are stored; they feed the oracle rewards and the agreement
+    statistics in each batch's ``reward_stats``. True success there is the env's own, as its ``info["is_success"]``:
+    its ``success_fn`` where it has one, else its distance (its ``distance_fn``, by default the L2 norm of the
+    states' difference) below ``distance_threshold``. The buffer reads ``distance_fn``, ``success_fn``,
+    ``distance_threshold`` and ``distance_scale`` from ``env`` once, at construction, and pickles them (a buffer
+    loaded without an env keeps them).
 
     Observations are never normalized (uint8 frames); ``env`` (VecNormalize) in :meth:`sample` only normalizes
     ``env`` rewards, as upstream. Episodes must be shorter than ``buffer_size // n_envs`` steps.
@@ -131,7 +147,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     :param observation_space: Dict of uint8 channel-first image Boxes ``observation``, ``achieved_goal``,
         ``desired_goal``, all of the same shape
     :param action_space: Action space
-    :param env: The training environment (used for ``reward_fn="env"`` and to read ``distance_threshold``)
+    :param env: The training environment (used for ``reward_fn="env"`` and to read the true success: its
+        ``distance_fn``, ``success_fn``, ``distance_threshold`` and ``distance_scale``)
     :param device: PyTorch device
     :param n_envs: Number of parallel environments
     :param optimize_memory_usage: Must be False: frames are already stored once
@@ -142,12 +159,14 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
     :param copy_info_dict: Whether to store infos (without ``terminal_observation``) and pass copies of them to
         ``compute_reward()`` for ``reward_fn="env"``
     :param reward_fn: A name from :data:`sb3_pixgoal.her.rewards.REWARD_FNS` (default ``"cosine_sqrt_dense"``),
-        ``"oracle"``, ``"env"``, a picklable callable ``(next_latents, goal_latents) -> rewards`` in ``[-1, 0]``, or a
-        :class:`~sb3_pixgoal.her.labellers.RewardLabeller`
+        ``"oracle"``, ``"oracle_dense"``, ``"env"``, a picklable callable ``(next_latents, goal_latents) -> rewards``
+        in ``[-1, 0]``, or a :class:`~sb3_pixgoal.her.labellers.RewardLabeller`
     :param reward_eps: Threshold of a sparse latent reward (None: its default); also sets the
         decision threshold of the agreement statistics (see ``reward_decision_threshold``)
-    :param distance_threshold: True-state success radius for the oracle reward and the agreement statistics;
-        None reads ``distance_threshold`` from ``env`` if it has one
+    :param distance_threshold: Success radius on the env's distance for the oracle reward and the agreement
+        statistics; None reads ``distance_threshold`` from ``env`` if it has one
+    :param distance_scale: Distance at which ``reward_fn="oracle_dense"`` reaches -1; None reads ``distance_scale``
+        from ``env`` if it has one
     """
 
     env: VecEnv | None
@@ -176,6 +195,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         reward_fn: str | RewardFn | RewardLabeller = "cosine_sqrt_dense",
         reward_eps: float | None = None,
         distance_threshold: float | None = None,
+        distance_scale: float | None = None,
     ):
         self.frame_shape = check_goal_image_space(observation_space, self.extra_image_keys)
         if optimize_memory_usage:
@@ -235,8 +255,26 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         if distance_threshold is not None and not (np.isfinite(distance_threshold) and distance_threshold > 0):
             raise ValueError(f"distance_threshold={distance_threshold}: a success radius must be > 0 (None: the env's).")
         self.distance_threshold = distance_threshold if distance_threshold is not None else _lookup_distance_threshold(env)
-        if reward_fn == "oracle" and self.distance_threshold is None:
-            raise ValueError("reward_fn='oracle' needs distance_threshold (none given and the env has no such attribute)")
+        # The env's own success, kept (and pickled) with the buffer: module-level functions pickle by name
+        self.distance_fn = _lookup_env_attr(env, "distance_fn")
+        self.success_fn = _lookup_env_attr(env, "success_fn")
+        if distance_scale is None:
+            distance_scale = _lookup_env_attr(env, "distance_scale")
+        if distance_scale is not None and not (np.isfinite(distance_scale) and distance_scale > 0):
+            raise ValueError(f"distance_scale={distance_scale}: the dense oracle's scale must be > 0 (None: the env's).")
+        self.distance_scale = None if distance_scale is None else float(distance_scale)
+        if reward_fn in ("oracle", "oracle_dense") and self.distance_threshold is None and self.success_fn is None:
+            raise ValueError(
+                f"reward_fn={reward_fn!r} needs distance_threshold (none given and the env has no such attribute)"
+            )
+        if reward_fn == "oracle_dense" and self.distance_scale is None:
+            raise ValueError(
+                "reward_fn='oracle_dense' needs distance_scale: pass replay_buffer_kwargs=dict(distance_scale=...) "
+                "(the distance where the reward reaches -1), or use an env with a distance_scale"
+            )
+        if isinstance(self.labeller, OracleDenseRewardLabeller) and self.distance_threshold is not None:
+            assert self.distance_scale is not None
+            self.labeller.decision_threshold = -self.distance_threshold / self.distance_scale
 
     @property
     def uses_encoder(self) -> bool:
@@ -316,6 +354,9 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
             state.pop(name, None)
         if "labeller" not in state:
             state["labeller"] = make_labeller(state["reward_fn"], state["reward_eps"])
+        # Buffers pickled before they kept the env's success: the L2 distance below distance_threshold.
+        for name in ("distance_fn", "success_fn", "distance_scale"):
+            state.setdefault(name, None)
         self.__dict__.update(state)
         self.env = None
 
@@ -561,19 +602,21 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         is_last = t == self.ep_length[batch_indices, env_indices] - 1
         out[is_last] = self.final_frames[slots[is_last]]
 
-    def _true_success(self, idx: _Transitions) -> np.ndarray | None:
+    def _true_outcome(self, idx: _Transitions) -> tuple[np.ndarray | None, np.ndarray | None]:
         """
-        :return: True-state success of reaching the (possibly relabelled) goal, None without states or threshold
+        :return: The env's distance and success of reaching the (possibly relabelled) goal from the true states;
+            (None, None) without states, success None without a threshold or success function
         """
-        if self.next_states is None or self.goal_states is None or self.distance_threshold is None:
-            return None
+        if self.next_states is None or self.goal_states is None:
+            return None, None
         n_real, env_indices = idx.n_real, idx.env_indices
         next_states = self.next_states[idx.batch_indices, env_indices]
         goal_states = np.empty_like(next_states)
         goal_states[:n_real] = self.goal_states[self.ep_slot[idx.batch_indices[:n_real], env_indices[:n_real]]]
         # a relabelled goal frame is the next frame of transition goal_batch_indices: its state is that next state
         goal_states[n_real:] = self.next_states[idx.goal_batch_indices, env_indices[n_real:]]
-        return np.linalg.norm(next_states - goal_states, axis=-1) < self.distance_threshold
+        distance = state_distance(next_states, goal_states, self.distance_fn)
+        return distance, state_success(next_states, goal_states, distance, self.distance_threshold, self.success_fn)
 
     @property
     def _pin(self) -> bool:
@@ -604,7 +647,8 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self.labeller.check(self)
         idx = self._sample_transitions(batch_size)
         host_frames, frames = self._gather_frames(idx)
-        batch = RewardBatch(frames[1:3], host_frames, idx.batch_indices, idx.env_indices, idx.n_real, self._true_success(idx))
+        distance, success = self._true_outcome(idx)
+        batch = RewardBatch(frames[1:3], host_frames, idx.batch_indices, idx.env_indices, idx.n_real, success, distance)
         labels = self.labeller(batch, self, env)
         return self._assemble(idx, frames, labels)
 

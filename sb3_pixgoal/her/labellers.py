@@ -5,7 +5,9 @@ its rewards and their statistics.
 - :class:`LatentRewardLabeller`: a latent reward (a name of :data:`~sb3_pixgoal.her.rewards.REWARD_FNS` or a
   callable) of the reward encoder's latents of (next frame, goal frame). The model hands the buffer that encoder
   with ``buffer.set_reward_latents(policy.reward_latents)``.
-- :class:`OracleRewardLabeller`: 0 where the true states are within ``distance_threshold``, else -1.
+- :class:`OracleRewardLabeller`: 0 where the true states reach the goal by the env's own success, else -1.
+- :class:`OracleDenseRewardLabeller`: minus the env's distance of the true states over ``distance_scale``, clipped
+  to ``[-1, 0]``.
 - :class:`EnvRewardLabeller`: the stored env rewards, and ``env.compute_reward`` for relabelled goals (SB3's HER).
 """
 
@@ -30,7 +32,7 @@ from sb3_pixgoal.her.rewards import (
 #: ``uint8 (N, C, H, W) frames on the buffer's device -> (N, d) latents``
 EncodeFn = Callable[[th.Tensor], th.Tensor]
 #: Names of the labellers that do not use the encoder.
-NON_ENCODER_REWARDS = ("oracle", "env")
+NON_ENCODER_REWARDS = ("oracle", "oracle_dense", "env")
 
 
 class LabelledBuffer(Protocol):
@@ -42,6 +44,7 @@ class LabelledBuffer(Protocol):
     infos: np.ndarray
     copy_info_dict: bool
     next_states: np.ndarray | None
+    distance_scale: float | None
 
     def to_device(self, tensor: th.Tensor) -> th.Tensor: ...
 
@@ -55,7 +58,8 @@ class RewardBatch(NamedTuple):
     :param batch_indices: Ring indices of the transitions.
     :param env_indices: Env indices of the transitions.
     :param n_real: Number of transitions with their own goal.
-    :param success: True-state success of reaching the goal, None without true states.
+    :param success: True-state success of reaching the goal (the env's own), None without true states.
+    :param distance: The env's distance of the true states to the goal, None without true states.
     """
 
     frames: th.Tensor
@@ -64,6 +68,7 @@ class RewardBatch(NamedTuple):
     env_indices: np.ndarray
     n_real: int
     success: np.ndarray | None
+    distance: np.ndarray | None = None
 
 
 class RewardStats(NamedTuple):
@@ -187,15 +192,37 @@ class LatentRewardLabeller(RewardLabeller):
 
 
 class OracleRewardLabeller(RewardLabeller):
-    """0 where the true next state is within the buffer's ``distance_threshold`` of the goal state, else -1."""
+    """
+    0 where the true next state reaches the goal state by the env's own success (as its ``info["is_success"]``:
+    its ``success_fn``, else its distance below ``distance_threshold``), else -1.
+    """
+
+    #: The name of its ``reward_fn``, in errors.
+    name = "oracle"
 
     def check(self, buffer: LabelledBuffer) -> None:
         if buffer.next_states is None:
-            raise RuntimeError("reward_fn='oracle' needs true states: infos must carry 'state' and 'goal_state'")
+            raise RuntimeError(f"reward_fn={self.name!r} needs true states: infos must carry 'state' and 'goal_state'")
 
     def rewards(self, batch: RewardBatch, buffer: LabelledBuffer, env: VecNormalize | None) -> tuple[th.Tensor, None, None]:
         assert batch.success is not None
         return buffer.to_device(th.from_numpy(batch.success.astype(np.float32).reshape(-1, 1) - 1.0)), None, None
+
+
+class OracleDenseRewardLabeller(OracleRewardLabeller):
+    """
+    ``-min(distance / distance_scale, 1)``: minus the env's distance of the true next state to the goal state (on the
+    pose envs the benchmark's largest joint error) over the buffer's ``distance_scale``, clipped to ``[-1, 0]``.
+    Its decision threshold is ``-distance_threshold / distance_scale``, so that the agreement statistics count
+    ``distance < distance_threshold`` as a predicted success.
+    """
+
+    name = "oracle_dense"
+
+    def rewards(self, batch: RewardBatch, buffer: LabelledBuffer, env: VecNormalize | None) -> tuple[th.Tensor, None, None]:
+        assert batch.distance is not None and buffer.distance_scale is not None
+        rewards = -np.clip(batch.distance / buffer.distance_scale, 0.0, 1.0).astype(np.float32).reshape(-1, 1)
+        return buffer.to_device(th.from_numpy(rewards)), None, None
 
 
 class EnvRewardLabeller(RewardLabeller):
@@ -227,7 +254,8 @@ class EnvRewardLabeller(RewardLabeller):
 
 def make_labeller(reward_fn: "str | RewardFn | RewardLabeller", reward_eps: float | None = None) -> RewardLabeller:
     """
-    :param reward_fn: A labeller, ``"oracle"``, ``"env"``, a name from ``REWARD_FNS`` or a latent reward callable.
+    :param reward_fn: A labeller, ``"oracle"``, ``"oracle_dense"``, ``"env"``, a name from ``REWARD_FNS`` or a latent
+        reward callable.
     :param reward_eps: Threshold of a sparse latent reward (None: its default).
     :return: The labeller.
     """
@@ -236,7 +264,8 @@ def make_labeller(reward_fn: "str | RewardFn | RewardLabeller", reward_eps: floa
             raise ValueError(f"reward_eps is not used by reward_fn={reward_fn!r}")
         if isinstance(reward_fn, RewardLabeller):
             return reward_fn
-        return OracleRewardLabeller() if reward_fn == "oracle" else EnvRewardLabeller()
+        labellers = {"oracle": OracleRewardLabeller, "oracle_dense": OracleDenseRewardLabeller, "env": EnvRewardLabeller}
+        return labellers[reward_fn]()
     valid = [*sorted(REWARD_FNS), *NON_ENCODER_REWARDS]
     if not callable(reward_fn) and reward_fn not in valid:
         raise ValueError(f"Unknown reward_fn {reward_fn!r}; valid names: {valid}, or a callable (x, y) -> rewards")
