@@ -130,8 +130,8 @@ def _hyperparams(settings: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
     from sb3_pixgoal.zoo.config import merge_kwargs, parse_zoo_entry
 
     hyperparams, env_kwargs = parse_zoo_entry(settings["zoo_entry"])
-    for key in ("learning_starts", "buffer_size", "batch_size"):
-        if settings[key] is not None:
+    for key in ("learning_starts", "buffer_size", "batch_size", "train_freq", "gradient_steps"):
+        if settings.get(key) is not None:  # .get: runs saved before a flag existed lack its key
             hyperparams[key] = settings[key]
     if settings["reward_fn"] is not None:
         hyperparams["replay_buffer_kwargs"] = {
@@ -378,6 +378,18 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "--reward-fn", default=None, help="Latent reward: cosine_sparse, cosine_dense, cosine_sqrt_dense, l2_sparse, ..."
     )
     p_train.add_argument("--batch-size", type=_positive_int, default=None, help="Minibatch size of each gradient step.")
+    p_train.add_argument(
+        "--train-freq",
+        type=_positive_int,
+        default=None,
+        help="Agent steps between rounds of updates (SB3's train_freq; the zoo entry's, else 1).",
+    )
+    p_train.add_argument(
+        "--gradient-steps",
+        type=_positive_int,
+        default=None,
+        help="Gradient updates per round (SB3's gradient_steps; the zoo entry's, else 1): with --train-freq, the data rate.",
+    )
     p_train.add_argument(
         "--eval-freq",
         type=_non_negative_int,

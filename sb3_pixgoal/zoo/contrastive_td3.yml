@@ -82,6 +82,10 @@ PixelGoalFetchReach-v0:
 PixelGoalWalkerPose-v0: &pose-defaults
   <<: *pixgoal-defaults
   n_timesteps: 101000
+  # The data rate: agent steps per update. One gradient update (gradient_steps) every train_freq agent steps: one
+  # update per agent step, as measured (LEXA's is one per 5: train_freq 5).
+  train_freq: 1
+  gradient_steps: 1
   # Measured without the pre-tanh penalty.
   pre_tanh_coef: 0.0
   env_kwargs:
@@ -97,3 +101,6 @@ PixelGoalWalkerPose-v0: &pose-defaults
 
 PixelGoalQuadrupedPose-v0:
   <<: *pose-defaults
+  # The data rate: one gradient update (gradient_steps) every train_freq agent steps.
+  train_freq: 1
+  gradient_steps: 1
