@@ -130,7 +130,8 @@ def heatmap(args: argparse.Namespace) -> dict:
     states_array = np.stack(states)
     latents = encode_frames(encode, np.stack([goal_frame, *frames]), device=args.device)
     distances = latent_distances(latents[1:], latents[0])
-    true_distance = np.linalg.norm(states_array - goal_state, axis=1)
+    # the env's own distance: the one its success thresholds (the benchmark's error on the pose envs)
+    true_distance = env.unwrapped.compute_distance(states_array, np.broadcast_to(goal_state, states_array.shape))
     summary: dict = dict(env=args.env, n_points=args.n_points, goal_state=goal_state.tolist())
     actions = None
     if model is not None:
