@@ -161,6 +161,21 @@ def test_pose_entries_are_scored_on_the_benchmark_goals(tmp_path: Path, tiny_pol
     assert len(evaluation["success_by_goal"]) == 12
 
 
+def test_the_launcher_overrides_a_pose_entrys_data_rate(tmp_path: Path) -> None:
+    env_id = "PixelGoalWalkerPose-v0"
+    params = ["train_freq:2", "gradient_steps:1", "batch_size:8", *TINY_PARAMS[:2], "learning_starts:10", TINY_PARAMS[3]]
+    result = run_zoo(
+        "train", "--env", env_id, "-n", "20", "-f", str(tmp_path / "logs"), "--seed", "0", "--num-threads", "1",
+        "-params", *params, cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    run_dir = tmp_path / "logs" / ALGO_NAME / f"{env_id}_1"
+    data, _, _ = load_from_zip_file(run_dir / f"{env_id}.zip")
+    assert data["train_freq"].frequency == 2 and data["gradient_steps"] == 1 and data["_n_updates"] == 5
+    config = yaml.unsafe_load((run_dir / env_id / "config.yml").read_text())
+    assert dict(config)["train_freq"] == 2 and dict(config)["gradient_steps"] == 1
+
+
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Train a few hundred steps through the launcher from the shipped YAML; return the log folder."""
