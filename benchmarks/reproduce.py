@@ -59,19 +59,26 @@ def encoder_options(**options: Any) -> dict[str, Any]:
 # Row name -> env id and overrides of the algorithm / buffer kwargs. Besides those, a row may set env_kwargs (on top of
 # the entry's), curriculum, baseline ("sb3_her" or "inverse") and pretrained; experiments/reproduce.py runs more rows.
 ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in {**ENV_IDS, **POSE_ENV_IDS}.items()}
+# Reacher's entry penalises the actor's pre-tanh output; its ablation rows were measured without the penalty (their
+# runs in results/runs) and set NO_PENALTY, as the entries of the other envs do.
+NO_PENALTY = dict(pre_tanh_coef=0.0)
 for _short in ("reacher", "point_mass"):
-    ROWS[f"oracle-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="oracle"))
+    ROWS[f"oracle-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="oracle"), **NO_PENALTY)
 # Reacher's reward rows compare on its config with CURL's routing (reference: routing-critic+contrastive-reacher).
 for _eps in (0.95, 0.97, 0.99):
     ROWS[f"reward-cosine_sparse_{_eps}"] = dict(
         env="PixelGoalReacher-v0",
         encoder_gradients="critic+contrastive",
         replay_buffer_kwargs=dict(reward_fn="cosine_sparse", reward_eps=_eps),
+        **NO_PENALTY,
     )
 # The shipped reward is cosine_sqrt_dense ("main-reacher"); cosine_dense is the paper's dense reward.
 for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
     ROWS[f"reward-{_fn}"] = dict(
-        env="PixelGoalReacher-v0", encoder_gradients="critic+contrastive", replay_buffer_kwargs=dict(reward_fn=_fn)
+        env="PixelGoalReacher-v0",
+        encoder_gradients="critic+contrastive",
+        replay_buffer_kwargs=dict(reward_fn=_fn),
+        **NO_PENALTY,
     )
 # The final-step precision study: the paper's cosine_dense, which flattens out at the goal, on the other envs.
 for _short in ("point_mass", "fetch_reach"):
@@ -84,18 +91,24 @@ for _short, _env in ENV_IDS.items():
     ROWS[f"baseline-inverse-{_short}"] = dict(env=_env, baseline="inverse")
 # Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper III.B, IV.B, Figures 7-8).
 for _short in ("reacher", "point_mass"):
-    ROWS[f"pretrained-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive", pretrained=True)
+    ROWS[f"pretrained-{_short}"] = dict(
+        env=ENV_IDS[_short], encoder_gradients="critic+contrastive", pretrained=True, **NO_PENALTY
+    )
 # One translation offset for a sample's current and goal frames (the paper's are independent): their relative offset is
 # what the policy must resolve, and independent offsets blur it by up to 4 px, the size of the 0.03 m radius.
 # Point_mass ships it ("main-point_mass"); its row with independent offsets turns it off.
-ROWS["shared_translation-reacher"] = dict(env="PixelGoalReacher-v0", policy_kwargs=encoder_options(shared_translation=True))
+ROWS["shared_translation-reacher"] = dict(
+    env="PixelGoalReacher-v0", policy_kwargs=encoder_options(shared_translation=True), **NO_PENALTY
+)
 ROWS["independent_translation-point_mass"] = dict(
     env="PixelGoalPointMass-v0", policy_kwargs=encoder_options(shared_translation=False)
 )
 # Act with TD3's Polyak-averaged actor: the misses are whole goals that flip between evaluations 2k updates apart.
 # With --diagnostics the online actor of the same runs is evaluated too (online_actor in evaluations.jsonl).
 # Point_mass ships it ("main-point_mass"); its online-actor row turns it off.
-ROWS["target_actor-reacher"] = dict(env="PixelGoalReacher-v0", policy_kwargs=dict(predict_with_target_actor=True))
+ROWS["target_actor-reacher"] = dict(
+    env="PixelGoalReacher-v0", policy_kwargs=dict(predict_with_target_actor=True), **NO_PENALTY
+)
 ROWS["online_actor-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_kwargs=dict(predict_with_target_actor=False))
 # Every learning rate (heads, encoder, bilinear W) linear to 0 at the last update (the zoo's lin_1e-3): the evaluations
 # of one point_mass seed swing by 0.1-0.2 between 2k updates at the constant 1e-3.
@@ -170,15 +183,11 @@ for _routing in ("critic", "critic+contrastive"):
 # Critic-only routing ships for reacher and FetchReach ("main-*"); these rows train the encoder with the contrastive
 # loss too.
 for _short in ("reacher", "fetch_reach"):
-    ROWS[f"routing-critic+contrastive-{_short}"] = dict(env=ENV_IDS[_short], encoder_gradients="critic+contrastive")
+    ROWS[f"routing-critic+contrastive-{_short}"] = dict(
+        env=ENV_IDS[_short], encoder_gradients="critic+contrastive", **NO_PENALTY
+    )
 # Reacher's entry without its penalty on the actor's pre-tanh output (docs/contrastive_td3.md, "Dead seeds").
-ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", pre_tanh_coef=0.0)
-#: Reacher's rows that train its entry's pre-tanh penalty; its other rows were measured without it (their runs in
-#: results/runs) and turn it off.
-PENALISED_REACHER_ROWS = ("main-reacher", "train_freq_2-reacher", "train_freq_4-reacher")
-for _name, _row in ROWS.items():
-    if _row["env"] == "PixelGoalReacher-v0" and _name not in PENALISED_REACHER_ROWS and "baseline" not in _row:
-        _row.setdefault("pre_tanh_coef", 0.0)
+ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **NO_PENALTY)
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:

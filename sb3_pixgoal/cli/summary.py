@@ -68,13 +68,15 @@ def run_actions(evaluations: list[dict], args: argparse.Namespace) -> tuple[floa
     return saturation, spread
 
 
-def run_experience(run: Path) -> tuple[int | None, int | None]:
+def run_experience(run: Path, evaluations: list[dict], args: argparse.Namespace) -> tuple[int | None, int | None]:
     """
     :param run: A run folder.
+    :param evaluations: The run's :func:`scored_evaluations`.
+    :param args: Parsed arguments with ``eval_file``.
     :return: The agent steps (env steps) and gradient updates of its last logged evaluation, as the run trained to;
         None for a count the run's evaluations do not log.
     """
-    last = read_evaluations(run)[-1]
+    last = (evaluations if args.eval_file is None else read_evaluations(run))[-1]
     return last.get("timesteps"), last.get("n_updates")
 
 
@@ -110,7 +112,7 @@ def summary(args: argparse.Namespace) -> dict:
                     f"{COLLAPSE_DOCS}.",
                     file=sys.stderr,
                 )
-        experience = [run_experience(run) for run in runs]
+        experience = [run_experience(run, e, args) for run, e in zip(runs, evaluations, strict=True)]
         groups[label] = dict(
             runs=[str(run) for run in runs],
             scores=scores,
