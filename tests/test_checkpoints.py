@@ -85,6 +85,28 @@ def manifest_steps(run) -> int:
     return -1 if manifest is None else manifest["num_timesteps"]
 
 
+class BetweenCheckpoints:
+    """Ready ``fraction`` of a checkpoint interval after the run's manifest reaches ``target`` steps.
+
+    The interval is the latest one this attempt wrote (0 before it has written two), so that the kill lands between
+    two checkpoints however fast the machine steps.
+    """
+
+    def __init__(self, run, target: int, fraction: float) -> None:
+        self.run, self.target, self.fraction = run, target, fraction
+        self.start_steps, self.first_seen = manifest_steps(run), {}
+
+    def __call__(self) -> bool:
+        now, steps = time.monotonic(), manifest_steps(self.run)
+        if steps > self.start_steps:
+            self.first_seen.setdefault(steps, now)
+        if steps < self.target:
+            return False
+        times = sorted(self.first_seen.values())
+        interval = times[-1] - times[-2] if len(times) >= 2 else 0.0
+        return now - self.first_seen.get(steps, now) >= self.fraction * interval
+
+
 def test_an_output_folder_belongs_to_one_run(tmp_path, capsys):
     run = tmp_path / "run"
     code, first, _ = run_cli(capsys, "train", *train_flags(run, 60, seed=0))
@@ -170,8 +192,8 @@ def test_chaos_kills_at_random_moments(tmp_path, capsys):
             kill_when(process, log_path, lambda: any(n.startswith(TMP_PREFIX) for n in os.listdir(run / "checkpoints")))
             mid_write += any(n.startswith(TMP_PREFIX) for n in os.listdir(run / "checkpoints"))
         else:  # at a random moment: after a random number of checkpoints, somewhere between two of them
-            target, delay = min(complete_before + rng.randrange(20, 41, 20), total - 20), rng.uniform(0.0, 0.3)
-            kill_when(process, log_path, lambda t=target, d=delay: manifest_steps(run) >= t and time.sleep(d) is None)
+            target = min(complete_before + rng.randrange(20, 41, 20), total - 40)
+            kill_when(process, log_path, BetweenCheckpoints(run, target, rng.uniform(0.0, 0.9)))
         log_text = log_path.read_text()
         if "Resuming" in log_text:  # (not killed while starting) a resume starts from the newest complete checkpoint
             assert f"from its checkpoint at {complete_before} steps" in log_text, log_text[-2000:]
