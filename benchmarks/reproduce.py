@@ -186,6 +186,15 @@ for _short in ("reacher", "fetch_reach"):
     ROWS[f"routing-critic+contrastive-{_short}"] = dict(
         env=ENV_IDS[_short], encoder_gradients="critic+contrastive", **NO_PENALTY
     )
+# Pose copying's data rate: LEXA's one update per 5 agent steps (orybkin/lexa, train_every 5), and twice that
+# experience, against the entries' one per agent step. At 50k updates, 250k and 500k agent steps (500 and 1000 episodes).
+for _short in POSE_ENV_IDS:
+    for _freq in (5, 10):
+        ROWS[f"train_freq_{_freq}-{_short}"] = dict(env=POSE_ENV_IDS[_short], train_freq=_freq)
+    # The control that separates the reward from the learner: the entry's agent with the benchmark's true success as a
+    # sparse 0 / -1 reward, and minus the benchmark's joint error scaled to [-1, 0].
+    for _fn in ("oracle", "oracle_dense"):
+        ROWS[f"{_fn}-{_short}"] = dict(env=POSE_ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn=_fn))
 # Reacher's entry without its penalty on the actor's pre-tanh output (docs/contrastive_td3.md, "Dead seeds").
 ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **NO_PENALTY)
 

@@ -79,7 +79,8 @@ def test_success_from_true_state():
     assert far["final_distance"] > 0.03 and far["n_episodes"] == 4
     # Goal 0 from its own state (reached), goal 1 from the random starts (missed): success is told per goal.
     mixed = [reached[0], reached[1], *pairs[2:]]
-    assert evaluate_goal_success(_GoalStatePolicy(), envs, mixed)["success_by_goal"] == [1.0, 0.0]
+    by_goal = evaluate_goal_success(_GoalStatePolicy(), envs, mixed)
+    assert by_goal["success_by_goal"] == by_goal["success_any_by_goal"] == [1.0, 0.0]
 
 
 def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):

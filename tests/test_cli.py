@@ -364,6 +364,8 @@ def test_plot(workdir: Path) -> None:
     assert len(summary["groups"]["cosine"]["runs"]) == 2
     assert summary["groups"]["cosine"]["final_mean"] == pytest.approx(0.6)
     assert summary["groups"]["oracle"]["final_mean"] == pytest.approx(0.9)
+    referenced = cli("plot", str(runs / "cosine"), "--reference", "LEXA=0.73", "a=b=0.5", "--output", str(path))
+    assert referenced["references"] == {"LEXA": 0.73, "a=b": 0.5} and summary["references"] == {}
     labelled = cli(
         "plot",
         *(str(p) for p in sorted(runs.glob("*/seed*"))),

@@ -11,7 +11,7 @@ from sb3_pixgoal.cli import main
 from sb3_pixgoal.cli.common import PREDICT_ONLY
 from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
 from sb3_pixgoal.envs.pose import POSE_DISTANCE_SCALE, POSE_THRESHOLD, quadruped_pose_error
-from sb3_pixgoal.zoo.config import load_zoo_entry, read_zoo_entry
+from sb3_pixgoal.zoo.config import load_zoo_entry, merge_kwargs, read_zoo_entry
 
 POSE_IDS = ["PixelGoalWalkerPose-v0", "PixelGoalQuadrupedPose-v0"]
 TINY = '{"net_arch": [32, 32], "features_extractor_kwargs": {"features_dim": 16, "n_filters": [8, 8], "strides": [2, 2]}}'
@@ -58,3 +58,19 @@ def test_the_oracles_read_the_pose_envs_success(tiny_policy_kwargs: dict) -> Non
     model.learn(12)
     rewards = buffer.sample(16).rewards.numpy()
     assert model._n_updates > 0 and ((rewards <= 0) & (rewards >= -1)).all() and np.unique(rewards).size > 2
+
+
+@pytest.mark.parametrize("short", ["walker_pose", "quadruped_pose"])
+def test_the_pose_rows_change_only_the_data_rate_or_the_reward(short: str) -> None:
+    from benchmarks.reproduce import POSE_ENV_IDS, ROWS
+
+    entry, _ = load_zoo_entry(POSE_ENV_IDS[short])
+    for name, changed in (
+        (f"train_freq_5-{short}", dict(train_freq=5)),
+        (f"train_freq_10-{short}", dict(train_freq=10)),
+        (f"oracle-{short}", dict(replay_buffer_kwargs={**entry["replay_buffer_kwargs"], "reward_fn": "oracle"})),
+        (f"oracle_dense-{short}", dict(replay_buffer_kwargs={**entry["replay_buffer_kwargs"], "reward_fn": "oracle_dense"})),
+    ):
+        row = dict(ROWS[name])
+        assert row.pop("env") == POSE_ENV_IDS[short]
+        assert merge_kwargs(entry, row) == {**entry, **changed}, name

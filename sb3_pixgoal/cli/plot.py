@@ -80,7 +80,7 @@ def plot(args: argparse.Namespace) -> dict:
     groups = find_runs(args.runs, args.labels)
     metrics = group_metrics(args.runs, args.labels, [args.metric] if isinstance(args.metric, str) else args.metric)
     fig, axes = plt.subplots(1, len(X_AXES), figsize=(6 * len(X_AXES), 4), constrained_layout=True)
-    summary: dict = dict(output=str(args.output), groups={})
+    summary: dict = dict(output=str(args.output), groups={}, references=dict(args.reference))
     for label, runs in groups.items():
         evaluations = [read_evaluations(run) for run in runs]
         evaluations = [evals for evals in evaluations if evals]
@@ -121,10 +121,10 @@ def plot(args: argparse.Namespace) -> dict:
                     all_seeds_until_updates=int(grid[last_full]),
                 )
             ax.set_ylabel(" / ".join(dict.fromkeys(metrics.values())).replace("_", " "))
-    band = {"minmax": "min-max over seeds", "std": "mean ± std over seeds", "ci": "95% bootstrap interval of the mean"}[
-        args.band
-    ]
+    band = BANDS[args.band]
     for ax in axes:
+        for name, value in args.reference:
+            ax.axhline(value, color="gray", linestyle=":", label=f"{name} ({value:g})")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         ax.set_title(f"{args.title + ': ' if args.title else ''}{band}")
@@ -132,6 +132,20 @@ def plot(args: argparse.Namespace) -> dict:
     fig.savefig(args.output, dpi=100)
     plt.close(fig)
     return summary
+
+
+def reference_argument(text: str) -> tuple[str, float]:
+    """
+    :param text: ``NAME=VALUE``, e.g. ``LEXA=0.73``.
+    :return: The name and the value of a reference line.
+    """
+    name, _, value = text.rpartition("=")
+    if name:
+        try:
+            return name, float(value)
+        except ValueError:
+            pass
+    raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE with a number for VALUE (e.g. LEXA=0.73)")
 
 
 def add_parser(commands: "argparse._SubParsersAction") -> None:
@@ -160,6 +174,14 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         default="ci",
         choices=list(BANDS),
         help="Band around the mean over seeds: its 95%% stratified-bootstrap interval (rliable), min-max, or std.",
+    )
+    parser.add_argument(
+        "--reference",
+        nargs="+",
+        default=[],
+        type=reference_argument,
+        metavar="NAME=VALUE",
+        help="Horizontal lines at published figures, e.g. LEXA=0.73.",
     )
     parser.add_argument("--title", default="", help="Title prefix.")
     parser.add_argument("--output", default="curves.png", help="Output PNG.")
