@@ -17,6 +17,7 @@ def write_run(folder: Path, success: list[float], by_goal: list[list[float]] | N
              for i, s in enumerate(success)]  # fmt: skip
     for line, goals in zip(lines, by_goal or [], strict=False):
         line.update(protocol="benchmark", success_by_goal=goals, eval_pairs=pairs)
+        line.update(success_any_by_goal=[min(1.0, g + 0.5) for g in goals])  # any step: at least the final step
     (folder / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
 
 
@@ -65,6 +66,8 @@ def test_success_by_goal_of_the_benchmark_protocol(tmp_path: Path, capsys: pytes
     # Seed 0's last three: [1, 2/3, 0]; seed 1's: [2/3, 0, 1/3].
     assert group["success_by_goal"] == pytest.approx([5 / 6, 1 / 3, 1 / 6])
     assert group["mean"] == pytest.approx(np.mean([5 / 6, 1 / 3, 1 / 6]))
+    any_step = summary(capsys, str(tmp_path / "pose"), "--metric", "success_any", "--reps", "1000")["groups"]["pose"]
+    assert any_step["success_any_by_goal"] == pytest.approx([11 / 12, 3 / 4, 7 / 12]) and "success_by_goal" not in any_step
     # Goals of two sets (two envs) are not averaged.
     write_run(tmp_path / "pose" / "seed2", [0.0, 0.0, 0.0], [[0, 0, 0]] * 3, pairs="quadruped")
     with pytest.raises(ValueError, match="different evaluation sets"):

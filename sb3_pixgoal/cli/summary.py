@@ -39,18 +39,23 @@ def run_score(evaluations: list[dict], args: argparse.Namespace) -> float:
     return evaluation_metric(evaluations[0], args.metric)
 
 
+#: ``--metric`` -> the key of its value per goal in an evaluation, for the metrics that have one.
+BY_GOAL = {"success_rate": "success_by_goal", "success_any": "success_any_by_goal"}
+
+
 def run_success_by_goal(evaluations: list[dict], args: argparse.Namespace) -> tuple[str, list[float]] | None:
     """
     :param evaluations: The run's :func:`scored_evaluations`.
-    :param args: Parsed arguments with ``last`` and ``eval_file``.
-    :return: The hash of the evaluation set (``eval_pairs``) and the run's success per goal of the env's fixed goals
-        (the ``benchmark`` protocol): the mean of its last ``--last`` evaluations' ``success_by_goal``, or that of its
-        ``--eval-file``; None for another protocol.
+    :param args: Parsed arguments with ``metric``, ``last`` and ``eval_file``.
+    :return: The hash of the evaluation set (``eval_pairs``) and the run's ``--metric`` per goal of the env's fixed
+        goals (the ``benchmark`` protocol): the mean of its last ``--last`` evaluations' :data:`BY_GOAL` value, or
+        that of its ``--eval-file``; None for another protocol or metric, or evaluations that predate the key.
     """
     scored = evaluations[-args.last :] if args.eval_file is None else evaluations
-    if not all(evaluation.get("protocol") == "benchmark" for evaluation in scored):
+    key = BY_GOAL.get(args.metric)
+    if key is None or not all(evaluation.get("protocol") == "benchmark" and key in evaluation for evaluation in scored):
         return None
-    return scored[-1]["eval_pairs"], np.mean([evaluation["success_by_goal"] for evaluation in scored], axis=0).tolist()
+    return scored[-1]["eval_pairs"], np.mean([evaluation[key] for evaluation in scored], axis=0).tolist()
 
 
 def run_actions(evaluations: list[dict], args: argparse.Namespace) -> tuple[float, float] | None:
@@ -87,8 +92,8 @@ def summary(args: argparse.Namespace) -> dict:
 
     :param args: Parsed command-line arguments.
     :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``mean_ci``, ``iqm`` and ``iqm_ci``; and,
-        for ``success_rate`` of runs scored on an env's fixed goals, ``success_by_goal``, the mean over runs of each
-        goal's success. ``collapsed_runs`` lists the runs whose actor gave one constant action at the bounds in those
+        for ``success_rate`` (``success_any``) of runs scored on an env's fixed goals, ``success_by_goal``
+        (``success_any_by_goal``), the mean over runs of each goal's success at the final step (at any step). ``collapsed_runs`` lists the runs whose actor gave one constant action at the bounds in those
         evaluations (:func:`~sb3_pixgoal.common.saturation.is_collapsed`: a dead seed), each also named in a warning on
         stderr. ``agent_steps`` and ``updates`` give, per run, how far it trained (:func:`run_experience`).
     """
@@ -121,15 +126,14 @@ def summary(args: argparse.Namespace) -> dict:
             **aggregate_with_intervals(scores, reps=args.reps, seed=args.seed),
             collapsed_runs=collapsed,
         )
-        scored = [run_success_by_goal(e, args) for e in evaluations] if args.metric == "success_rate" else []
-        per_goal = [entry for entry in scored if entry is not None]
+        per_goal = [entry for entry in (run_success_by_goal(e, args) for e in evaluations) if entry is not None]
         if per_goal and len(per_goal) == len(runs):
             if len({digest for digest, _ in per_goal}) > 1:
                 raise ValueError(
                     f"The runs of group {label!r} were scored on different evaluation sets (eval_pairs): group the "
                     "runs of one env and one set with --labels."
                 )
-            groups[label]["success_by_goal"] = np.mean([goals for _, goals in per_goal], axis=0).tolist()
+            groups[label][BY_GOAL[args.metric]] = np.mean([goals for _, goals in per_goal], axis=0).tolist()
     result = dict(metric=args.metric, score=source, groups=groups)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
