@@ -61,15 +61,17 @@ def test_the_oracles_read_the_pose_envs_success(tiny_policy_kwargs: dict) -> Non
 
 
 @pytest.mark.parametrize("short", ["walker_pose", "quadruped_pose"])
-def test_the_pose_rows_change_only_the_data_rate_or_the_reward(short: str) -> None:
+def test_the_pose_rows_change_the_data_rate_the_penalty_and_the_reward(short: str) -> None:
     from benchmarks.reproduce import POSE_ENV_IDS, ROWS
 
     entry, _ = load_zoo_entry(POSE_ENV_IDS[short])
+    lexa = dict(train_freq=5, pre_tanh_coef=1e-3)
+    buffer = entry["replay_buffer_kwargs"]
     for name, changed in (
-        (f"train_freq_5-{short}", dict(train_freq=5)),
-        (f"train_freq_10-{short}", dict(train_freq=10)),
-        (f"oracle-{short}", dict(replay_buffer_kwargs={**entry["replay_buffer_kwargs"], "reward_fn": "oracle"})),
-        (f"oracle_dense-{short}", dict(replay_buffer_kwargs={**entry["replay_buffer_kwargs"], "reward_fn": "oracle_dense"})),
+        (f"train_freq_5-{short}", lexa),
+        (f"train_freq_10-{short}", dict(train_freq=10, pre_tanh_coef=1e-3)),
+        (f"oracle-{short}", dict(**lexa, replay_buffer_kwargs={**buffer, "reward_fn": "oracle"})),
+        (f"oracle_dense-{short}", dict(**lexa, replay_buffer_kwargs={**buffer, "reward_fn": "oracle_dense"})),
     ):
         row = dict(ROWS[name])
         assert row.pop("env") == POSE_ENV_IDS[short]
