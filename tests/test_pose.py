@@ -70,6 +70,7 @@ def test_quadruped_success() -> None:
 def test_pose_envs(env_id: str, state_dim: int) -> None:
     env = gym.make(env_id, image_size=36)
     assert env.state_dim == state_dim and env.benchmark_goals.shape == (12, state_dim)
+    assert len(env.benchmark_goal_names) == 12 and len(set(env.benchmark_goal_names)) == 12
     assert gym.make(env_id).observation_space["observation"].shape == (3, 64, 64)
     assert env.action_repeat == 2 and env.episode_length == 500
     frames = []

@@ -1,11 +1,11 @@
 """Pose copying on dm_control's walker and quadruped: RoboYoga, LEXA's benchmark (Mendonca et al., 2021).
 
-Each env holds the benchmark's 12 goal poses in ``benchmark_goals`` (in the env's state units), held out for
-evaluation: training goals are random poses drawn by the task's own ``initialize_episode``. A goal image is the
-pose set at rest, one control step with a zero action, then rendered. Success is the benchmark's: the largest
-joint error below 0.7 over the joints it measures, with the symmetries of the body. That error is the env's
-distance (``info["distance"]``, ``distance_fn``) and 0.7 its ``distance_threshold``, so that ``is_success`` is
-``distance < distance_threshold``.
+Each env holds the benchmark's 12 goal poses in ``benchmark_goals`` (in the env's state units; their names in
+``benchmark_goal_names``), held out for evaluation: training goals are random poses drawn by the task's own
+``initialize_episode``. A goal image is the pose set at rest, one control step with a zero action, then rendered.
+Success is the benchmark's: the largest joint error below 0.7 over the joints it measures, with the symmetries of
+the body. That error is the env's distance (``info["distance"]``, ``distance_fn``) and 0.7 its
+``distance_threshold``, so that ``is_success`` is ``distance < distance_threshold``.
 """
 
 from typing import Any
@@ -38,8 +38,12 @@ def shortest_angle(angle: np.ndarray) -> np.ndarray:
 WALKER_MEASURED = [0, 2, 3, 4, 6, 7]
 #: The walker with its legs swapped, which the benchmark counts as the same pose.
 WALKER_LEGS_SWAPPED = [0, 1, 2, 6, 7, 8, 3, 4, 5]
-#: The benchmark's walker goals: lie back, lie front, legs up, kneel, side angle, stand up, lean back, boat,
-#: bridge, one foot, head stand and arabesque.
+#: The names of the benchmark's walker goals, in its order.
+WALKER_GOAL_NAMES = (
+    "lie back", "lie front", "legs up", "kneel", "side angle", "stand up", "lean back", "boat", "bridge", "one foot",
+    "head stand", "arabesque",
+)  # fmt: skip
+#: The benchmark's walker goals (:data:`WALKER_GOAL_NAMES`).
 WALKER_GOALS = np.array(
     [
         [-1.2, 0.0, -1.57, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -128,8 +132,12 @@ def quadruped_goal(
 
 
 _SIDE = (-0.7, 0.7, -0.7, 0.7)
-#: The benchmark's quadruped goals: lie with legs together, lie rotated, lie with two legs up, lie on a side, lie on
-#: the other side, stand, stand rotated, stand with a leg up, attack, balance front, balance back, balance diagonal.
+#: The names of the benchmark's quadruped goals, in its order.
+QUADRUPED_GOAL_NAMES = (
+    "lie, legs together", "lie, rotated", "lie, two legs up", "lie on a side", "lie on the other side", "stand",
+    "stand, rotated", "stand, a leg up", "attack", "balance front", "balance back", "balance diagonal",
+)  # fmt: skip
+#: The benchmark's quadruped goals (:data:`QUADRUPED_GOAL_NAMES`).
 QUADRUPED_GOALS = np.stack(
     [
         quadruped_goal((0, 3.14, 0), 0.2, dict(out_up=[0, 1, 2, 3]), _SIDE),
@@ -211,12 +219,12 @@ def make_walker_pose(**kwargs: Any) -> PixelGoalDMCEnv:
     (:func:`walker_pose_error`) as the distance and its threshold, 0.7.
 
     :param kwargs: Options of :class:`~sb3_pixgoal.envs.wrapper.PixelGoalDMCEnv` over the benchmark's.
-    :return: The env, with ``benchmark_goals``.
+    :return: The env, with ``benchmark_goals`` and ``benchmark_goal_names``.
     """
     env = PixelGoalWrapper(
         ("walker", "walk"), **{"camera": 0, **POSE_ENV_OPTIONS, **_pose_distance(walker_pose_error), **kwargs}
     )
-    env.benchmark_goals = WALKER_GOALS.copy()
+    env.benchmark_goals, env.benchmark_goal_names = WALKER_GOALS.copy(), WALKER_GOAL_NAMES
     return env
 
 
@@ -226,10 +234,10 @@ def make_quadruped_pose(**kwargs: Any) -> PixelGoalDMCEnv:
     rotation-invariant error (:func:`quadruped_pose_error`) as the distance and its threshold, 0.7.
 
     :param kwargs: Options of :class:`~sb3_pixgoal.envs.wrapper.PixelGoalDMCEnv` over the benchmark's.
-    :return: The env, with ``benchmark_goals``.
+    :return: The env, with ``benchmark_goals`` and ``benchmark_goal_names``.
     """
     options = dict(camera=2, state_fn=_quadruped_state, set_state_fn=_set_quadruped_state)
     options.update(_pose_distance(quadruped_pose_error))
     env = PixelGoalWrapper(("quadruped", "walk"), **{**options, **POSE_ENV_OPTIONS, **kwargs})
-    env.benchmark_goals = QUADRUPED_GOALS.copy()
+    env.benchmark_goals, env.benchmark_goal_names = QUADRUPED_GOALS.copy(), QUADRUPED_GOAL_NAMES
     return env
