@@ -49,16 +49,21 @@ def checked(protocol: str | None, metrics: dict[str, Any], where: str, fix: str)
 def group_by_goal(evaluations: list[dict[str, Any]]) -> dict[str, list[float]]:
     """
     :param evaluations: The evaluations of a group's runs, one per seed.
-    :return: ``final`` and ``any``: the mean over seeds of each goal's success at the final step and at any step.
+    :return: ``final`` and ``any``: the mean over seeds of each goal's success at the final step and at any step, and
+        ``final_distance``, of the distance to each goal at the end of its episodes, where the evaluations give it.
     """
-    return {name: np.mean([e[key] for e in evaluations], axis=0).tolist() for name, key in BY_GOAL.items()}
+    means = {name: np.mean([e[key] for e in evaluations], axis=0).tolist() for name, key in BY_GOAL.items()}
+    if all("final_distance_by_goal" in e for e in evaluations):
+        means["final_distance"] = np.mean([e["final_distance_by_goal"] for e in evaluations], axis=0).tolist()
+    return means
 
 
 def pose_table(args: argparse.Namespace) -> dict[str, Any]:
     """
     :param args: Parsed arguments.
-    :return: Column -> ``final`` and ``any`` per goal and their means (``final_mean``, ``any_mean``), the goals'
-        names, the evaluation set (``eval_pairs``) and the markdown table (``markdown``).
+    :return: Column -> ``final`` and ``any`` per goal and their means (``final_mean``, ``any_mean``), and
+        ``final_distance`` per goal where the evaluations give it; the goals' names, the evaluation set
+        (``eval_pairs``) and the markdown table (``markdown``).
     """
     names = gym.make(args.env).unwrapped.benchmark_goal_names
     columns: dict[str, dict[str, Any]] = {}

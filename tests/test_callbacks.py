@@ -81,6 +81,7 @@ def test_success_from_true_state():
     mixed = [reached[0], reached[1], *pairs[2:]]
     by_goal = evaluate_goal_success(_GoalStatePolicy(), envs, mixed)
     assert by_goal["success_by_goal"] == by_goal["success_any_by_goal"] == [1.0, 0.0]
+    assert by_goal["final_distance_by_goal"][0] < 0.03 < by_goal["final_distance_by_goal"][1]
 
 
 def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):

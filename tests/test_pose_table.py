@@ -31,6 +31,9 @@ def test_goals_seeds_references_and_lexa(tmp_path: Path, capsys: pytest.CaptureF
     # Seed 0 copies goal 1 from every start, seed 1 from half; both pass through goal 0 without ending there.
     write(tmp_path / "runs" / "encoder" / "seed0" / "test.json", evaluation([0, 1] + [0] * 10, [1, 1] + [0] * 10))
     write(tmp_path / "runs" / "encoder" / "seed1" / "test.json", evaluation([0, 0.5] + [0] * 10, [1, 0.5] + [0] * 10))
+    for seed, distance in enumerate((1.0, 2.0)):  # where the episodes end, where the evaluations say
+        path = tmp_path / "runs" / "encoder" / f"seed{seed}" / "test.json"
+        path.write_text(json.dumps(dict(json.loads(path.read_text()), final_distance_by_goal=[distance] * GOALS)))
     reference = dict(protocol="benchmark", eval_pairs="test-starts")
     reference.update(zero=evaluation([0, 0.2] + [0] * 10, [0, 0.3] + [0] * 10), random=evaluation([0] * 12, [0.1] * 12))
     write(tmp_path / "walker.json", reference)
@@ -39,6 +42,7 @@ def test_goals_seeds_references_and_lexa(tmp_path: Path, capsys: pytest.CaptureF
     encoder = result["columns"]["encoder"]
     assert encoder["final"][:2] == [0, 0.75] and encoder["any"][:2] == [1, 0.75]
     assert encoder["final_mean"] == pytest.approx(0.75 / GOALS) and len(encoder["runs"]) == 2
+    assert encoder["final_distance"] == [1.5] * GOALS and "final_distance" not in result["columns"]["never acts"]
     assert result["columns"]["never acts"]["any"][1] == 0.3
     assert result["columns"]["uniformly random"]["any_mean"] == pytest.approx(0.1)
     assert result["goals"][1] == "lie front" and result["eval_pairs"] == "test-starts" and len(result["goals"]) == GOALS

@@ -93,9 +93,10 @@ def summary(args: argparse.Namespace) -> dict:
     :param args: Parsed command-line arguments.
     :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``mean_ci``, ``iqm`` and ``iqm_ci``; and,
         for ``success_rate`` (``success_any``) of runs scored on an env's fixed goals, ``success_by_goal``
-        (``success_any_by_goal``), the mean over runs of each goal's success at the final step (at any step). ``collapsed_runs`` lists the runs whose actor gave one constant action at the bounds in those
-        evaluations (:func:`~sb3_pixgoal.common.saturation.is_collapsed`: a dead seed), each also named in a warning on
-        stderr. ``agent_steps`` and ``updates`` give, per run, how far it trained (:func:`run_experience`).
+        (``success_any_by_goal``), the mean over runs of each goal's success at the final step (at any step).
+        ``collapsed_runs`` lists the runs whose actor gave one constant action at the bounds in those evaluations
+        (:func:`~sb3_pixgoal.common.saturation.is_collapsed`: a dead seed), each also named in a warning on stderr.
+        ``agent_steps`` and ``updates`` give, per run, how far it trained (:func:`run_experience`).
     """
     if args.last < 1:
         raise ValueError(f"--last must be >= 1, got {args.last}.")

@@ -71,7 +71,8 @@ def evaluate_goal_success(
         (at any step), ``final_distance`` (mean), ``n_episodes``, and ``success_by_goal``: the final-step success
         rate of each distinct goal, in the order the goals first appear in ``pairs``. A goal missed from every start
         moves the success rate by ``1 / n_goals`` at once, so this says which goals make the difference;
-        ``success_any_by_goal``, the same at any step. Of the actions
+        ``success_any_by_goal``, the same at any step, and ``final_distance_by_goal``, where the episodes of each goal
+        end. Of the actions
         taken: ``action_saturation``, the share of their components at the action bounds, and ``action_spread``,
         their standard deviation over every step and episode as a share of the half-range, averaged over components:
         about 0 for an actor that outputs one constant action whatever it sees.
@@ -102,9 +103,9 @@ def evaluate_goal_success(
         any_step += reached.tolist()
     goals = distinct_goals(pairs)
     goal_index = [next(k for k, seen in enumerate(goals) if np.array_equal(seen, goal)) for _, goal in pairs]
-    by_goal, any_by_goal = (
+    by_goal, any_by_goal, distance_by_goal = (
         [float(np.mean(np.array(outcomes)[np.array(goal_index) == k])) for k in range(len(goals))]
-        for outcomes in (final, any_step)
+        for outcomes in (final, any_step, distances)
     )
     action_space = envs[0].action_space
     taken_actions = np.concatenate(taken)
@@ -115,6 +116,7 @@ def evaluate_goal_success(
         n_episodes=len(pairs),
         success_by_goal=by_goal,
         success_any_by_goal=any_by_goal,
+        final_distance_by_goal=distance_by_goal,
         action_saturation=action_saturation(taken_actions, action_space.low, action_space.high),
         action_spread=action_spread(taken_actions, action_space.low, action_space.high),
     )
