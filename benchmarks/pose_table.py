@@ -11,51 +11,57 @@ Usage: ``python benchmarks/pose_table.py ENV_ID RUNS [RUNS ...] [--labels L ...]
 
 import argparse
 import json
-import os
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import gymnasium as gym
 import numpy as np
 
-import sb3_pixgoal  # noqa: F401
+from sb3_pixgoal.cli.summary import BY_GOAL, run_success_by_goal, scored_evaluations
+from sb3_pixgoal.envs.pose import QUADRUPED_GOAL_NAMES, WALKER_GOAL_NAMES
 from sb3_pixgoal.training.run_logs import find_runs
 
-#: The two success figures of an evaluation, per goal: at the final step and at any step.
-BY_GOAL = {"final": "success_by_goal", "any": "success_any_by_goal"}
+GOAL_NAMES = {"PixelGoalWalkerPose-v0": WALKER_GOAL_NAMES, "PixelGoalQuadrupedPose-v0": QUADRUPED_GOAL_NAMES}
+#: Column suffix -> the metric whose value per goal it shows (:data:`~sb3_pixgoal.cli.summary.BY_GOAL`).
+KINDS = {"final": "success_rate", "any": "success_any"}
 SCORE_RUN = "score the final policy with sb3-pixgoal eval MODEL --env ENV_ID --protocol benchmark --eval-set test"
 SCORE_REFERENCE = "run experiments/reference_policies.py ENV_ID --protocol benchmark --output FILE"
 
 
-def checked(protocol: str | None, metrics: dict[str, Any], where: str, fix: str) -> dict[str, Any]:
+def by_goal(evaluation: dict[str, Any], env_id: str, where: str, fix: str) -> dict[str, Any]:
     """
-    :param protocol: The evaluation's protocol.
-    :param metrics: Its metrics.
-    :param where: What to name in the error.
+    :param evaluation: One evaluation of a policy.
+    :param env_id: The env it must be of.
+    :param where: What to name in an error.
     :param fix: The command that writes a usable evaluation.
-    :return: ``metrics``, checked to be of the benchmark protocol with both per-goal figures.
+    :return: Its evaluation set (``eval_pairs``), ``final`` and ``any``: its success per goal at the final step and at
+        any step, and ``final_distance`` per goal where it has it.
+    :raises ValueError: If it is not an evaluation of ``env_id`` on the benchmark's goals with both figures per goal.
     """
-    missing = [key for key in BY_GOAL.values() if key not in metrics]
-    if protocol != "benchmark" or missing:
-        raise SystemExit(
-            f"{where} is not an evaluation on the benchmark's goals with {' and '.join(BY_GOAL.values())} (protocol "
-            f"{protocol!r}, missing {missing}): {fix}."
-        )
-    return metrics
+    if evaluation.get("env", env_id) != env_id:
+        raise ValueError(f"{where} evaluates {evaluation['env']}, not {env_id}: give the evaluations of one env.")
+    result: dict[str, Any] = {}
+    for kind, metric in KINDS.items():
+        scored = run_success_by_goal([evaluation], argparse.Namespace(metric=metric, last=1, eval_file=where))
+        if scored is None or "eval_pairs" not in evaluation or len(scored[1]) != len(GOAL_NAMES[env_id]):
+            raise ValueError(
+                f"{where} is not an evaluation on the {len(GOAL_NAMES[env_id])} goals of {env_id} with eval_pairs and "
+                f"{' and '.join(BY_GOAL[metric] for metric in KINDS.values())}: {fix}."
+            )
+        result["eval_pairs"], result[kind] = scored
+    if "final_distance_by_goal" in evaluation:
+        result["final_distance"] = evaluation["final_distance_by_goal"]
+    return result
 
 
-def group_by_goal(evaluations: list[dict[str, Any]]) -> dict[str, list[float]]:
+def mean_over_seeds(seeds: list[dict[str, Any]]) -> dict[str, Any]:
     """
-    :param evaluations: The evaluations of a group's runs, one per seed.
-    :return: ``final`` and ``any``: the mean over seeds of each goal's success at the final step and at any step, and
-        ``final_distance``, of the distance to each goal at the end of its episodes, where the evaluations give it.
+    :param seeds: The :func:`by_goal` of each seed of a group.
+    :return: The mean over the seeds of each per-goal figure (``final_distance`` where every seed has it), and the
+        means over the goals, ``final_mean`` and ``any_mean``.
     """
-    means = {name: np.mean([e[key] for e in evaluations], axis=0).tolist() for name, key in BY_GOAL.items()}
-    if all("final_distance_by_goal" in e for e in evaluations):
-        means["final_distance"] = np.mean([e["final_distance_by_goal"] for e in evaluations], axis=0).tolist()
-    return means
+    keys = [*KINDS, *(["final_distance"] if all("final_distance" in seed for seed in seeds) else [])]
+    means = {key: np.mean([seed[key] for seed in seeds], axis=0).tolist() for key in keys}
+    return dict(means, **{f"{kind}_mean": float(np.mean(means[kind])) for kind in KINDS})
 
 
 def pose_table(args: argparse.Namespace) -> dict[str, Any]:
@@ -64,56 +70,57 @@ def pose_table(args: argparse.Namespace) -> dict[str, Any]:
     :return: Column -> ``final`` and ``any`` per goal and their means (``final_mean``, ``any_mean``), and
         ``final_distance`` per goal where the evaluations give it; the goals' names, the evaluation set
         (``eval_pairs``) and the markdown table (``markdown``).
+    :raises ValueError: If an evaluation is missing, of another env or set, or not on the benchmark's goals.
+    :raises FileNotFoundError: If a run folder or the reference file is missing.
     """
-    names = gym.make(args.env).unwrapped.benchmark_goal_names
-    columns: dict[str, dict[str, Any]] = {}
-    digests = set()
-    for label, runs in find_runs(args.runs, args.labels).items():
-        missing = [str(run / args.eval_file) for run in runs if not (run / args.eval_file).is_file()]
-        if missing:
-            raise SystemExit(f"No {', '.join(missing)}: {SCORE_RUN} --output RUN/{args.eval_file}.")
-        evaluations = [json.loads((run / args.eval_file).read_text()) for run in runs]
-        for run, evaluation in zip(runs, evaluations, strict=True):
-            checked(evaluation.get("protocol"), evaluation, str(run / args.eval_file), SCORE_RUN)
-        digests |= {e["eval_pairs"] for e in evaluations}
-        columns[label] = dict(runs=[str(run) for run in runs], **group_by_goal(evaluations))
+    names = GOAL_NAMES[args.env]
+    groups = find_runs(args.runs, args.labels)
+    seeds = {
+        label: [by_goal(scored_evaluations(run, args)[0], args.env, str(run / args.eval_file), SCORE_RUN) for run in runs]
+        for label, runs in groups.items()
+    }
     if args.reference:
         reference = json.loads(Path(args.reference).read_text())
-        digests.add(reference["eval_pairs"])
         for policy, label in (("zero", "never acts"), ("random", "uniformly random")):
-            where = f"{args.reference}'s {policy!r}"
-            columns[label] = group_by_goal([checked(reference.get("protocol"), reference[policy], where, SCORE_REFERENCE)])
+            evaluation = dict(
+                reference.get(policy, {}), **{k: reference[k] for k in ("env", "protocol", "eval_pairs") if k in reference}
+            )
+            seeds[label] = [by_goal(evaluation, args.env, f"{args.reference}'s {policy!r}", SCORE_REFERENCE)]
+    digests = sorted({seed["eval_pairs"] for group in seeds.values() for seed in group})
     if len(digests) > 1:
-        raise SystemExit(
-            f"The evaluations were run on {len(digests)} different sets of starts and goals (eval_pairs {sorted(digests)}):"
-            " score every policy with the same --eval-set and --n-starts."
+        raise ValueError(
+            f"The evaluations were run on {len(digests)} different sets of starts and goals (eval_pairs {digests}): "
+            "score every policy with the same --eval-set and --n-starts."
         )
-    for column in columns.values():
-        column.update(final_mean=float(np.mean(column["final"])), any_mean=float(np.mean(column["any"])))
+    columns = {
+        label: dict(mean_over_seeds(group), runs=list(map(str, groups.get(label, [])))) for label, group in seeds.items()
+    }
     # LEXA publishes its mean alone (Mendonca et al., 2021), so its column is empty per goal.
-    lexa = [] if args.lexa is None else ["LEXA, final"]
-    header = ["goal", "pose"] + [f"{label}, {kind}" for label in columns for kind in BY_GOAL] + lexa
+    lexa = [] if args.lexa is None else [f"**{args.lexa:.2f}**"]
+    header = ["goal", "pose", *(f"{label}, {kind}" for label in columns for kind in KINDS), *(["LEXA, final"] * len(lexa))]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for k, name in enumerate(names):
-        cells = [f"{column[kind][k]:.2f}" for column in columns.values() for kind in BY_GOAL] + [""] * len(lexa)
+        cells = [f"{column[kind][k]:.2f}" for column in columns.values() for kind in KINDS] + [""] * len(lexa)
         lines.append("| " + " | ".join([str(k), name, *cells]) + " |")
-    means = [f"**{column[f'{kind}_mean']:.2f}**" for column in columns.values() for kind in BY_GOAL]
-    means += [f"**{args.lexa:.2f}**"] * len(lexa)
-    lines.append("| " + " | ".join(["mean", "", *means]) + " |")
-    return dict(env=args.env, goals=list(names), eval_pairs=digests.pop() if digests else None, lexa=args.lexa,
+    means = [f"**{column[f'{kind}_mean']:.2f}**" for column in columns.values() for kind in KINDS]
+    lines.append("| " + " | ".join(["mean", "", *means, *lexa]) + " |")
+    return dict(env=args.env, goals=list(names), eval_pairs=digests[0] if digests else None, lexa=args.lexa,
                 columns=columns, markdown="\n".join(lines))  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].strip())
-    parser.add_argument("env", help="A pose env, e.g. PixelGoalWalkerPose-v0.")
+    parser.add_argument("env", choices=list(GOAL_NAMES), help="The pose env.")
     parser.add_argument("runs", nargs="+", help="Run folders, or folders of runs (one group each).")
     parser.add_argument("--labels", nargs="+", default=None, help="One group label per path.")
     parser.add_argument("--eval-file", default="test.json", help="The evaluation in each run folder.")
     parser.add_argument("--reference", default="", help="experiments/reference_policies.py's output on the same set.")
     parser.add_argument("--lexa", type=float, default=None, help="LEXA's published success (walker 0.73, quadruped 0.56).")
     args = parser.parse_args(argv)
-    result = pose_table(args)
+    try:
+        result = pose_table(args)
+    except (ValueError, FileNotFoundError) as error:
+        parser.error(str(error))
     print(result["markdown"])
     print(json.dumps({key: value for key, value in result.items() if key != "markdown"}))
 

@@ -66,8 +66,11 @@ def test_dev_and_test_sets_are_disjoint():
 class _GoalStatePolicy:
     """Not a learner: checks the evaluation judges by the true state, via start == goal pairs."""
 
+    def __init__(self, push: float = 0.0) -> None:
+        self.push = push
+
     def predict(self, obs, deterministic=True):
-        return np.zeros((len(obs["observation"]), 2), np.float32), None
+        return np.full((len(obs["observation"]), 2), self.push, np.float32), None
 
 
 def test_success_from_true_state():
@@ -82,6 +85,9 @@ def test_success_from_true_state():
     by_goal = evaluate_goal_success(_GoalStatePolicy(), envs, mixed)
     assert by_goal["success_by_goal"] == by_goal["success_any_by_goal"] == [1.0, 0.0]
     assert by_goal["final_distance_by_goal"][0] < 0.03 < by_goal["final_distance_by_goal"][1]
+    # Pushed off the goal it starts on: reached at the first step, missed at the last.
+    pushed = evaluate_goal_success(_GoalStatePolicy(push=1.0), envs, reached)
+    assert pushed["success_any_by_goal"] == [1.0, 1.0] and pushed["success_by_goal"] == [0.0, 0.0]
 
 
 def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):

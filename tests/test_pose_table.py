@@ -52,13 +52,37 @@ def test_goals_seeds_references_and_lexa(tmp_path: Path, capsys: pytest.CaptureF
     assert lines[-1].startswith("| mean |  | **0.06** | **0.15** |") and lines[-1].endswith("| **0.73** |")
 
 
+def test_without_references(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    write(tmp_path / "runs" / "a" / "seed0" / "test.json", evaluation([1] + [0] * 11, [1] * 12))
+    lines, result = table(capsys, str(tmp_path / "runs" / "a"))
+    assert list(result["columns"]) == ["a"] and result["lexa"] is None
+    assert lines[0] == "| goal | pose | a, final | a, any |" and lines[-1] == "| mean |  | **0.08** | **1.00** |"
+
+
+def refused(capsys: pytest.CaptureFixture, *argv: str) -> str:
+    """:return: The one line of the error of ``pose_table.py argv``."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(list(argv))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and "Traceback" not in "".join(err)
+    return err[-1]
+
+
 def test_refuses_evaluations_it_cannot_compare(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    walker = "PixelGoalWalkerPose-v0"
     write(tmp_path / "a" / "seed0" / "test.json", evaluation([0] * 12, [0] * 12))
     write(tmp_path / "b" / "seed0" / "test.json", evaluation([0] * 12, [0] * 12, pairs="dev-starts"))
-    with pytest.raises(SystemExit, match="2 different sets of starts and goals"):
-        main(["PixelGoalWalkerPose-v0", str(tmp_path / "a"), str(tmp_path / "b")])
+    assert "2 different sets of starts and goals" in refused(capsys, walker, str(tmp_path / "a"), str(tmp_path / "b"))
     write(tmp_path / "c" / "seed0" / "test.json", dict(evaluation([0] * 12, [0] * 12), protocol="pairs"))
-    with pytest.raises(SystemExit, match=r"not an evaluation on the benchmark.s goals.*--protocol benchmark"):
-        main(["PixelGoalWalkerPose-v0", str(tmp_path / "c")])
-    with pytest.raises(SystemExit, match=r"No .*final\.json: score the final policy"):
-        main(["PixelGoalWalkerPose-v0", str(tmp_path / "a"), "--eval-file", "final.json"])
+    assert "not an evaluation on the 12 goals of" in refused(capsys, walker, str(tmp_path / "c"))
+    write(tmp_path / "d" / "seed0" / "test.json", dict(evaluation([0] * 12, [0] * 12), env="PixelGoalQuadrupedPose-v0"))
+    assert "evaluates PixelGoalQuadrupedPose-v0, not PixelGoalWalkerPose-v0" in refused(capsys, walker, str(tmp_path / "d"))
+    write(tmp_path / "e" / "seed0" / "test.json", evaluation([0] * 11, [0] * 11))  # another env's goal count
+    assert "not an evaluation on the 12 goals" in refused(capsys, walker, str(tmp_path / "e"))
+    message = refused(capsys, walker, str(tmp_path / "a"), "--eval-file", "final.json")
+    assert "final.json" in message and "sb3-pixgoal eval" in message
+    assert "No evaluations.jsonl" in refused(capsys, walker, str(tmp_path / "nothing"))
+    assert "missing.json" in refused(capsys, walker, str(tmp_path / "a"), "--reference", str(tmp_path / "missing.json"))
+    write(tmp_path / "ref.json", dict(protocol="benchmark", eval_pairs="test-starts"))  # no policies in it
+    assert "reference_policies.py" in refused(capsys, walker, str(tmp_path / "a"), "--reference", str(tmp_path / "ref.json"))
+    assert "invalid choice" in refused(capsys, "PixelGoalReacher-v0", str(tmp_path / "a"))

@@ -70,7 +70,8 @@ def plot(args: argparse.Namespace) -> dict:
 
     :param args: Parsed command-line arguments.
     :return: Per group: runs, metric, the final and best mean of the metric over every seed (up to the shortest
-        seed's last update, ``all_seeds_until_updates``); and the file.
+        seed's last update, ``all_seeds_until_updates``); the reference lines drawn (``references``, name -> value);
+        and the file.
     """
     import matplotlib
 
