@@ -59,18 +59,19 @@ def encoder_options(**options: Any) -> dict[str, Any]:
 # Row name -> env id and overrides of the algorithm / buffer kwargs. Besides those, a row may set env_kwargs (on top of
 # the entry's), curriculum, baseline ("sb3_her" or "inverse") and pretrained; experiments/reproduce.py runs more rows.
 ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in {**ENV_IDS, **POSE_ENV_IDS}.items()}
-# Reacher's entry penalises the actor's pre-tanh output; its ablation rows were measured without the penalty (their
-# runs in results/runs) and set NO_PENALTY, as the entries of the other envs do.
-NO_PENALTY = dict(pre_tanh_coef=0.0)
+# Reacher's entry trains at four agent steps per update and penalises the actor's pre-tanh output; its ablation rows
+# were measured at one agent step per update without the penalty (their runs in results/runs) and set
+# ONE_STEP_NO_PENALTY, as the entries of the other envs are.
+ONE_STEP_NO_PENALTY = dict(train_freq=1, pre_tanh_coef=0.0)
 for _short in ("reacher", "point_mass"):
-    ROWS[f"oracle-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="oracle"), **NO_PENALTY)
+    ROWS[f"oracle-{_short}"] = dict(env=ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn="oracle"), **ONE_STEP_NO_PENALTY)
 # Reacher's reward rows compare on its config with CURL's routing (reference: routing-critic+contrastive-reacher).
 for _eps in (0.95, 0.97, 0.99):
     ROWS[f"reward-cosine_sparse_{_eps}"] = dict(
         env="PixelGoalReacher-v0",
         encoder_gradients="critic+contrastive",
         replay_buffer_kwargs=dict(reward_fn="cosine_sparse", reward_eps=_eps),
-        **NO_PENALTY,
+        **ONE_STEP_NO_PENALTY,
     )
 # The shipped reward is cosine_sqrt_dense ("main-reacher"); cosine_dense is the paper's dense reward.
 for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
@@ -78,7 +79,7 @@ for _fn in ("cosine_dense", "l2_sparse", "exp_l2_dense"):
         env="PixelGoalReacher-v0",
         encoder_gradients="critic+contrastive",
         replay_buffer_kwargs=dict(reward_fn=_fn),
-        **NO_PENALTY,
+        **ONE_STEP_NO_PENALTY,
     )
 # The final-step precision study: the paper's cosine_dense, which flattens out at the goal, on the other envs.
 for _short in ("point_mass", "fetch_reach"):
@@ -92,13 +93,13 @@ for _short, _env in ENV_IDS.items():
 # Online against pretrained (frozen, CURL on random-policy frames) reward encoder (paper III.B, IV.B, Figures 7-8).
 for _short in ("reacher", "point_mass"):
     ROWS[f"pretrained-{_short}"] = dict(
-        env=ENV_IDS[_short], encoder_gradients="critic+contrastive", pretrained=True, **NO_PENALTY
+        env=ENV_IDS[_short], encoder_gradients="critic+contrastive", pretrained=True, **ONE_STEP_NO_PENALTY
     )
 # One translation offset for a sample's current and goal frames (the paper's are independent): their relative offset is
 # what the policy must resolve, and independent offsets blur it by up to 4 px, the size of the 0.03 m radius.
 # Point_mass ships it ("main-point_mass"); its row with independent offsets turns it off.
 ROWS["shared_translation-reacher"] = dict(
-    env="PixelGoalReacher-v0", policy_kwargs=encoder_options(shared_translation=True), **NO_PENALTY
+    env="PixelGoalReacher-v0", policy_kwargs=encoder_options(shared_translation=True), **ONE_STEP_NO_PENALTY
 )
 ROWS["independent_translation-point_mass"] = dict(
     env="PixelGoalPointMass-v0", policy_kwargs=encoder_options(shared_translation=False)
@@ -107,7 +108,7 @@ ROWS["independent_translation-point_mass"] = dict(
 # With --diagnostics the online actor of the same runs is evaluated too (online_actor in evaluations.jsonl).
 # Point_mass ships it ("main-point_mass"); its online-actor row turns it off.
 ROWS["target_actor-reacher"] = dict(
-    env="PixelGoalReacher-v0", policy_kwargs=dict(predict_with_target_actor=True), **NO_PENALTY
+    env="PixelGoalReacher-v0", policy_kwargs=dict(predict_with_target_actor=True), **ONE_STEP_NO_PENALTY
 )
 ROWS["online_actor-point_mass"] = dict(env="PixelGoalPointMass-v0", policy_kwargs=dict(predict_with_target_actor=False))
 # Every learning rate (heads, encoder, bilinear W) linear to 0 at the last update (the zoo's lin_1e-3): the evaluations
@@ -127,9 +128,10 @@ ROWS["action_repeat_5_gamma_0.975-point_mass"] = dict(
 # Two env steps per gradient update: the same 20k updates learn from 800 episodes instead of 400 (more goals, more
 # wall visits), at the cost of the extra env steps.
 ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
-# Two and four agent steps per update on reacher: an update costs about 100 ms here and an agent step 1-3 ms, so more
-# experience per update costs little wall clock.
-for _freq in (2, 4):
+# One, two and four agent steps per update on reacher with its penalty: an update costs far more than an agent step,
+# so more experience per update costs little wall clock. Four is the entry's (docs/benchmarks.md, "Agent steps per
+# update").
+for _freq in (1, 2, 4):
     ROWS[f"train_freq_{_freq}-reacher"] = dict(env="PixelGoalReacher-v0", train_freq=_freq)
 # Half TD3's target policy smoothing (0.2, clip 0.5): the critic's target averages over the next action, which
 # flattens Q in the action where the last centimetres to a goal need a precise one.
@@ -184,7 +186,7 @@ for _routing in ("critic", "critic+contrastive"):
 # loss too.
 for _short in ("reacher", "fetch_reach"):
     ROWS[f"routing-critic+contrastive-{_short}"] = dict(
-        env=ENV_IDS[_short], encoder_gradients="critic+contrastive", **NO_PENALTY
+        env=ENV_IDS[_short], encoder_gradients="critic+contrastive", **ONE_STEP_NO_PENALTY
     )
 # Pose copying's data rate: LEXA's one update per 5 agent steps (orybkin/lexa, train_every 5), and twice that
 # experience, against the entries' one per agent step; 50k updates are 250k and 500k agent steps (500 and 1000
@@ -200,8 +202,9 @@ for _short in POSE_ENV_IDS:
         ROWS[f"{_fn}-{_short}"] = dict(
             env=POSE_ENV_IDS[_short], train_freq=5, replay_buffer_kwargs=dict(reward_fn=_fn), **POSE_PENALTY
         )
-# Reacher's entry without its penalty on the actor's pre-tanh output (docs/contrastive_td3.md, "Dead seeds").
-ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **NO_PENALTY)
+# Reacher's entry at one agent step per update without its penalty on the actor's pre-tanh output
+# (docs/contrastive_td3.md, "Dead seeds").
+ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **ONE_STEP_NO_PENALTY)
 
 
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:

@@ -12,7 +12,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from benchmarks.reproduce import ENV_IDS
+from benchmarks.reproduce import ENV_IDS, ONE_STEP_NO_PENALTY
 from benchmarks.reproduce import main as run_row
 from experiments.actor_routes import ActorRoutedTD3
 from experiments.knobs import ActionPenaltyTD3
@@ -43,7 +43,7 @@ for _routing in ("critic+contrastive", "critic"):
 # The previous frame beside the current one (velocities; paper III.A leaves it for when they are needed).
 for _short in ("reacher", "point_mass"):
     ROWS[f"previous_frame-{_short}"] = dict(env=ENV_IDS[_short], previous_frame=True)
-ROWS["previous_frame-reacher"]["pre_tanh_coef"] = 0.0  # as benchmarks/reproduce.py's reacher rows but its entry's
+ROWS["previous_frame-reacher"].update(ONE_STEP_NO_PENALTY)  # as benchmarks/reproduce.py's reacher ablation rows
 # The same with the shared translation and the target actor set here, so the row keeps its meaning if the entry changes.
 ROWS["previous_frame-target_actor-point_mass"] = dict(
     env="PixelGoalPointMass-v0",

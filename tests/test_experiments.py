@@ -38,7 +38,8 @@ def bitflip_env() -> BitFlippingEnv:
 
 
 def make_model(policy_kwargs: dict, algo_class: type[ContrastiveTD3] = ActionPenaltyTD3, **kwargs) -> ContrastiveTD3:
-    defaults = dict(buffer_size=500, learning_starts=20, batch_size=16, seed=0, device="cpu")
+    # One update per agent step (the default is one per 4), so that a few steps give many updates.
+    defaults = dict(buffer_size=500, learning_starts=20, batch_size=16, train_freq=1, seed=0, device="cpu")
     return algo_class("MultiInputPolicy", bitflip_env(), policy_kwargs=policy_kwargs, **{**defaults, **kwargs})
 
 
@@ -200,7 +201,7 @@ def test_the_experiment_rows_are_their_own_and_listed(capsys):
     assert not set(ROWS) & set(BENCHMARK_ROWS)
     options = {"env", "action_l2", "action_l2_until", "random_action_prob", "actor_trains_encoder"}
     options |= set(ENV_WRAPPERS)
-    options |= {"encoder_gradients", "pretrained", "policy_kwargs", "pre_tanh_coef"}
+    options |= {"encoder_gradients", "pretrained", "policy_kwargs", "pre_tanh_coef", "train_freq"}
     assert all(set(row) <= options for row in ROWS.values())
     main(["--list"])
     assert capsys.readouterr().out.split() == list(ROWS)

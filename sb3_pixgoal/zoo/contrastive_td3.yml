@@ -3,10 +3,16 @@
 #   python -m sb3_pixgoal.zoo train --env PixelGoalReacher-v0
 # Class-valued entries use the zoo's string convention (evaluated by rl_zoo3's exp_manager).
 PixelGoalReacher-v0: &pixgoal-defaults
-  n_timesteps: 21000
+  # 15k gradient updates after the 1000 warm-up steps
+  n_timesteps: 61000
   policy: 'MultiInputPolicy'
   buffer_size: 100000
   learning_starts: 1000
+  # The data rate: one gradient update (gradient_steps) every train_freq agent steps. An update costs far more than an
+  # agent step; four agent steps per update reached 90% success in fewer updates and less wall clock than one
+  # (docs/benchmarks.md, "Agent steps per update").
+  train_freq: 4
+  gradient_steps: 1
   batch_size: 128
   learning_rate: 0.001
   gamma: 0.95
@@ -44,6 +50,10 @@ PixelGoalReacher-v0: &pixgoal-defaults
 
 PixelGoalPointMass-v0:
   <<: *pixgoal-defaults
+  n_timesteps: 21000
+  # Measured at one update per agent step.
+  train_freq: 1
+  gradient_steps: 1
   # Critic+contrastive: critic only was not ahead at 20k updates here (docs/ablations.md, "Gradient routing").
   encoder_gradients: 'critic+contrastive'
   # shared_translation: one translation offset for the current and goal frames: independent ones blur their relative
@@ -60,6 +70,10 @@ PixelGoalPointMass-v0:
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
+  n_timesteps: 21000
+  # Measured at one update per agent step.
+  train_freq: 1
+  gradient_steps: 1
   # Critic only: 1.00 [1.00, 1.00] on three seeds to 10k updates, against 0.90 [0.81, 0.96] for critic+contrastive
   # (docs/ablations.md, "Gradient routing").
   encoder_gradients: 'critic'
