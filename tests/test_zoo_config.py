@@ -154,3 +154,21 @@ def test_noise_type_and_std_become_the_action_noise(tmp_path: Path, tiny_policy_
         apply_zoo_action_noise(load_zoo_entry("Unknown", str(config))[0], env.action_space)
     with pytest.raises(ValueError, match="needs a Box action space"):
         apply_zoo_action_noise(load_zoo_entry("Normal", str(config))[0], gym.spaces.Discrete(3))
+
+
+def test_the_defaults_are_reachers_entry() -> None:
+    """``ContrastiveTD3("MultiInputPolicy", env)`` trains the config that reacher's row of the results table measured."""
+    import inspect
+
+    entry, env_kwargs = load_zoo_entry("PixelGoalReacher-v0")
+    defaults = inspect.signature(ContrastiveTD3.__init__).parameters
+    scalars = {key: value for key, value in entry.items() if key in defaults and not key.endswith("_kwargs")}
+    assert {"train_freq", "gradient_steps", "pre_tanh_coef", "encoder_gradients"} <= set(scalars)
+    assert scalars == {key: defaults[key].default for key in scalars}
+    model = ContrastiveTD3("MultiInputPolicy", gym.make("PixelGoalReacher-v0", image_size=36), buffer_size=10)
+    assert model.train_freq.frequency == 4 and model.gradient_steps == 1
+    assert model.policy.encoder.augmentation_pad == entry["policy_kwargs"]["features_extractor_kwargs"]["augmentation_pad"]
+    buffer_kwargs = entry["replay_buffer_kwargs"]
+    assert model.replay_buffer.reward_fn == buffer_kwargs["reward_fn"]
+    assert model.replay_buffer.n_sampled_goal == buffer_kwargs["n_sampled_goal"]
+    assert env_kwargs == {"image_size": 64, "episode_length": 50, "action_repeat": 10}
