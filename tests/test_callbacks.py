@@ -98,6 +98,7 @@ def test_callback_logs_saves_and_records(tmp_path, tiny_policy_kwargs):
         buffer_size=200,
         learning_starts=8,
         batch_size=8,
+        train_freq=1,  # one update per agent step: the resumes below stop at the steps they name
         policy_kwargs=tiny_policy_kwargs,
         seed=0,
         device="cpu",

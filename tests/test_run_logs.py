@@ -11,8 +11,11 @@ from sb3_pixgoal.training.run_logs import (
 )
 
 
-def _write_evaluations(path, n_updates):
-    path.write_text("".join(json.dumps(dict(n_updates=n, success_rate=n / 10)) + "\n" for n in n_updates))
+def _write_evaluations(path, n_updates, timesteps=None):
+    """One evaluation per entry of ``n_updates``, at ``timesteps`` agent steps (by default one per update)."""
+    steps = timesteps or n_updates
+    lines = [dict(n_updates=n, timesteps=t, success_rate=n / 10) for n, t in zip(n_updates, steps, strict=True)]
+    path.write_text("".join(json.dumps(line) + "\n" for line in lines))
 
 
 def test_a_resumed_run_replaces_the_evaluations_it_repeats(tmp_path):
@@ -22,6 +25,11 @@ def test_a_resumed_run_replaces_the_evaluations_it_repeats(tmp_path):
     _write_evaluations(tmp_path / "evaluations.jsonl", [1, 2, 3, 2, 3])  # resumed from before its last checkpoint
     evaluations = read_evaluations(tmp_path / "evaluations.jsonl")
     assert [e["n_updates"] for e in evaluations] == [1, 2, 3]
+    # Two evaluations before the first update, and at 4 agent steps per update the closing one at the last step;
+    # killed after the evaluation at 12 steps (checkpoint at 8) and resumed.
+    _write_evaluations(tmp_path / "evaluations.jsonl", [0, 0, 1, 0, 1, 2, 3], [4, 8, 12, 8, 12, 16, 16])
+    evaluations = read_evaluations(tmp_path / "evaluations.jsonl")
+    assert [(e["n_updates"], e["timesteps"]) for e in evaluations] == [(0, 4), (0, 8), (1, 12), (2, 16), (3, 16)]
 
 
 def test_wall_clock_adds_up_resumed_segments(tmp_path):
@@ -51,10 +59,10 @@ def test_a_torn_last_line_is_left_out_with_a_warning_and_ended_before_the_next(t
     path = tmp_path / "evaluations.jsonl"
     _write_evaluations(path, [1, 2])
     with open(path, "a") as file_handler:
-        file_handler.write('{"n_updates": 3, "succ')  # a kill or a full disk mid-append
+        file_handler.write('{"n_updates": 3, "timesteps": 3, "succ')  # a kill or a full disk mid-append
     with pytest.warns(TornLineWarning, match=rf"{path}: its last line was cut off \(line 3"):
         assert [e["n_updates"] for e in read_evaluations(path)] == [1, 2]
-    append_jsonl(path, dict(n_updates=3, success_rate=0.3))
+    append_jsonl(path, dict(n_updates=3, timesteps=3, success_rate=0.3))
     assert [e["n_updates"] for e in read_evaluations(path)] == [1, 2, 3]  # no warning: the torn line went first
     assert path.read_text().count("\n") == 3
 

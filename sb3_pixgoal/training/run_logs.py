@@ -73,15 +73,18 @@ def read_evaluations(path: str | Path) -> list[dict]:
     Evaluations of a run, as the run that finished saw them.
 
     A run killed after its last checkpoint and resumed repeats the evaluations it had logged past that checkpoint;
-    the repeat replaces them, so each number of gradient updates appears once.
+    the repeat replaces them. Two evaluations may follow the same update (before the first one, or at several agent
+    steps per update) and one agent step may hold two (the last periodic one, then the closing one after the
+    step's update), so they are ordered by gradient updates, then agent steps.
 
     :param path: ``evaluations.jsonl``, or the run folder holding it.
-    :return: The evaluations, in order of gradient updates (``n_updates``).
+    :return: The evaluations, in order of gradient updates (``n_updates``), then agent steps (``timesteps``).
     """
     path = _run_file(path, "evaluations.jsonl")
     evaluations: list[dict] = []
     for metrics in read_jsonl(path):
-        evaluations = [e for e in evaluations if e["n_updates"] < metrics["n_updates"]] + [metrics]
+        order = (metrics["n_updates"], metrics["timesteps"])
+        evaluations = [e for e in evaluations if (e["n_updates"], e["timesteps"]) < order] + [metrics]
     return evaluations
 
 
