@@ -59,7 +59,7 @@ def encoder_options(**options: Any) -> dict[str, Any]:
 # Row name -> env id and overrides of the algorithm / buffer kwargs. Besides those, a row may set env_kwargs (on top of
 # the entry's), curriculum, baseline ("sb3_her" or "inverse") and pretrained; experiments/reproduce.py runs more rows.
 ROWS: dict[str, dict[str, Any]] = {f"main-{_short}": dict(env=_env) for _short, _env in {**ENV_IDS, **POSE_ENV_IDS}.items()}
-# Reacher's entry trains at four agent steps per update and penalises the actor's pre-tanh output; its ablation rows
+# Reacher's entry trains at two agent steps per update and penalises the actor's pre-tanh output; its ablation rows
 # were measured at one agent step per update without the penalty (their runs in results/runs) and set
 # ONE_STEP_NO_PENALTY, as the entries of the other envs are.
 ONE_STEP_NO_PENALTY = dict(train_freq=1, pre_tanh_coef=0.0)
@@ -129,7 +129,7 @@ ROWS["action_repeat_5_gamma_0.975-point_mass"] = dict(
 # wall visits), at the cost of the extra env steps.
 ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
 # One, two and four agent steps per update on reacher with its penalty: an update costs far more than an agent step,
-# so more experience per update costs little wall clock. Four is the entry's (docs/benchmarks.md, "Agent steps per
+# so more experience per update costs little wall clock. Two is the entry's (docs/benchmarks.md, "Agent steps per
 # update").
 for _freq in (1, 2, 4):
     ROWS[f"train_freq_{_freq}-reacher"] = dict(env="PixelGoalReacher-v0", train_freq=_freq)

@@ -14,6 +14,6 @@ assert not (Path(sb3_pixgoal.__file__).parents[1] / "setup.cfg").exists(), f"{sb
 print("sb3_pixgoal", sb3_pixgoal.__version__, "from", sb3_pixgoal.__file__)
 print("zoo config", find_zoo_config(), sorted(load_zoo_entry("PixelGoalReacher-v0")[0])[:3])
 model = ContrastiveTD3("MultiInputPolicy", gym.make("PixelGoalReacher-v0"), learning_starts=100, buffer_size=1000)
-model.learn(180)  # one update per 4 agent steps, the default: at steps 104 to 180
+model.learn(140)  # one update per 2 agent steps, the default: at steps 102 to 140
 assert model._n_updates == 20, model._n_updates
 print("learned", model.num_timesteps, "steps,", model._n_updates, "updates")

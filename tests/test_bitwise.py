@@ -15,11 +15,11 @@ from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.zoo.config import load_zoo_entry
 
 REFERENCE = Path(__file__).parent / "data" / "bitwise_reacher.json"
-# The shipped entry at 36 px and 10-step episodes; a small buffer, 50 random steps, then one update per 4 agent steps
-# (the entry's): 301 updates.
+# The shipped entry at 36 px and 10-step episodes; a small buffer, 50 random steps, then one update per 2 agent steps
+# (the entry's): 300 updates.
 OVERRIDES = dict(buffer_size=2000, learning_starts=50, batch_size=32, seed=3)
 ENV_OVERRIDES = dict(image_size=36, episode_length=10)
-TIMESTEPS = 1250
+TIMESTEPS = 650
 
 
 class _TrainRows(KVWriter):

@@ -32,7 +32,7 @@ TINY_CLI = '{"net_arch": [32, 32], "features_extractor_kwargs": {"features_dim":
 
 def tiny_model(tiny_policy_kwargs: dict) -> ContrastiveTD3:
     env = gym.make("PixelGoalPointMass-v0", **ENV_KWARGS)
-    return ContrastiveTD3(  # one update per agent step (the default is one per 4): a few steps give many updates
+    return ContrastiveTD3(  # one update per agent step (the default is one per 2): a few steps give many updates
         "MultiInputPolicy", env, buffer_size=200, learning_starts=5, batch_size=8, train_freq=1,
         policy_kwargs=tiny_policy_kwargs, seed=0,
     )  # fmt: skip

@@ -29,7 +29,7 @@ def bitflip_env() -> BitFlippingEnv:
 
 def make_model(env, policy_kwargs, encoder=None, **kwargs) -> ContrastiveTD3:
     """:param encoder: Encoder options, on top of ``policy_kwargs["features_extractor_kwargs"]``."""
-    # One update per agent step (the default is one per 4), so that a few steps give many updates.
+    # One update per agent step (the default is one per 2), so that a few steps give many updates.
     defaults = dict(buffer_size=500, learning_starts=20, batch_size=16, train_freq=1, seed=0, device="cpu")
     defaults.update(kwargs)
     policy_kwargs = merge_kwargs(policy_kwargs, dict(features_extractor_kwargs=encoder or {}))

@@ -84,5 +84,5 @@ def test_contrastive_td3_trains_on_a_wrapped_task(tiny_policy_kwargs: dict) -> N
     env = PixelGoalWrapper(gym.make("dm_control/finger-spin-v0"), image_size=36, episode_length=5)
     model = ContrastiveTD3("MultiInputPolicy", env, buffer_size=100, learning_starts=10, batch_size=8,
                            policy_kwargs=tiny_policy_kwargs, seed=0)  # fmt: skip
-    model.learn(48)
-    assert model._n_updates == 10 and model.env_id is None  # one update per 4 agent steps (the default), steps 12-48
+    model.learn(30)
+    assert model._n_updates == 10 and model.env_id is None  # one update per 2 agent steps (the default), steps 12-30

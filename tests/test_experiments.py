@@ -38,7 +38,7 @@ def bitflip_env() -> BitFlippingEnv:
 
 
 def make_model(policy_kwargs: dict, algo_class: type[ContrastiveTD3] = ActionPenaltyTD3, **kwargs) -> ContrastiveTD3:
-    # One update per agent step (the default is one per 4), so that a few steps give many updates.
+    # One update per agent step (the default is one per 2), so that a few steps give many updates.
     defaults = dict(buffer_size=500, learning_starts=20, batch_size=16, train_freq=1, seed=0, device="cpu")
     return algo_class("MultiInputPolicy", bitflip_env(), policy_kwargs=policy_kwargs, **{**defaults, **kwargs})
 

@@ -147,5 +147,5 @@ def test_train_takes_its_length_from_the_zoo_entry(tmp_path, capsys):
          "--log-formats", "csv", "--no-progress"]
     )  # fmt: skip
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    # An entry without train_freq trains at ContrastiveTD3's default, one update per 4 agent steps: at steps 8 and 12.
-    assert summary["timesteps"] == summary["num_timesteps"] == 12 and summary["n_updates"] == 2
+    # An entry without train_freq trains at ContrastiveTD3's default, one update per 2 agent steps: at steps 8, 10 and 12.
+    assert summary["timesteps"] == summary["num_timesteps"] == 12 and summary["n_updates"] == 3

@@ -166,7 +166,7 @@ def test_the_defaults_are_reachers_entry() -> None:
     assert {"train_freq", "gradient_steps", "pre_tanh_coef", "encoder_gradients"} <= set(scalars)
     assert scalars == {key: defaults[key].default for key in scalars}
     model = ContrastiveTD3("MultiInputPolicy", gym.make("PixelGoalReacher-v0", image_size=36), buffer_size=10)
-    assert model.train_freq.frequency == 4 and model.gradient_steps == 1
+    assert model.train_freq.frequency == 2 and model.gradient_steps == 1
     assert model.policy.encoder.augmentation_pad == entry["policy_kwargs"]["features_extractor_kwargs"]["augmentation_pad"]
     buffer_kwargs = entry["replay_buffer_kwargs"]
     assert model.replay_buffer.reward_fn == buffer_kwargs["reward_fn"]

@@ -66,8 +66,8 @@ class ContrastiveTD3(TD3):
         Default "critic": the critic loss alone trains the encoder (and so, through its EMA, the reward); the actor
         reads detached latents. "critic+contrastive" is CURL's routing (see docs/ablations.md, "Gradient routing").
 
-    Other parameters are TD3's, with one gradient update per ``train_freq=4`` agent steps (reacher's measured
-    config: an update costs far more than an agent step, and four agent steps per update reach 90% success in fewer
+    Other parameters are TD3's, with one gradient update per ``train_freq=2`` agent steps (reacher's measured
+    config: an update costs far more than an agent step, and two agent steps per update reach 90% success in fewer
     updates and less wall clock; docs/benchmarks.md, "Agent steps per update"); when ``action_noise`` is None a
     Gaussian noise of std 0.1 is used, and when ``replay_buffer_class`` is None on a goal env the
     :class:`EncoderHerReplayBuffer` is used. The id of the training env (``env.spec.id``, None for an env made
@@ -92,7 +92,7 @@ class ContrastiveTD3(TD3):
         batch_size: int = 128,
         tau: float = 0.01,
         gamma: float = 0.95,
-        train_freq: int | tuple[int, str] = 4,
+        train_freq: int | tuple[int, str] = 2,
         gradient_steps: int = 1,
         action_noise: ActionNoise | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,

@@ -4,14 +4,14 @@
 # Class-valued entries use the zoo's string convention (evaluated by rl_zoo3's exp_manager).
 PixelGoalReacher-v0: &pixgoal-defaults
   # 15k gradient updates after the 1000 warm-up steps
-  n_timesteps: 61000
+  n_timesteps: 31000
   policy: 'MultiInputPolicy'
   buffer_size: 100000
   learning_starts: 1000
   # The data rate: one gradient update (gradient_steps) every train_freq agent steps. An update costs far more than an
-  # agent step; four agent steps per update reached 90% success in fewer updates and less wall clock than one
+  # agent step; two agent steps per update reached 90% success in fewer updates and less wall clock than one
   # (docs/benchmarks.md, "Agent steps per update").
-  train_freq: 4
+  train_freq: 2
   gradient_steps: 1
   batch_size: 128
   learning_rate: 0.001
