@@ -83,8 +83,8 @@ def read_evaluations(path: str | Path) -> list[dict]:
     path = _run_file(path, "evaluations.jsonl")
     evaluations: list[dict] = []
     for metrics in read_jsonl(path):
-        order = (metrics["n_updates"], metrics["timesteps"])
-        evaluations = [e for e in evaluations if (e["n_updates"], e["timesteps"]) < order] + [metrics]
+        order = (metrics["n_updates"], metrics.get("timesteps", 0))  # .get: a log written by hand may count updates only
+        evaluations = [e for e in evaluations if (e["n_updates"], e.get("timesteps", 0)) < order] + [metrics]
     return evaluations
 
 
