@@ -26,6 +26,7 @@ PROBES = [
     "collapse_probe",
     "collapse_table",
     "final_step_diagnostics",
+    "pose_reward_probe",
     "reward_near_goals",
     "reward_profile",
     "value_landscape",
@@ -274,3 +275,38 @@ def test_the_pose_rows_take_the_benchmark_protocol_and_only_they(capsys, tmp_pat
             main([*argv, "--output", str(tmp_path)])
         assert message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # refused before the run folder is made
+
+
+def test_the_pose_reward_probe_judges_states_as_the_env_does(tiny_policy_kwargs):
+    from experiments.pose_reward_probe import score_goal, states_around
+    from sb3_pixgoal.envs.pose import POSE_THRESHOLD
+    from sb3_pixgoal.her.rewards import get_reward_fn
+
+    env = gym.make("PixelGoalWalkerPose-v0", image_size=36, episode_length=5)
+    goal = env.unwrapped.benchmark_goals[5]  # stand up
+    rows = states_around(env, goal, 24, np.random.default_rng(0))
+    success = np.array([row["success"] for row in rows])
+    assert all(row["success"] == (row["distance"] < POSE_THRESHOLD) for row in rows)
+    assert success.any() and not success.all()  # mixed towards random starts, some states reach the goal
+    assert len({row["frame"].tobytes() for row in rows}) == len(rows)
+
+    model = ContrastiveTD3("MultiInputPolicy", env, policy_kwargs=tiny_policy_kwargs, buffer_size=100, device="cpu")
+    score = score_goal(rows, model.policy.reward_latents, get_reward_fn("cosine_sqrt_dense"), -0.2)
+    assert score["true_success"] == pytest.approx(success.mean(), abs=1e-3)
+    assert 0.0 <= score["precision"] <= 1.0 and 0.0 <= score["recall"] <= 1.0
+    assert score["rewards"].shape == (24,) and np.all(score["rewards"] <= 0.0)
+
+
+def test_the_pose_reward_probe_refuses_what_it_cannot_probe(tmp_path, monkeypatch):
+    import experiments.pose_reward_probe as probe
+
+    for config, message in (
+        (None, "has no config.json"),
+        (dict(env="PixelGoalWalkerPose-v0", replay_buffer_kwargs=dict(reward_fn="oracle")), "not with its encoder"),
+        (dict(env="PixelGoalPointMass-v0", env_kwargs=ENV_KWARGS), "has no benchmark_goals"),
+    ):
+        if config is not None:
+            (tmp_path / "config.json").write_text(json.dumps(config))
+        monkeypatch.setattr("sys.argv", ["pose_reward_probe.py", str(tmp_path)])
+        with pytest.raises(SystemExit, match=message):
+            probe.main()
