@@ -26,6 +26,7 @@ PROBES = [
     "collapse_probe",
     "collapse_table",
     "final_step_diagnostics",
+    "pose_final_states",
     "pose_reward_probe",
     "reward_near_goals",
     "reward_profile",
@@ -310,3 +311,22 @@ def test_the_pose_reward_probe_refuses_what_it_cannot_probe(tmp_path, monkeypatc
         monkeypatch.setattr("sys.argv", ["pose_reward_probe.py", str(tmp_path)])
         with pytest.raises(SystemExit, match=message):
             probe.main()
+
+
+def test_pose_final_states_of_a_policy_that_never_acts():
+    from experiments.pose_final_states import distances_to_goals, final_states
+    from experiments.reference_policies import ConstantPolicy
+
+    envs = [gym.make("PixelGoalWalkerPose-v0", image_size=36, episode_length=5) for _ in range(2)]
+    goals = envs[0].unwrapped.benchmark_goals
+    start = envs[0].reset(seed=3)[1]["state"]
+    never_acts = ConstantPolicy(np.zeros(envs[0].action_space.shape, np.float32))
+    ends = final_states(never_acts, envs, [(start, goals[0]), (start, goals[5]), (start, goals[9])])
+    # The goal does not move a body that is never pushed: the same start ends in the same state, wherever it fell.
+    np.testing.assert_allclose(ends[1], ends[0])
+    np.testing.assert_allclose(ends[2], ends[0])
+    assert not np.allclose(ends[0], start)
+    to_goals = distances_to_goals(envs[0], ends, goals)
+    assert to_goals.shape == (3, len(goals))
+    for k in (0, 5, 11):
+        np.testing.assert_allclose(to_goals[:, k], envs[0].unwrapped.compute_distance(ends, np.repeat(goals[k : k + 1], 3, 0)))
