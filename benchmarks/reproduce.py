@@ -188,20 +188,16 @@ for _short in ("reacher", "fetch_reach"):
     ROWS[f"routing-critic+contrastive-{_short}"] = dict(
         env=ENV_IDS[_short], encoder_gradients="critic+contrastive", **ONE_STEP_NO_PENALTY
     )
-# Pose copying's data rate: LEXA's one update per 5 agent steps (orybkin/lexa, train_every 5), and twice that
-# experience, against the entries' one per agent step; 50k updates are 250k and 500k agent steps (500 and 1000
-# episodes). With the package's pre-tanh penalty: the entries' policies put 44-61% of their action components at the
-# bounds.
-POSE_PENALTY = dict(pre_tanh_coef=1e-3)
+# Pose copying: the entries train at LEXA's one update per 5 agent steps (orybkin/lexa, train_every 5) with the pre-tanh
+# penalty. Beside them, twice that experience per update, and one agent step per update without the penalty (the
+# entries' former config, its runs in results/runs/train_freq_1-*_pose).
 for _short in POSE_ENV_IDS:
-    for _freq in (5, 10):
-        ROWS[f"train_freq_{_freq}-{_short}"] = dict(env=POSE_ENV_IDS[_short], train_freq=_freq, **POSE_PENALTY)
-    # The control that separates the reward from the learner: the same agent at LEXA's rate with the benchmark's true
-    # success as a sparse 0 / -1 reward, and minus the benchmark's joint error scaled to [-1, 0].
+    ROWS[f"train_freq_10-{_short}"] = dict(env=POSE_ENV_IDS[_short], train_freq=10)
+    ROWS[f"train_freq_1-{_short}"] = dict(env=POSE_ENV_IDS[_short], **ONE_STEP_NO_PENALTY)
+    # The control that separates the reward from the learner: the same agent with the benchmark's true success as a
+    # sparse 0 / -1 reward, and minus the benchmark's joint error scaled to [-1, 0].
     for _fn in ("oracle", "oracle_dense"):
-        ROWS[f"{_fn}-{_short}"] = dict(
-            env=POSE_ENV_IDS[_short], train_freq=5, replay_buffer_kwargs=dict(reward_fn=_fn), **POSE_PENALTY
-        )
+        ROWS[f"{_fn}-{_short}"] = dict(env=POSE_ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn=_fn))
 # Reacher's entry at one agent step per update without its penalty on the actor's pre-tanh output
 # (docs/contrastive_td3.md, "Dead seeds").
 ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **ONE_STEP_NO_PENALTY)

@@ -19,9 +19,11 @@ TINY = '{"net_arch": [32, 32], "features_extractor_kwargs": {"features_dim": 16,
 
 @pytest.mark.parametrize("env_id", POSE_IDS)
 def test_the_pose_entries_state_their_data_rate(env_id: str) -> None:
-    assert read_zoo_entry(env_id)["train_freq"] == 1 and read_zoo_entry(env_id)["gradient_steps"] == 1
+    assert read_zoo_entry(env_id)["train_freq"] == 5 and read_zoo_entry(env_id)["gradient_steps"] == 1
     hyperparams, _ = load_zoo_entry(env_id)  # what benchmarks/reproduce.py writes to config.json, row on top
-    assert hyperparams["train_freq"] == 1 and hyperparams["gradient_steps"] == 1
+    assert hyperparams["train_freq"] == 5 and hyperparams["gradient_steps"] == 1
+    entry = read_zoo_entry(env_id)  # 50k updates after the warm-up steps
+    assert (entry["n_timesteps"] - hyperparams["learning_starts"]) // hyperparams["train_freq"] == 50_000
 
 
 def test_train_takes_the_data_rate_and_logs_steps_and_updates_apart(tmp_path, capsys) -> None:
@@ -34,7 +36,7 @@ def test_train_takes_the_data_rate_and_logs_steps_and_updates_apart(tmp_path, ca
     # one update every 2 agent steps once past learning_starts: at steps 10, 12, ..., 20
     assert summary["num_timesteps"] == 20 and summary["n_updates"] == 6
     settings = json.loads((out / "args.json").read_text())
-    assert settings["train_freq"] == 2 and settings["gradient_steps"] == 1 and settings["zoo_entry"]["train_freq"] == 1
+    assert settings["train_freq"] == 2 and settings["gradient_steps"] == 1 and settings["zoo_entry"]["train_freq"] == 5
     model = ContrastiveTD3.load(out / "model.zip", device="cpu", custom_objects=PREDICT_ONLY)
     assert model.train_freq.frequency == 2 and model.gradient_steps == 1
     evaluations = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
@@ -65,13 +67,14 @@ def test_the_pose_rows_change_the_data_rate_the_penalty_and_the_reward(short: st
     from benchmarks.reproduce import POSE_ENV_IDS, ROWS
 
     entry, _ = load_zoo_entry(POSE_ENV_IDS[short])
-    lexa = dict(train_freq=5, pre_tanh_coef=1e-3)
+    assert entry["train_freq"] == 5 and entry["pre_tanh_coef"] == 1e-3  # LEXA's rate, with the penalty
     buffer = entry["replay_buffer_kwargs"]
     for name, changed in (
-        (f"train_freq_5-{short}", lexa),
-        (f"train_freq_10-{short}", dict(train_freq=10, pre_tanh_coef=1e-3)),
-        (f"oracle-{short}", dict(**lexa, replay_buffer_kwargs={**buffer, "reward_fn": "oracle"})),
-        (f"oracle_dense-{short}", dict(**lexa, replay_buffer_kwargs={**buffer, "reward_fn": "oracle_dense"})),
+        (f"main-{short}", {}),
+        (f"train_freq_10-{short}", dict(train_freq=10)),
+        (f"train_freq_1-{short}", dict(train_freq=1, pre_tanh_coef=0.0)),
+        (f"oracle-{short}", dict(replay_buffer_kwargs={**buffer, "reward_fn": "oracle"})),
+        (f"oracle_dense-{short}", dict(replay_buffer_kwargs={**buffer, "reward_fn": "oracle_dense"})),
     ):
         row = dict(ROWS[name])
         assert row.pop("env") == POSE_ENV_IDS[short]

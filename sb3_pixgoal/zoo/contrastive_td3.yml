@@ -89,32 +89,27 @@ PixelGoalFetchReach-v0:
     action_repeat: 1
 
 # RoboYoga pose copying (docs/envs.md, "Pose copying"): reacher's config on the benchmark's frames, action repeat and
-# 500-step episodes, scored on the benchmark's 12 held-out goals from two development-set starts each
-# (eval/success_rate; success_by_goal in evaluations.jsonl). At 25k updates: 0.03 [0.01, 0.06] on walker (3 seeds),
-# 0.00 on quadruped (1 seed), against LEXA's 0.73 and 0.56 (docs/benchmarks.md, "Pose copying"). n_timesteps: 100k
-# updates after the 1000 warm-up steps.
+# 500-step episodes, at LEXA's data rate, scored on the benchmark's 12 held-out goals from two development-set starts
+# each (eval/success_rate; success_by_goal in evaluations.jsonl). RESULTS_PLACEHOLDER
+# n_timesteps: 50k updates after the 1000 warm-up steps.
 PixelGoalWalkerPose-v0: &pose-defaults
   <<: *pixgoal-defaults
-  n_timesteps: 101000
-  # The data rate: agent steps per update. One gradient update (gradient_steps) every train_freq agent steps: one
-  # update per agent step, as measured (LEXA's is one per 5: train_freq 5).
-  train_freq: 1
+  n_timesteps: 251000
+  # The data rate: one gradient update (gradient_steps) every train_freq agent steps, LEXA's (orybkin/lexa,
+  # train_every 5).
+  train_freq: 5
   gradient_steps: 1
-  # Measured without the pre-tanh penalty.
-  pre_tanh_coef: 0.0
   env_kwargs:
     image_size: 64
     episode_length: 500
     action_repeat: 2
   callback:
     - sb3_pixgoal.zoo.GoalSuccessZooCallback:
-        eval_freq: 5000
+        # agent steps: every 5000 updates
+        eval_freq: 25000
         eval_set: dev
         protocol: benchmark
         n_starts: 2
 
 PixelGoalQuadrupedPose-v0:
   <<: *pose-defaults
-  # The data rate: one gradient update (gradient_steps) every train_freq agent steps.
-  train_freq: 1
-  gradient_steps: 1
