@@ -22,8 +22,8 @@ def test_the_pose_entries_state_their_data_rate(env_id: str) -> None:
     assert read_zoo_entry(env_id)["train_freq"] == 5 and read_zoo_entry(env_id)["gradient_steps"] == 1
     hyperparams, _ = load_zoo_entry(env_id)  # what benchmarks/reproduce.py writes to config.json, row on top
     assert hyperparams["train_freq"] == 5 and hyperparams["gradient_steps"] == 1
-    entry = read_zoo_entry(env_id)  # 50k updates after the warm-up steps
-    assert (entry["n_timesteps"] - hyperparams["learning_starts"]) // hyperparams["train_freq"] == 50_000
+    entry = read_zoo_entry(env_id)  # the 25k updates measured, after the warm-up steps
+    assert (entry["n_timesteps"] - hyperparams["learning_starts"]) // hyperparams["train_freq"] == 25_000
 
 
 def test_train_takes_the_data_rate_and_logs_steps_and_updates_apart(tmp_path, capsys) -> None:
