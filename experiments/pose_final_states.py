@@ -4,9 +4,11 @@ starts to each of the env's ``benchmark_goals``, then measure each episode's fin
 benchmark's joint error) against all the goals, not only its own.
 
 A policy that follows its goal ends nearer its own goal than the others (``own_goal_rank`` near 1, of 12); one that
-ignores it ends in the same poses whatever the goal (rank near the middle, 6.5, and one ``nearest_goal`` for most
-goals). ``moved_towards`` is the start's distance to the goal minus the final one: above 0 where the episode ends
-closer to its goal than it started.
+ignores it ends in the same poses whatever the goal: since the benchmark protocol crosses every start with all 12
+goals, its ranks average 6.5 (ties share their mean rank). The goals nearest each missed episode's end are named
+with their distance (goals the metric cannot tell apart there are named together, ``a = b``). ``moved_towards`` is
+the start's distance to the goal minus the final one: above 0 where the episode ends closer to its goal than it
+started.
 
 Usage: ``python experiments/pose_final_states.py MODEL.zip ENV_ID [--eval-set test] [--n-starts 10]
 [--n-parallel 10] [--env-kwargs JSON]``. Last line: one JSON object.
@@ -22,6 +24,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 import torch as th
+from scipy.stats import rankdata
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal.cli.common import load_model, make_env
@@ -90,15 +93,18 @@ def main() -> None:
     to_goals = distances_to_goals(env, ends, goals)
     own_distance = to_goals[np.arange(len(ends)), own_index]
     start_distance = distances_to_goals(env, starts, goals)[np.arange(len(ends)), own_index]
-    rank = 1 + (to_goals < own_distance[:, None]).sum(axis=1)
-    nearest = to_goals.argmin(axis=1)
+    rank = rankdata(to_goals, method="average", axis=1)[np.arange(len(ends)), own_index]
+    nearest_distance = to_goals.min(axis=1)
+    tied = np.isclose(to_goals, nearest_distance[:, None], rtol=0.0, atol=1e-9)
+    nearest = np.array([" = ".join(names[k] for k in np.flatnonzero(row)) for row in tied])
+    ends_nearest_own = tied[np.arange(len(ends)), own_index] / tied.sum(axis=1)
     success = own_distance < env.unwrapped.distance_threshold
 
     by_goal = {}
     for index, name in enumerate(names):
         mine = own_index == index
         missed = mine & ~success
-        common = Counter(names[k] for k in nearest[missed]).most_common(1)
+        common = Counter(nearest[missed]).most_common(1)
         by_goal[name] = dict(
             success=round(float(success[mine].mean()), 3),
             final_distance=round(float(own_distance[mine].mean()), 3),
@@ -107,7 +113,7 @@ def main() -> None:
             missed_end_nearest=f"{common[0][0]} ({common[0][1]}/{missed.sum()})" if common else None,
         )
         print(f"{name:>24}: {by_goal[name]}")
-    nearest_overall = Counter(names[k] for k in nearest[~success]).most_common(3)
+    nearest_overall = Counter(nearest[~success]).most_common(3)
     result = dict(
         model=args.model,
         env=args.env,
@@ -115,7 +121,8 @@ def main() -> None:
         n_episodes=len(ends),
         success=round(float(success.mean()), 3),
         own_goal_rank=round(float(rank.mean()), 2),
-        ends_nearest_own_goal=round(float((nearest == own_index).mean()), 3),
+        ends_nearest_own_goal=round(float(ends_nearest_own.mean()), 3),
+        missed_nearest_distance=round(float(nearest_distance[~success].mean()), 3) if (~success).any() else None,
         moved_towards=round(float((start_distance - own_distance).mean()), 3),
         missed_ends_nearest=[f"{name} ({count}/{int((~success).sum())})" for name, count in nearest_overall],
         by_goal=by_goal,

@@ -288,6 +288,7 @@ def test_the_pose_reward_probe_judges_states_as_the_env_does(tiny_policy_kwargs)
     rows = states_around(env, goal, 24, np.random.default_rng(0))
     success = np.array([row["success"] for row in rows])
     assert all(row["success"] == (row["distance"] < POSE_THRESHOLD) for row in rows)
+    assert rows[0]["distance"] == 0.0 and np.array_equal(rows[0]["frame"], rows[0]["goal_frame"])  # the goal itself
     assert success.any() and not success.all()  # mixed towards random starts, some states reach the goal
     assert len({row["frame"].tobytes() for row in rows}) == len(rows)
 
@@ -296,6 +297,7 @@ def test_the_pose_reward_probe_judges_states_as_the_env_does(tiny_policy_kwargs)
     assert score["true_success"] == pytest.approx(success.mean(), abs=1e-3)
     assert 0.0 <= score["precision"] <= 1.0 and 0.0 <= score["recall"] <= 1.0
     assert score["rewards"].shape == (24,) and np.all(score["rewards"] <= 0.0)
+    assert score["goal_reward"] == pytest.approx(0.0, abs=1e-3)  # a frame against itself
 
 
 def test_the_pose_reward_probe_refuses_what_it_cannot_probe(tmp_path, monkeypatch):
