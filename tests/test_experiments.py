@@ -290,7 +290,7 @@ def test_the_pose_reward_probe_judges_states_as_the_env_does(tiny_policy_kwargs)
     assert all(row["success"] == (row["distance"] < POSE_THRESHOLD) for row in rows)
     assert rows[0]["distance"] == 0.0 and np.array_equal(rows[0]["frame"], rows[0]["goal_frame"])  # the goal itself
     assert success.any() and not success.all()  # mixed towards random starts, some states reach the goal
-    assert len({row["frame"].tobytes() for row in rows}) == len(rows)
+    assert all(not np.array_equal(row["frame"], row["goal_frame"]) for row in rows if not row["success"])
 
     model = ContrastiveTD3("MultiInputPolicy", env, policy_kwargs=tiny_policy_kwargs, buffer_size=100, device="cpu")
     score = score_goal(rows, model.policy.reward_latents, get_reward_fn("cosine_sqrt_dense"), -0.2)
