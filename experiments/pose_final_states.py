@@ -28,30 +28,8 @@ from scipy.stats import rankdata
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal.cli.common import load_model, make_env
+from sb3_pixgoal.training.callbacks import evaluate_goal_success
 from sb3_pixgoal.training.eval_sets import make_eval_pairs
-
-
-def final_states(model: Any, envs: list[Any], pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-    """
-    :param model: Anything with SB3's ``predict``.
-    :param envs: Copies of the env, that many episodes in lockstep.
-    :param pairs: ``(start_state, goal_state)`` pairs.
-    :return: The true state at the end of each pair's episode, ``(len(pairs), state_dim)``.
-    """
-    states = []
-    for first in range(0, len(pairs), len(envs)):
-        chunk = list(zip(envs, pairs[first : first + len(envs)], strict=False))
-        observations = [env.reset(options=dict(start_state=start, goal_state=goal))[0] for env, (start, goal) in chunk]
-        done, infos = np.zeros(len(chunk), bool), [{} for _ in chunk]
-        while not done.all():
-            batch = {key: np.stack([obs[key] for obs in observations]) for key in observations[0]}
-            actions, _ = model.predict(batch, deterministic=True)
-            for index, (env, _) in enumerate(chunk):
-                if not done[index]:
-                    observations[index], _, terminated, truncated, infos[index] = env.step(actions[index])
-                    done[index] = terminated or truncated
-        states.extend(info["state"] for info in infos)
-    return np.stack(states)
 
 
 def distances_to_goals(env: Any, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
@@ -89,7 +67,7 @@ def main() -> None:
     starts, own = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
     own_index = np.array([int(np.flatnonzero(np.isclose(goals, goal).all(axis=1))[0]) for goal in own])
 
-    ends = final_states(model, envs, pairs)
+    ends = evaluate_goal_success(model, envs, pairs, keep_final_states=True)["final_states"]
     to_goals = distances_to_goals(env, ends, goals)
     own_distance = to_goals[np.arange(len(ends)), own_index]
     start_distance = distances_to_goals(env, starts, goals)[np.arange(len(ends)), own_index]

@@ -316,14 +316,16 @@ def test_the_pose_reward_probe_refuses_what_it_cannot_probe(tmp_path, monkeypatc
 
 
 def test_pose_final_states_of_a_policy_that_never_acts():
-    from experiments.pose_final_states import distances_to_goals, final_states
+    from experiments.pose_final_states import distances_to_goals
     from experiments.reference_policies import ConstantPolicy
+    from sb3_pixgoal.training.callbacks import evaluate_goal_success
 
     envs = [gym.make("PixelGoalWalkerPose-v0", image_size=36, episode_length=5) for _ in range(2)]
     goals = envs[0].unwrapped.benchmark_goals
     start = envs[0].reset(seed=3)[1]["state"]
     never_acts = ConstantPolicy(np.zeros(envs[0].action_space.shape, np.float32))
-    ends = final_states(never_acts, envs, [(start, goals[0]), (start, goals[5]), (start, goals[9])])
+    pairs = [(start, goals[0]), (start, goals[5]), (start, goals[9])]
+    ends = evaluate_goal_success(never_acts, envs, pairs, keep_final_states=True)["final_states"]
     # The goal does not move a body that is never pushed: the same start ends in the same state, wherever it fell.
     np.testing.assert_allclose(ends[1], ends[0])
     np.testing.assert_allclose(ends[2], ends[0])

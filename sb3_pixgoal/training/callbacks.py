@@ -57,6 +57,7 @@ def evaluate_goal_success(
     pairs: Pairs,
     deterministic: bool = True,
     progress_bar: bool = False,
+    keep_final_states: bool = False,
 ) -> dict[str, Any]:
     """
     Run the policy from each (start, goal) pair to the end of the episode, ``len(envs)`` episodes in lockstep
@@ -67,6 +68,8 @@ def evaluate_goal_success(
     :param pairs: The evaluation set, from :func:`make_eval_pairs`.
     :param deterministic: Deterministic actions.
     :param progress_bar: Show a tqdm bar over the chunks of ``len(envs)`` episodes.
+    :param keep_final_states: Also return ``final_states``: the true state at the end of each pair's episode,
+        ``(len(pairs), state_dim)``.
     :return: ``success_rate`` (true-state success at the final step, the paper's figure), ``success_any``
         (at any step), ``final_distance`` (mean), ``n_episodes``, and ``success_by_goal``: the final-step success
         rate of each distinct goal, in the order the goals first appear in ``pairs``. A goal missed from every start
@@ -77,7 +80,7 @@ def evaluate_goal_success(
         their standard deviation over every step and episode as a share of the half-range, averaged over components:
         about 0 for an actor that outputs one constant action whatever it sees.
     """
-    final, any_step, distances, taken = [], [], [], []
+    final, any_step, distances, taken, ends = [], [], [], [], []
     firsts = tqdm(range(0, len(pairs), len(envs)), desc="eval", unit=f"x{len(envs)} episodes", disable=not progress_bar)
     for first in firsts:
         chunk = pairs[first : first + len(envs)]
@@ -99,6 +102,7 @@ def evaluate_goal_success(
                 reached[i] |= bool(infos[i]["is_success"])
                 done[i] = terminated or truncated
         final += [bool(info["is_success"]) for info in infos]
+        ends += [info["state"] for info in infos]
         distances += [float(info["distance"]) for info in infos]
         any_step += reached.tolist()
     goals = distinct_goals(pairs)
@@ -109,7 +113,7 @@ def evaluate_goal_success(
     )
     action_space = envs[0].action_space
     taken_actions = np.concatenate(taken)
-    return dict(
+    result = dict(
         success_rate=float(np.mean(final)),
         success_any=float(np.mean(any_step)),
         final_distance=float(np.mean(distances)),
@@ -120,6 +124,9 @@ def evaluate_goal_success(
         action_saturation=action_saturation(taken_actions, action_space.low, action_space.high),
         action_spread=action_spread(taken_actions, action_space.low, action_space.high),
     )
+    if keep_final_states:
+        result["final_states"] = np.stack(ends)
+    return result
 
 
 def critic_at_goals(model: Any, env: gym.Env, goals: list[np.ndarray]) -> dict[str, list[float]] | None:
