@@ -90,9 +90,10 @@ PixelGoalFetchReach-v0:
 
 # RoboYoga pose copying (docs/envs.md, "Pose copying"): reacher's config on the benchmark's frames, action repeat and
 # 500-step episodes, at LEXA's data rate, scored on the benchmark's 12 held-out goals from two development-set starts
-# each (eval/success_rate; success_by_goal in evaluations.jsonl). At 25k updates (126k agent steps, 1 seed each), the
-# final policies score 0.02 on walker's test starts and 0.01 on quadruped's, against LEXA's 0.73 and 0.56; with the
-# benchmark's success as the reward, walker scores 0.07 and quadruped 0.02 (docs/benchmarks.md, "Pose copying").
+# each (eval/success_rate; success_by_goal in evaluations.jsonl). At 25k updates (126k agent steps), the
+# final policies score 0.03 [0.02, 0.05] on walker's test starts (3 seeds) and 0.00 [0.00, 0.01] on quadruped's (2
+# seeds), against LEXA's 0.73 and 0.56; with the benchmark's success as the reward (1 seed each), walker scores 0.07
+# and quadruped 0.02 (docs/benchmarks.md, "Pose copying").
 # n_timesteps: those 25k updates after the 1000 warm-up steps.
 PixelGoalWalkerPose-v0: &pose-defaults
   <<: *pixgoal-defaults
