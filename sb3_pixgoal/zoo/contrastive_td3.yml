@@ -93,7 +93,7 @@ PixelGoalFetchReach-v0:
 # each (eval/success_rate; success_by_goal in evaluations.jsonl). At 25k updates (126k agent steps), the
 # final policies score 0.03 [0.02, 0.05] on walker's test starts (3 seeds) and 0.00 [0.00, 0.01] on quadruped's (2
 # seeds), against LEXA's 0.73 and 0.56; with the benchmark's success as the reward (1 seed each), walker scores 0.07
-# and quadruped 0.02 (docs/benchmarks.md, "Pose copying").
+# (0.12 with its dense form) and quadruped 0.02 (docs/benchmarks.md, "Pose copying").
 # n_timesteps: those 25k updates after the 1000 warm-up steps.
 PixelGoalWalkerPose-v0: &pose-defaults
   <<: *pixgoal-defaults
