@@ -30,9 +30,11 @@ import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.contrastive_td3.arguments import DEFAULT_NOISE_STD
 from sb3_pixgoal.training.checkpoints import list_checkpoints
+from sb3_pixgoal.training.commanded_goals import ReplayGoalsCallback
 from sb3_pixgoal.training.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
 from sb3_pixgoal.training.run_logs import wall_clock_seconds
 from sb3_pixgoal.training.runs import build_or_resume, learn_to, run_callbacks, set_run_logger
+from sb3_pixgoal.training.state_control import ReachedFractionCallback, make_state_control, make_state_env
 from sb3_pixgoal.zoo.config import (
     apply_zoo_action_noise,
     linear_schedule,
@@ -198,6 +200,20 @@ for _short in POSE_ENV_IDS:
     # sparse 0 / -1 reward, and minus the benchmark's joint error scaled to [-1, 0].
     for _fn in ("oracle", "oracle_dense"):
         ROWS[f"{_fn}-{_short}"] = dict(env=POSE_ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn=_fn))
+# The true-state control of the pose entries (observation "state": stock TD3 with StateHerReplayBuffer on the true
+# state, the benchmark's success as a sparse reward; docs/pose.md, "The state study"). Each row adds one option to the
+# one before it: a horizon of 100 steps, OGBench's goal mix, commanded goals from the replay buffer, 3-step returns.
+OGBENCH_GOAL_MIX = dict(current=0.2, future=0.5, random=0.3, future_discount=0.99)
+STATE_STUDY: dict[str, dict[str, Any]] = {
+    "entry": {},
+    "gamma_0.99": dict(gamma=0.99),
+    "goal_mix": dict(gamma=0.99, replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX)),
+}
+for _short in POSE_ENV_IDS:
+    for _name, _options in STATE_STUDY.items():
+        ROWS[f"state-{_name}-{_short}"] = merge_kwargs(
+            dict(env=POSE_ENV_IDS[_short], observation="state", replay_buffer_kwargs=dict(reward_fn="oracle")), _options
+        )
 # Reacher's entry at one agent step per update without its penalty on the actor's pre-tanh output
 # (docs/contrastive_td3.md, "Dead seeds").
 ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **ONE_STEP_NO_PENALTY)
@@ -332,6 +348,46 @@ def wrap_env(
     return env
 
 
+#: Row keys that shape the training env: ``curriculum`` and ``commanded_goals`` (True), ``observation`` ("state").
+ROW_ENV_KEYS = ("curriculum", "commanded_goals", "observation")
+
+
+def training_env(
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    row_env: dict[str, Any],
+    zoo_wrapper: Any,
+    hyperparams: dict[str, Any],
+    wrapping: Mapping[str, Any],
+    env_wrappers: Mapping[str, Callable[[gym.Env, Any], gym.Env]],
+) -> tuple[gym.Env, list]:
+    """
+    :param env_id: The row's env.
+    :param env_kwargs: Its constructor kwargs.
+    :param row_env: The row's :data:`ROW_ENV_KEYS`.
+    :param zoo_wrapper: The zoo entry's ``env_wrapper`` (None: none).
+    :param hyperparams: The row's algorithm kwargs (they choose the true-state reward).
+    :param wrapping: Row keys of ``env_wrappers`` -> the row's values.
+    :param env_wrappers: Further wrappers, applied last but for the true-state view.
+    :return: The training env and the callbacks its goals need.
+    """
+    env = gym.make(env_id, **env_kwargs)
+    if zoo_wrapper is not None:
+        env = parse_env_wrapper(zoo_wrapper)(env)
+    callbacks: list = []
+    if row_env.get("curriculum"):
+        env = GoalPoolWrapper(env, pool_ratio=0.5)
+        callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
+    if row_env.get("commanded_goals"):
+        env = GoalPoolWrapper(env, pool_ratio=1.0)
+        callbacks.append(ReplayGoalsCallback(refresh_freq=env_kwargs.get("episode_length", 50)))
+    env = wrap_env(env, wrapping, env_wrappers)
+    if row_env.get("observation") == "state":
+        env = make_state_env(env, hyperparams)
+        callbacks.append(ReachedFractionCallback())
+    return env, callbacks
+
+
 def main(
     argv: list[str] | None = None,
     rows: Mapping[str, dict[str, Any]] = ROWS,
@@ -395,7 +451,8 @@ def main(
     row = dict(rows[args.row])
     env_id = row.pop("env")
     args.eval_protocol = eval_protocol_of(parser, args, env_id)
-    curriculum = row.pop("curriculum", False)
+    row_env = {key: row.pop(key) for key in ROW_ENV_KEYS if key in row}
+    observation = row_env.get("observation", "pixels")
     wrapping = {key: row.pop(key) for key in env_wrappers if key in row}
     baseline = row.pop("baseline", None)
     pretrained = row.pop("pretrained", False)
@@ -412,6 +469,7 @@ def main(
     wrapper = dict(wrapping)
     if zoo_wrapper is not None:
         wrapper["env_wrapper"] = zoo_wrapper
+    wrapper.update({key: value for key, value in row_env.items() if key != "curriculum"})
     config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), indent=2, default=str)
     checkpoints = str(out / "checkpoints")
     resumed = bool(list_checkpoints(checkpoints))
@@ -429,23 +487,23 @@ def main(
         (out / "final.json").write_text(json.dumps(metrics, indent=2))
         print(json.dumps(metrics))
         return
-    env = gym.make(env_id, **env_kwargs)
-    if zoo_wrapper is not None:
-        env = parse_env_wrapper(zoo_wrapper)(env)
-    callbacks: list = []
-    if curriculum:
-        env = GoalPoolWrapper(env, pool_ratio=0.5)
-        callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
-    env = wrap_env(env, wrapping, env_wrappers)
+    env, callbacks = training_env(env_id, env_kwargs, row_env, zoo_wrapper, hyperparams, wrapping, env_wrappers)
     eval_wrapping = {key: value for key, value in wrapping.items() if key in eval_wrapped}
 
+    def eval_wrapper(eval_env: gym.Env) -> gym.Env:
+        eval_env = wrap_env(eval_env, eval_wrapping, env_wrappers)
+        return make_state_env(eval_env, hyperparams) if observation == "state" else eval_env
+
     def build() -> Any:
+        kwargs = apply_zoo_action_noise(hyperparams, env.action_space)
         if baseline == "sb3_her":
             return make_sb3_her_baseline(env, hyperparams, args.seed)
-        return algo_class("MultiInputPolicy", env, seed=args.seed, **apply_zoo_action_noise(hyperparams, env.action_space))
+        if observation == "state":
+            return make_state_control(env, kwargs, args.seed)
+        return algo_class("MultiInputPolicy", env, seed=args.seed, **kwargs)
 
     # A killed run continues from its last complete checkpoint (model + replay buffer).
-    model_class = TD3 if baseline == "sb3_her" else algo_class
+    model_class = TD3 if baseline == "sb3_her" or observation == "state" else algo_class
     model, resumed, notices = build_or_resume(out, env, build, resume=resumed, algo_class=model_class)
     for notice in notices:
         print(notice)
@@ -458,7 +516,7 @@ def main(
         eval_env=env_id,
         eval_freq=math.ceil(args.eval_freq * env_steps_per_update),
         env_kwargs=env_kwargs,
-        env_wrapper=lambda eval_env: wrap_env(eval_env, eval_wrapping, env_wrappers),
+        env_wrapper=eval_wrapper,
         critic_probes=args.diagnostics,
         other_actor=args.diagnostics,
         **eval_set_kwargs(args),

@@ -64,6 +64,9 @@ class PixelGoalEnv(GoalEnv):
     success_fn: SuccessFn | None = None
     #: Distance at which ``reward_fn="oracle_dense"`` reaches -1 (None: the env has none; the buffer then needs one).
     distance_scale: float | None = None
+    #: Whether observations are rendered; False leaves the frames black, for a policy on the true state
+    #: (:class:`~sb3_pixgoal.envs.true_state.TrueStateGoalEnv`), which never reads them.
+    render_frames: bool = True
 
     def __init__(
         self,
@@ -140,6 +143,13 @@ class PixelGoalEnv(GoalEnv):
         """Render the goal image of the state just set (by default as any frame)."""
         return self._render_frame()
 
+    def state_observation(self) -> np.ndarray:
+        """
+        :return: What a policy on the true state observes: by default the state of ``info["state"]``; a subclass
+            adds what that state leaves out of the dynamics (velocities).
+        """
+        return self._get_state()
+
     def _check_state(self, name: str, value: Any) -> np.ndarray:
         state = np.asarray(value, dtype=np.float64)
         if state.shape != (self.state_dim,) or not np.all(np.isfinite(state)):
@@ -163,11 +173,13 @@ class PixelGoalEnv(GoalEnv):
         goal = options.get("goal_state")
         self._set_state(self._sample_goal_state() if goal is None else self._check_state("goal_state", goal))
         self._goal_state = self._get_state()
-        self._goal_frame = self._render_goal_frame()
+        if self.render_frames:
+            self._goal_frame = self._render_goal_frame()
 
         start = options.get("start_state")
         self._set_state(self._sample_state() if start is None else self._check_state("start_state", start))
-        self._frame = self._render_frame()
+        if self.render_frames:
+            self._frame = self._render_frame()
         self._elapsed_steps = 0
         self._reset_done = True
         return self._get_obs(), self._get_info()
@@ -188,7 +200,8 @@ class PixelGoalEnv(GoalEnv):
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action contains NaN or inf: {action}; check the policy output")
         self._simulate(np.clip(action, -1.0, 1.0))
-        self._frame = self._render_frame()
+        if self.render_frames:
+            self._frame = self._render_frame()
         self._elapsed_steps += 1
 
         obs, info = self._get_obs(), self._get_info()

@@ -214,6 +214,12 @@ class PixelGoalDMCEnv(PixelGoalEnv):
     def _get_state(self) -> np.ndarray:
         return np.asarray(self._state_fn(self.physics), dtype=np.float64).reshape(-1)
 
+    def state_observation(self) -> np.ndarray:
+        """
+        :return: The true state and the joint velocities (``qvel``): the state alone does not fix the dynamics.
+        """
+        return np.concatenate([self._get_state(), self.physics.data.qvel])
+
     def _simulate(self, action: np.ndarray) -> None:
         control = self._action_low + (action + 1.0) / 2.0 * (self._action_high - self._action_low)
         for _ in range(self.action_repeat):

@@ -541,6 +541,18 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         states = None if self.next_states is None else self.next_states[batch_indices, env_indices].copy()
         return frames, states
 
+    def sample_achieved_states(self, n: int) -> np.ndarray:
+        """
+        :param n: Number of states (drawn with replacement among stored transitions of finished episodes).
+        :return: Their true next states ``(n, S)``, e.g. as commanded goals
+            (:class:`~sb3_pixgoal.training.commanded_goals.ReplayGoalsCallback`).
+        :raises RuntimeError: If the buffer holds no true states.
+        """
+        _, states = self.sample_achieved_goals(n)
+        if states is None:
+            raise RuntimeError("The replay buffer holds no true states: the env's info must carry 'state' and 'goal_state'.")
+        return states
+
     def truncate_last_trajectory(self) -> None:
         """
         Assume the last trajectory of every env is finished and truncate it (as upstream).
