@@ -468,3 +468,76 @@ def test_buffer_pickled_before_labellers_loads(tmp_path):
     assert isinstance(old.labeller, LatentRewardLabeller) and old.labeller.reward_fn.keywords == {"eps": 0.9}
     old.set_reward_latents(_time_encoder)
     assert old.sample(8).rewards.shape == (8, 1)
+
+
+def test_goal_mix_fractions_and_random_goals_in_sampled_batches():
+    np.random.seed(0)
+    buffer = _make_buffer(
+        buffer_size=4000, reward_fn="oracle", distance_threshold=0.5, goal_mix=dict(current=0.2, future=0.5, random=0.3)
+    )
+    CraftedFiller(buffer, 2, lengths=[12]).run(1900)
+    n_episodes = 2 * 1900 // 12
+    counts = {"current": 0, "future": 0, "other": 0}
+    expected_current, expected_future, n_relabelled = 0.0, 0.0, 0
+    for _ in range(30):
+        samples = buffer.sample(400)
+        n_real = 400 - int(buffer.her_ratio * 400)
+        ep, t, _ = _decode(samples.observations["observation"])
+        goal_ep, goal_t, goal_kind = _decode(samples.observations["desired_goal"])
+        ep, t, goal_ep, goal_t = ep[n_real:], t[n_real:], goal_ep[n_real:], goal_t[n_real:]
+        assert (goal_kind[n_real:] == 0).all()  # every relabelled goal is a frame the agent reached
+        counts["current"] += int(((goal_ep == ep) & (goal_t == t + 1)).sum())
+        counts["future"] += int(((goal_ep == ep) & (goal_t > t + 1)).sum())
+        counts["other"] += int((goal_ep != ep).sum())
+        # A future goal is the next frame itself with probability 1 / (12 - t), a random one in the same episode
+        # rarely.
+        expected_current += float((0.2 + 0.5 / (12 - t) + 0.3 / n_episodes / 12).sum())
+        expected_future += float((0.5 * (1 - 1 / (12 - t)) + 0.3 / n_episodes * (10 - t) / 12).sum())
+        n_relabelled += len(ep)
+        # The oracle scores the goal's own true state: 0 exactly where the next state (its time) is the goal's.
+        rewards = samples.rewards.numpy().ravel()[n_real:]
+        np.testing.assert_array_equal(rewards, -(goal_t != t + 1).astype(np.float32))
+    assert counts["current"] / n_relabelled == pytest.approx(expected_current / n_relabelled, abs=0.015)
+    assert counts["other"] / n_relabelled == pytest.approx(0.3 * (1 - 1 / n_episodes), abs=0.015)
+    assert counts["future"] / n_relabelled == pytest.approx(expected_future / n_relabelled, abs=0.015)
+
+
+@pytest.mark.parametrize("reward_fn", ["oracle", "cosine_sparse"])
+def test_n_step_targets_against_a_hand_computation(reward_fn):
+    np.random.seed(1)
+    gamma, n = 0.9, 3
+    kwargs = dict(distance_threshold=0.5) if reward_fn == "oracle" else {}
+    buffer = _make_buffer(buffer_size=400, reward_fn=reward_fn, n_steps=n, gamma=gamma, **kwargs)
+    if reward_fn != "oracle":
+        buffer.set_reward_latents(_time_encoder)
+    filler = CraftedFiller(buffer, 2).run(150)
+    samples = buffer.sample(256)
+    n_real = 256 - int(buffer.her_ratio * 256)
+    ep, t, _ = _decode(samples.observations["observation"])
+    next_ep, next_t, _ = _decode(samples.next_observations["observation"])
+    _, goal_t, goal_kind = _decode(samples.observations["desired_goal"])
+    lengths = np.array([filler.ep_lengths[e] for e in ep])
+    steps = np.minimum(n, lengths - t)
+    # the goal frame's "time" is the goal position: GOAL_POS for the episodes' own goals, the frame's time otherwise
+    goal_time = np.where(goal_kind == 1, GOAL_POS, goal_t)
+    expected = [sum(gamma**k * -float(t[i] + 1 + k != goal_time[i]) for k in range(steps[i])) for i in range(256)]
+    np.testing.assert_allclose(samples.rewards.numpy().ravel(), expected, atol=1e-6)
+    np.testing.assert_allclose(samples.discounts.numpy().ravel(), gamma**steps, rtol=1e-6)
+    assert (next_ep == ep).all() and (next_t == t + steps).all()
+    truncated = np.array([filler.ep_truncated[e] for e in ep])
+    np.testing.assert_array_equal(samples.dones.numpy().ravel(), ((t + steps == lengths) & ~truncated).astype(np.float32))
+    assert (goal_kind[:n_real] == 1).all()
+    if reward_fn != "oracle":  # the critic's target reuses the latents of the window's last next frame
+        np.testing.assert_array_equal(samples.next_latents.argmax(dim=1).numpy(), next_t)
+    # the statistics describe the first step of each window
+    assert samples.reward_stats.rewards.shape == (256, 1)
+
+
+def test_one_step_buffer_returns_no_discounts():
+    buffer = _make_buffer(reward_fn="oracle", distance_threshold=0.5)
+    CraftedFiller(buffer, 2).run(60)
+    assert buffer.sample(16).discounts is None
+    with pytest.raises(ValueError, match="n_steps"):
+        _make_buffer(n_steps=0)
+    with pytest.raises(ValueError, match="goal_mix replaces"):
+        _make_buffer(goal_mix=dict(random=1.0), goal_selection_strategy="final")

@@ -2,6 +2,7 @@
 
 import io
 import pathlib
+import warnings
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
@@ -133,6 +134,8 @@ class ContrastiveTD3(TD3):
             device, _init_setup_model=False,
         )  # fmt: skip
         self.policy_kwargs = with_reward_encoder_kwargs(self.policy_kwargs)
+        if n_steps > 1 and self._buffer_takes_n_steps():
+            self.replay_buffer_kwargs = {"n_steps": n_steps, "gamma": gamma, **self.replay_buffer_kwargs}
         if _init_setup_model:
             self._setup_model()
 
@@ -140,7 +143,10 @@ class ContrastiveTD3(TD3):
         adopt_saved_options(self.__dict__)
         if self.env is None and self.replay_buffer is None:
             self.replay_buffer = replay_buffer_without_env(self)
-        super()._setup_model()
+        with warnings.catch_warnings():
+            if self._buffer_takes_n_steps():  # SB3 warns that a custom buffer ignores n_steps: this one takes it
+                warnings.filterwarnings("ignore", message="`n_steps=", category=UserWarning)
+            super()._setup_model()
         self.policy.env_id = self.env_id  # so that a policy saved alone names its env too
         encoder_lr = self.policy.encoder_lr
         self.encoder_lr_schedule = FloatSchedule(self.learning_rate if encoder_lr is None else encoder_lr)
@@ -155,6 +161,11 @@ class ContrastiveTD3(TD3):
         ]
         self.policy.setup_reward_encoder(self._n_updates)
         self._attach_reward_encoder()
+
+    def _buffer_takes_n_steps(self) -> bool:
+        """:return: Whether the buffer class computes n-step returns itself (``EncoderHerReplayBuffer`` does)."""
+        buffer_class = self.replay_buffer_class
+        return isinstance(buffer_class, type) and issubclass(buffer_class, EncoderHerReplayBuffer)
 
     def _attach_reward_encoder(self) -> None:
         # The policy outlives set_parameters (state dicts load in place), and the buffer never pickles its encoder.
@@ -221,7 +232,7 @@ class ContrastiveTD3(TD3):
         next_q_input = th.cat([next_features, next_actions], dim=1)
         next_q = th.cat([q_net(next_q_input) for q_net in self.critic_target.q_networks], dim=1)
         next_q = next_q.min(dim=1, keepdim=True).values
-        # n-step buffers (CnnPolicy with n_steps > 1) return summed rewards and their gamma ** k.
+        # n-step buffers (EncoderHerReplayBuffer, or SB3's for CnnPolicy) return summed rewards and their gamma ** k.
         discounts = data.discounts if getattr(data, "discounts", None) is not None else self.gamma
         return data.rewards + (1 - data.dones) * discounts * next_q
 

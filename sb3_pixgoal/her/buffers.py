@@ -24,6 +24,7 @@ except ImportError:  # optional, as in SB3
 from sb3_pixgoal.common.encoders import check_goal_image_space
 from sb3_pixgoal.common.observation_keys import GOAL_KEYS
 from sb3_pixgoal.common.true_state import state_distance, state_success
+from sb3_pixgoal.her.goal_mix import GoalMix, make_goal_mix
 from sb3_pixgoal.her.labellers import (
     EncodeFn,
     OracleDenseRewardLabeller,
@@ -33,6 +34,7 @@ from sb3_pixgoal.her.labellers import (
     RewardStats,
     make_labeller,
 )
+from sb3_pixgoal.her.n_step import n_step_return, n_step_window
 from sb3_pixgoal.her.rewards import RewardFn
 
 #: The observation keys, all uint8 (C, H, W) frames.
@@ -55,7 +57,7 @@ class EncoderHerSamples(NamedTuple):
     :param next_latents: Encoder latents of ``next_observations["observation"]`` used for the reward,
         ``None`` for ``oracle`` / ``env`` rewards
     :param goal_latents: Encoder latents of ``desired_goal`` used for the reward, ``None`` for ``oracle`` / ``env``
-    :param discounts: Always ``None`` (no n-step returns); present so SB3's TD3/SAC ``train()`` accept the samples
+    :param discounts: ``gamma ** k`` of each n-step return ``(B, 1)``, None for one-step targets (as SB3's samples)
     :param reward_stats: Statistics of ``rewards``, computed when read (:meth:`RewardStats.as_dict`)
     """
 
@@ -80,6 +82,8 @@ class _Transitions(NamedTuple):
     n_real: int
     goal_t: np.ndarray  # of relabelled transitions: the position whose next frame is the new goal
     goal_batch_indices: np.ndarray
+    goal_env_indices: np.ndarray  # the env of each goal's episode: another episode's for a goal mix's random goals
+    goal_slots: np.ndarray
 
 
 def _lookup_env_attr(env: Any, name: str) -> Any:
@@ -167,6 +171,12 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         statistics; None reads ``distance_threshold`` from ``env`` if it has one
     :param distance_scale: Distance at which ``reward_fn="oracle_dense"`` reaches -1; None reads ``distance_scale``
         from ``env`` if it has one
+    :param goal_mix: Where ``future`` relabelled goals come from (:func:`~sb3_pixgoal.her.goal_mix.make_goal_mix`):
+        the transition's own next frame, a later one of its episode (uniform or geometric) or any frame of the buffer;
+        None is HER's ``future``
+    :param n_steps: Steps of the returns (1: one-step targets). The rewards of the n steps are all labelled against
+        the sample's goal, in one batched labeller call of ``batch_size * n_steps`` transitions
+    :param gamma: Discount of the n-step returns (``ContrastiveTD3`` passes its ``gamma``)
     """
 
     env: VecEnv | None
@@ -196,6 +206,9 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         reward_eps: float | None = None,
         distance_threshold: float | None = None,
         distance_scale: float | None = None,
+        goal_mix: GoalMix | dict[str, Any] | None = None,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ):
         self.frame_shape = check_goal_image_space(observation_space, self.extra_image_keys)
         if optimize_memory_usage:
@@ -241,6 +254,11 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         if not isinstance(goal_selection_strategy, GoalSelectionStrategy):
             raise ValueError(f"Invalid goal selection strategy, please use one of {list(GoalSelectionStrategy)}")
         self.goal_selection_strategy = goal_selection_strategy
+        self.goal_mix = make_goal_mix(goal_mix)
+        if not self.goal_mix.is_her_future and goal_selection_strategy != GoalSelectionStrategy.FUTURE:
+            raise ValueError("goal_mix replaces the 'future' strategy: drop it, or use goal_selection_strategy='future'.")
+        n_step_window(np.zeros(1, np.int64), np.ones(1, np.int64), n_steps)  # checks n_steps
+        self.n_steps, self.gamma = int(n_steps), float(gamma)
         self.n_sampled_goal = n_sampled_goal
         self.her_ratio = 1 - (1.0 / (self.n_sampled_goal + 1))
         # Only allocated when used: HerReplayBuffer keeps an empty dict per transition even when not copying
@@ -357,6 +375,10 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         # Buffers pickled before they kept the env's success: the L2 distance below distance_threshold.
         for name in ("distance_fn", "success_fn", "distance_scale"):
             state.setdefault(name, None)
+        # Buffers pickled before the goal mix and n-step returns: HER's future, one-step targets.
+        state.setdefault("goal_mix", GoalMix())
+        state.setdefault("n_steps", 1)
+        state.setdefault("gamma", 0.99)
         self.__dict__.update(state)
         self.env = None
 
@@ -614,19 +636,24 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         is_last = t == self.ep_length[batch_indices, env_indices] - 1
         out[is_last] = self.final_frames[slots[is_last]]
 
-    def _true_outcome(self, idx: _Transitions) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _true_outcome(self, idx: _Transitions, rows: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
         """
-        :return: The env's distance and success of reaching the (possibly relabelled) goal from the true states;
-            (None, None) without states, success None without a threshold or success function
+        :param idx: The sampled transitions.
+        :param rows: ``(B, n)`` ring indices of the transitions whose next states are scored (None: the sampled ones).
+        :return: The env's distance and success of reaching the (possibly relabelled) goal from the true states,
+            flat in the order of ``rows``; (None, None) without states, success None without a threshold or success
+            function
         """
         if self.next_states is None or self.goal_states is None:
             return None, None
         n_real, env_indices = idx.n_real, idx.env_indices
-        next_states = self.next_states[idx.batch_indices, env_indices]
-        goal_states = np.empty_like(next_states)
+        goal_states = np.empty((len(env_indices), self.next_states.shape[-1]), dtype=self.next_states.dtype)
         goal_states[:n_real] = self.goal_states[self.ep_slot[idx.batch_indices[:n_real], env_indices[:n_real]]]
         # a relabelled goal frame is the next frame of transition goal_batch_indices: its state is that next state
-        goal_states[n_real:] = self.next_states[idx.goal_batch_indices, env_indices[n_real:]]
+        goal_states[n_real:] = self.next_states[idx.goal_batch_indices, idx.goal_env_indices]
+        rows = idx.batch_indices[:, None] if rows is None else rows
+        next_states = self.next_states[rows, env_indices[:, None]].reshape(-1, goal_states.shape[-1])
+        goal_states = np.repeat(goal_states, rows.shape[1], axis=0)
         distance = state_distance(next_states, goal_states, self.distance_fn)
         return distance, state_success(next_states, goal_states, distance, self.distance_threshold, self.success_fn)
 
@@ -659,10 +686,56 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self.labeller.check(self)
         idx = self._sample_transitions(batch_size)
         host_frames, frames = self._gather_frames(idx)
+        if self.n_steps > 1:
+            return self._sample_n_step(idx, host_frames, frames, env)
         distance, success = self._true_outcome(idx)
         batch = RewardBatch(frames[1:3], host_frames, idx.batch_indices, idx.env_indices, idx.n_real, success, distance)
         labels = self.labeller(batch, self, env)
         return self._assemble(idx, frames, labels)
+
+    def _sample_n_step(
+        self, idx: _Transitions, host_frames: np.ndarray, frames: th.Tensor, env: VecNormalize | None
+    ) -> EncoderHerSamples:
+        """
+        :return: The samples with n-step returns: the labeller scores every step of each window against the sample's
+            goal (sample-major, so its first ``n_real * n_steps`` rows keep their goal); the next observation is the
+            window's last next frame, and the dones and discounts are the window's.
+        """
+        batch_size, n = len(idx.batch_indices), self.n_steps
+        env_indices, ep_start = idx.env_indices, self.ep_start[idx.batch_indices, idx.env_indices]
+        window = n_step_window(idx.t, self.ep_length[idx.batch_indices, env_indices], n)
+        rows = (ep_start[:, None] + window.positions) % self.buffer_size
+        steps_host = np.empty((3, batch_size, n, *self.frame_shape), dtype=np.uint8)
+        steps_host[0] = host_frames[0][:, None]
+        steps_host[2] = host_frames[2][:, None]
+        for k in range(n):
+            self._gather_next_frames(rows[:, k], env_indices, window.positions[:, k], idx.slots, steps_host[1][:, k])
+        steps_host = steps_host.reshape(3, batch_size * n, *self.frame_shape)
+        distance, success = self._true_outcome(idx, rows)
+        batch = RewardBatch(
+            self.to_device(th.from_numpy(steps_host[1:3])),
+            steps_host,
+            rows.reshape(-1),
+            np.repeat(env_indices, n),
+            idx.n_real * n,
+            success,
+            distance,
+        )
+        labels = self.labeller(batch, self, env)
+        returns, discounts = n_step_return(labels.rewards.cpu().numpy().reshape(batch_size, n), window, self.gamma)
+        last = np.arange(batch_size) * n + window.n_valid - 1
+        frames[1].copy_(self.to_device(th.from_numpy(steps_host[1][last])))
+        first = np.arange(batch_size) * n
+        stats = labels.stats._replace(rewards=labels.rewards[first], success=None if success is None else success[first])
+        latents = (None, None) if labels.next_latents is None else (labels.next_latents[last], labels.goal_latents[first])
+        rewards = self.to_device(th.from_numpy(returns.reshape(-1, 1)))
+        samples = self._assemble(idx, frames, RewardLabels(rewards, stats, *latents))
+        last_rows = rows[np.arange(batch_size), window.n_valid - 1]
+        dones = self.dones[last_rows, env_indices] * (1 - self.timeouts[last_rows, env_indices])
+        return samples._replace(
+            dones=self.to_device(th.from_numpy(dones)).reshape(-1, 1),
+            discounts=self.to_device(th.from_numpy(discounts.reshape(-1, 1))),
+        )
 
     def _sample_transitions(self, batch_size: int) -> _Transitions:
         """
@@ -681,10 +754,25 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         slots = self.ep_slot[batch_indices, env_indices]
         ep_start = self.ep_start[batch_indices, env_indices]
         t = (batch_indices - ep_start) % self.buffer_size
-        # virtual transitions: the goal is the next frame of a transition goal_t of the same episode
-        goal_t = self._sample_goal_positions(t[n_real:], self.ep_length[batch_indices[n_real:], env_indices[n_real:]])
+        # virtual transitions: the goal is the next frame of a transition goal_t of the same episode, or of any
+        # transition for a goal mix's random goals
+        ep_length = self.ep_length[batch_indices[n_real:], env_indices[n_real:]]
+        if self.goal_selection_strategy == GoalSelectionStrategy.FUTURE:
+            goal_t, is_random = self.goal_mix.sample(t[n_real:], ep_length)
+        else:
+            goal_t, is_random = self._sample_goal_positions(t[n_real:], ep_length), np.zeros(len(ep_length), bool)
         goal_batch_indices = (ep_start[n_real:] + goal_t) % self.buffer_size
-        return _Transitions(batch_indices, env_indices, t, slots, n_real, goal_t, goal_batch_indices)
+        goal_env_indices = env_indices[n_real:].copy()
+        if is_random.any():
+            rows, envs = np.unravel_index(
+                np.random.choice(np.flatnonzero(is_valid), size=int(is_random.sum())), is_valid.shape
+            )
+            goal_batch_indices[is_random], goal_env_indices[is_random] = rows, envs
+            goal_t[is_random] = (rows - self.ep_start[rows, envs]) % self.buffer_size
+        goal_slots = self.ep_slot[goal_batch_indices, goal_env_indices]
+        return _Transitions(
+            batch_indices, env_indices, t, slots, n_real, goal_t, goal_batch_indices, goal_env_indices, goal_slots
+        )
 
     def _gather_frames(self, idx: _Transitions) -> tuple[np.ndarray, th.Tensor]:
         """
@@ -702,7 +790,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self._gather_extra_frames(idx, frames[3:])
         self._gather_next_frames(batch_indices, env_indices, t, slots, frames[1])
         frames[2, :n_real] = self.goal_frames[slots[:n_real]]
-        self._gather_next_frames(idx.goal_batch_indices, env_indices[n_real:], idx.goal_t, slots[n_real:], frames[2, n_real:])
+        self._gather_next_frames(idx.goal_batch_indices, idx.goal_env_indices, idx.goal_t, idx.goal_slots, frames[2, n_real:])
         return frames, self.to_device(frames_host)
 
     def _gather_extra_frames(self, idx: _Transitions, out: np.ndarray) -> None:
