@@ -276,3 +276,17 @@ def test_contrastive_td3_passes_n_steps_to_its_buffer(tiny_policy_kwargs, recwar
     assert samples.discounts is not None
     discounts = samples.discounts.numpy().ravel().astype(np.float64)
     assert np.isclose(discounts[:, None], [0.9, 0.81, 0.729]).any(axis=1).all()
+
+
+def test_eval_scores_a_state_control_on_its_true_state(tmp_path, capsys):
+    import json
+
+    from sb3_pixgoal.cli import main
+
+    model = TD3("MultiInputPolicy", state_env(), replay_buffer_class=StateHerReplayBuffer, policy_kwargs=dict(net_arch=[8]))
+    model.policy.save(tmp_path / "policy.zip")
+    args = ["--n-pairs", "3", "--episode-length", str(EPISODE), "--no-progress", "--output", str(tmp_path / "eval.json")]
+    main(["eval", str(tmp_path / "policy.zip"), "--algo", "td3", "--env", "PixelGoalReacher-v0", *args])
+    summary = json.loads((tmp_path / "eval.json").read_text())
+    assert summary["n_episodes"] == 3 and summary["image_size"] == 64  # the pixel env's own size: nothing is drawn
+    assert json.loads(capsys.readouterr().out)["success_rate"] == summary["success_rate"]

@@ -175,7 +175,7 @@ def image_size_of(model: Any, default: int) -> int:
     :return: The side of the model's observation images.
     """
     spaces = getattr(getattr(model, "observation_space", None), "spaces", None)
-    if spaces is not None and "observation" in spaces:
+    if spaces is not None and "observation" in spaces and len(spaces["observation"].shape) == 3:
         return int(spaces["observation"].shape[-1])
     return default
 

@@ -43,6 +43,21 @@ def choose_actor(model: Any, actor: str) -> None:
     policy.predict_with_target_actor = actor == "target"
 
 
+def make_eval_env(env_id: str, true_state: bool, **kwargs: Any) -> Any:
+    """
+    :param env_id: A registered pixel goal env.
+    :param true_state: Observe it through its true state (:class:`~sb3_pixgoal.envs.true_state.TrueStateGoalEnv`).
+    :param kwargs: Its constructor kwargs.
+    :return: The env.
+    """
+    import gymnasium as gym
+
+    from sb3_pixgoal.envs.true_state import TrueStateGoalEnv
+
+    env = gym.make(env_id, **kwargs)
+    return TrueStateGoalEnv(env) if true_state else env
+
+
 def evaluate(args: argparse.Namespace) -> dict:
     """
     Evaluate a saved model (or a policy saved alone) on a seeded evaluation set, judged on the true state.
@@ -51,8 +66,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     :return: The metrics of ``evaluate_goal_success`` (``success_by_goal`` included), the standard error of the
         success rate (``pairs`` protocol) and the settings (also written to ``--output``).
     """
-    import gymnasium as gym
-
+    from sb3_pixgoal.envs.true_state import observes_true_state
     from sb3_pixgoal.training.callbacks import evaluate_goal_success
     from sb3_pixgoal.training.checkpoints import write_json_atomic
     from sb3_pixgoal.training.eval_sets import (
@@ -79,9 +93,11 @@ def evaluate(args: argparse.Namespace) -> dict:
         env_kwargs["episode_length"] = args.episode_length
     if args.action_repeat is not None:
         env_kwargs["action_repeat"] = args.action_repeat
-    envs = [gym.make(args.env, **env_kwargs)]
+    # A true-state control acts on the same env observed through its true state, on the same pairs.
+    state = observes_true_state(model.observation_space)
+    envs = [make_eval_env(args.env, state, **env_kwargs)]
     check_model_fits_env(model, envs[0], args.env)
-    envs += [gym.make(args.env, **env_kwargs) for _ in range(min(args.n_parallel, n_pairs) - 1)]
+    envs += [make_eval_env(args.env, state, **env_kwargs) for _ in range(min(args.n_parallel, n_pairs) - 1)]
     pairs = make_eval_pairs(envs[0], args.eval_set, args.protocol, **set_kwargs)
     summary: dict[str, Any] = evaluate_goal_success(
         model, envs, pairs, deterministic=not args.stochastic, progress_bar=not args.no_progress

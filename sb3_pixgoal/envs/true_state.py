@@ -17,6 +17,15 @@ from sb3_pixgoal.envs.base import PixelGoalEnv
 STATE_REWARDS = ("sparse", "dense")
 
 
+def observes_true_state(observation_space: gym.Space) -> bool:
+    """
+    :param observation_space: A model's observation space.
+    :return: Whether it is a true-state control's (vector observations), which acts in a :class:`TrueStateGoalEnv`.
+    """
+    observation = getattr(observation_space, "spaces", {}).get("observation")
+    return observation is not None and len(observation.shape) == 1
+
+
 class TrueStateGoalEnv(gym.Wrapper):
     """
     A pixel goal env observed through its true state: ``observation`` is the env's
