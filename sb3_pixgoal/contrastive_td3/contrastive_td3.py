@@ -18,7 +18,7 @@ from sb3_pixgoal.common.encoders import save_pixel_encoder
 from sb3_pixgoal.common.saturation import SaturationMonitor, action_saturation, action_spread
 from sb3_pixgoal.common.utils import foreach_polyak_update, step_optimizers
 from sb3_pixgoal.contrastive_td3.arguments import check_arguments, check_encoder_gradients
-from sb3_pixgoal.contrastive_td3.env_defaults import env_defaults
+from sb3_pixgoal.contrastive_td3.env_defaults import adopted_env_id, env_defaults
 from sb3_pixgoal.contrastive_td3.policies import (
     CnnPolicy,
     ContrastiveTD3Policy,
@@ -72,7 +72,8 @@ class ContrastiveTD3(TD3):
     Gaussian noise of std 0.1 is used, and when ``replay_buffer_class`` is None on a goal env the
     :class:`EncoderHerReplayBuffer` is used. The id of the training env (``env.spec.id``, None for an env made
     without ``gym.make``) is kept as ``env_id`` and saved with the model and with its policy, so that an evaluation
-    can check the env it is given.
+    can check the env it is given; ``load(path, env=...)`` and ``set_env`` refuse an env of another id unless
+    ``adopt_env=True`` (see :meth:`set_env`).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[assignment]
@@ -160,6 +161,49 @@ class ContrastiveTD3(TD3):
         # The policy outlives set_parameters (state dicts load in place), and the buffer never pickles its encoder.
         if isinstance(self.replay_buffer, EncoderHerReplayBuffer) and self.replay_buffer.uses_encoder:
             self.replay_buffer.set_reward_latents(self.policy.reward_latents)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfContrastiveTD3],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        *,
+        adopt_env: bool = False,
+        **kwargs: Any,
+    ) -> SelfContrastiveTD3:
+        """
+        SB3's ``load``; an ``env`` of another id than the saved ``env_id`` is refused unless ``adopt_env``.
+
+        :param adopt_env: Train the model on ``env`` although it was trained on another env id: the model's
+            ``env_id`` (and so the next save's) becomes ``env``'s.
+        :return: The loaded model.
+        :raises ValueError: If ``env``'s id is not the model's and ``adopt_env`` is False.
+        """
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if env is not None:
+            model.env_id = adopted_env_id(model.env_id, env, model.observation_space, model.action_space, adopt_env)
+            model.policy.env_id = model.env_id
+        return model
+
+    def set_env(self, env: GymEnv, force_reset: bool = True, *, adopt_env: bool = False) -> None:
+        """
+        SB3's ``set_env``, with the checks of :func:`~sb3_pixgoal.contrastive_td3.env_defaults.adopted_env_id` first:
+        the observation and action spaces (SB3's ``check_for_correct_spaces``), and the env id.
+
+        :param env: The env to train on.
+        :param force_reset: Reset the env before training.
+        :param adopt_env: Train on an env of another id than ``env_id``, which then becomes ``env``'s. The replay
+            buffer must be empty: another env's transitions (their true states) cannot be sampled with this one's.
+        :raises ValueError: If the spaces differ, or the id does and ``adopt_env`` is False (or the buffer is not
+            empty).
+        """
+        env_id = adopted_env_id(self.env_id, env, self.observation_space, self.action_space, adopt_env, self.replay_buffer)
+        super().set_env(env, force_reset)
+        self.env_id = self.policy.env_id = env_id
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         previous = self.replay_buffer

@@ -5,6 +5,7 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
@@ -95,6 +96,31 @@ def initial_value(value: float | Schedule | None) -> float | None:
     :return: Its value at the start of training (None stays None).
     """
     return None if value is None else FloatSchedule(value)(1)
+
+
+def check_batch_sizes(observation: np.ndarray | dict[str, np.ndarray], observation_space: spaces.Space) -> None:
+    """
+    SB3 reshapes each key of a Dict observation to a batch on its own, so that one unbatched goal beside a batch of
+    frames would give actions of another batch size, pairing frames and goals wrongly; stock TD3 fails there later.
+
+    :param observation: What ``predict`` is given.
+    :param observation_space: The policy's observation space.
+    :raises ValueError: If the keys of a Dict observation hold different batch sizes (an unbatched key counts as its
+        own size), naming each key's shape.
+    """
+    if not isinstance(observation, dict) or not isinstance(observation_space, spaces.Dict):
+        return
+    shapes = {key: np.shape(value) for key, value in observation.items()}
+    sizes = {
+        shape[0] if key in observation_space.spaces and len(shape) > len(observation_space[key].shape or ()) else None
+        for key, shape in shapes.items()
+    }
+    if len(sizes) > 1:
+        given = ", ".join(f"{key} {shape}" for key, shape in shapes.items())
+        raise ValueError(
+            f"predict was given keys of different batch sizes, {given}: give every key the same number of frames (a "
+            "batch of N each, or one unbatched each)."
+        )
 
 
 class ContrastiveTD3Policy(TD3Policy):
@@ -244,6 +270,25 @@ class ContrastiveTD3Policy(TD3Policy):
             env_id=self.env_id,
         )
         return data
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        SB3's ``predict``, refusing a Dict observation whose keys hold different batch sizes (:func:`check_batch_sizes`).
+
+        :param observation: The observation, batched or not.
+        :param state: Unused (no recurrent state).
+        :param episode_start: Unused.
+        :param deterministic: Deterministic actions.
+        :return: The actions and the (None) state.
+        """
+        check_batch_sizes(observation, self.observation_space)
+        return super().predict(observation, state, episode_start, deterministic)
 
     def _predict(self, observation: th.Tensor | dict[str, th.Tensor], deterministic: bool = False) -> th.Tensor:
         # The online actor follows each critic step; its Polyak average moves slowly and smooths out those swings.
