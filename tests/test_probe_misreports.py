@@ -16,6 +16,7 @@ from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
 
 ENV_KWARGS = dict(image_size=36, episode_length=5)
+TINY_POLICY = dict(net_arch=[32, 32], features_extractor_kwargs=dict(features_dim=16, n_filters=(8, 8), strides=(2, 2)))
 
 
 def make_env(env_id: str) -> gym.Env:
@@ -25,8 +26,6 @@ def make_env(env_id: str) -> gym.Env:
 @pytest.fixture(scope="module")
 def point_mass_zip(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A point_mass model at 36 px, trained 20 steps."""
-    from tests.conftest import TINY_POLICY
-
     model = ContrastiveTD3(
         "MultiInputPolicy",
         make_env("PixelGoalPointMass-v0"),
@@ -88,3 +87,92 @@ def test_set_env_checks_the_env_id_and_the_spaces(point_mass_zip: Path) -> None:
     fresh.set_env(make_env("PixelGoalReacher-v0"), adopt_env=True)
     assert fresh.env_id == fresh.policy.env_id == "PixelGoalReacher-v0"
     fresh.learn(20)
+
+
+def write_run(folder: Path, success: list[float], env: str | None = None, pairs: str | None = None) -> Path:
+    """A run folder: its ``evaluations.jsonl`` (scored on ``pairs``), and an ``args.json`` naming ``env`` if given."""
+    folder.mkdir(parents=True)
+    lines = [dict(success_rate=s, success_any=s, final_distance=1.0, timesteps=200 * (i + 1), n_updates=100 * (i + 1))
+             for i, s in enumerate(success)]  # fmt: skip
+    for line in lines:
+        if pairs is not None:
+            line.update(eval_set="dev", protocol="pairs", eval_pairs=pairs)
+    (folder / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    if env is not None:
+        (folder / "args.json").write_text(json.dumps(dict(env=env, run_id="x")))
+    return folder
+
+
+def one_line_error(capsys: pytest.CaptureFixture, *argv: str) -> str:
+    """Run ``sb3-pixgoal ARGV``, check that it exits 2 with one line on stderr, and return that line."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(list(argv))
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    return err.strip()
+
+
+@pytest.mark.parametrize("command", ["summary", "plot"])
+def test_runs_of_different_envs_are_not_pooled(tmp_path: Path, capsys: pytest.CaptureFixture, command: str) -> None:
+    point_mass = write_run(tmp_path / "mixed" / "pm", [0.9, 0.9, 0.9], env="PixelGoalPointMass-v0", pairs="aaaa")
+    reacher = write_run(tmp_path / "mixed" / "re", [0.1, 0.1, 0.1], env="PixelGoalReacher-v0", pairs="bbbb")
+    extra = ["--output", str(tmp_path / "c.png")] if command == "plot" else ["--reps", "50"]
+    line = one_line_error(capsys, command, str(tmp_path / "mixed"), *extra)
+    assert line.startswith(f"sb3-pixgoal {command}: error: Group 'mixed' pools runs of different envs: "), line
+    assert f"{point_mass} (PixelGoalPointMass-v0)" in line and f"{reacher} (PixelGoalReacher-v0)" in line, line
+    assert "--labels" in line
+    # Given one label each, they are two groups.
+    main([command, str(point_mass), str(reacher), "--labels", "pm", "re", *extra])
+    assert set(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["groups"]) == {"pm", "re"}
+
+
+@pytest.mark.parametrize("command", ["summary", "plot"])
+def test_runs_scored_on_different_pairs_are_not_pooled(tmp_path: Path, capsys: pytest.CaptureFixture, command: str) -> None:
+    first = write_run(tmp_path / "g" / "seed0", [0.5, 0.5, 0.5], env="PixelGoalPointMass-v0", pairs="aaaa")
+    second = write_run(tmp_path / "g" / "seed1", [0.7, 0.7, 0.7], env="PixelGoalPointMass-v0", pairs="bbbb")
+    extra = ["--output", str(tmp_path / "c.png")] if command == "plot" else ["--reps", "50"]
+    line = one_line_error(capsys, command, str(tmp_path / "g"), *extra)
+    assert line.startswith(f"sb3-pixgoal {command}: error: Group 'g' pools runs scored on different evaluation sets"), line
+    assert f"{first} (eval_pairs aaaa)" in line and f"{second} (eval_pairs bbbb)" in line, line
+
+
+def test_eval_files_of_different_pairs_are_not_pooled(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    for seed, (pairs, env) in enumerate([("aaaa", "PixelGoalPointMass-v0"), ("bbbb", "PixelGoalPointMass-v0")]):
+        run = write_run(tmp_path / "g" / f"seed{seed}", [0.5, 0.5, 0.5])
+        (run / "test.json").write_text(json.dumps(dict(success_rate=0.5 + seed / 10, env=env, eval_pairs=pairs)))
+    line = one_line_error(capsys, "summary", str(tmp_path / "g"), "--eval-file", "test.json", "--reps", "50")
+    assert "pools runs scored on different evaluation sets" in line
+    assert f"{tmp_path / 'g' / 'seed0' / 'test.json'} (eval_pairs aaaa)" in line, line
+    (tmp_path / "g" / "seed1" / "test.json").write_text(json.dumps(dict(success_rate=0.6, env="PixelGoalReacher-v0")))
+    line = one_line_error(capsys, "summary", str(tmp_path / "g"), "--eval-file", "test.json", "--reps", "50")
+    assert "pools runs of different envs" in line and "(PixelGoalReacher-v0)" in line, line
+
+
+@pytest.mark.parametrize("command", ["summary", "plot"])
+def test_a_nan_success_rate_is_an_error_naming_the_run_and_the_evaluation(
+    tmp_path: Path, capsys: pytest.CaptureFixture, command: str
+) -> None:
+    write_run(tmp_path / "g" / "seed0", [0.5, 0.5, 0.5])
+    run = write_run(tmp_path / "g" / "seed1", [0.5, float("nan"), 0.5])
+    extra = ["--output", str(tmp_path / "c.png")] if command == "plot" else ["--reps", "50"]
+    line = one_line_error(capsys, command, str(tmp_path / "g"), *extra)
+    expected = f"sb3-pixgoal {command}: error: {run / 'evaluations.jsonl'}: the evaluation at 200 updates (400 steps) "
+    assert line.startswith(expected + "has success_rate NaN"), line
+    # The same in an --eval-file.
+    (run / "test.json").write_text(json.dumps(dict(success_rate=float("nan"))))
+    (tmp_path / "g" / "seed0" / "test.json").write_text(json.dumps(dict(success_rate=0.5)))
+    if command == "summary":
+        line = one_line_error(capsys, command, str(tmp_path / "g"), "--eval-file", "test.json", "--reps", "50")
+        assert line.startswith(f"sb3-pixgoal summary: error: {run / 'test.json'}: the evaluation has success_rate NaN")
+
+
+def test_summary_reps_below_one_and_a_line_without_n_updates(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    run = write_run(tmp_path / "g" / "seed0", [0.5, 0.5, 0.5])
+    line = one_line_error(capsys, "summary", str(run), "--reps", "0")
+    assert line == "sb3-pixgoal summary: error: --reps must be >= 1, got 0.", line
+    path = run / "evaluations.jsonl"
+    path.write_text(path.read_text() + json.dumps(dict(success_rate=0.5, timesteps=800)) + "\n")
+    for command in (["summary", str(run), "--reps", "50"], ["plot", str(run), "--output", str(tmp_path / "c.png")]):
+        line = one_line_error(capsys, *command)
+        assert line.startswith(f"sb3-pixgoal {command[0]}: error: {path}, line 4, has no n_updates"), line

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 
 from sb3_pixgoal.cli.common import add_runs_arguments
-from sb3_pixgoal.cli.statistics import mean_curve_interval
-from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, default_label, evaluation_metric, find_runs, read_evaluations
+from sb3_pixgoal.cli.statistics import check_poolable, finite_metric, mean_curve_interval
+from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, default_label, find_runs, read_evaluations, run_env
 
 X_AXES = (("n_updates", "gradient updates"), ("timesteps", "env steps"))
 #: ``--band`` choices and their titles.
@@ -83,17 +83,21 @@ def plot(args: argparse.Namespace) -> dict:
     fig, axes = plt.subplots(1, len(X_AXES), figsize=(6 * len(X_AXES), 4), constrained_layout=True)
     summary: dict = dict(output=str(args.output), groups={}, references=dict(args.reference))
     for label, runs in groups.items():
-        evaluations = [read_evaluations(run) for run in runs]
-        evaluations = [evals for evals in evaluations if evals]
-        if not evaluations:
+        logged = [(run, evals) for run in runs if (evals := read_evaluations(run))]
+        if not logged:
             raise ValueError(f"Every evaluations.jsonl of group {label!r} is empty.")
+        # Seeds of one experiment only: one env, one evaluation set (a NaN is refused below, as summary does).
+        envs, pairs = [run_env(run) for run, _ in logged], [evals[-1].get("eval_pairs") for _, evals in logged]
+        check_poolable(label, [str(run) for run, _ in logged], envs, pairs)
+        evaluations = [evals for _, evals in logged]
+        sources = [str(run / "evaluations.jsonl") for run, _ in logged]
         for ax, (x_key, x_label) in zip(axes, X_AXES, strict=True):
             curves = [
                 (
                     np.array([e[x_key] for e in evals], float),
-                    np.array([evaluation_metric(e, metrics[label]) for e in evals], float),
+                    np.array([finite_metric(e, metrics[label], source) for e in evals], float),
                 )
-                for evals in evaluations
+                for evals, source in zip(evaluations, sources, strict=True)
             ]
             grid, mean, std, low, high, count, values = aggregate(curves)
             lower, upper = {"minmax": (low, high), "std": (mean - std, mean + std)}.get(args.band) or mean_interval(values)

@@ -8,9 +8,15 @@ from pathlib import Path
 import numpy as np
 
 from sb3_pixgoal.cli.common import add_runs_arguments, check_output_file
-from sb3_pixgoal.cli.statistics import BOOTSTRAP_REPS, aggregate_with_intervals, final_score
+from sb3_pixgoal.cli.statistics import (
+    BOOTSTRAP_REPS,
+    aggregate_with_intervals,
+    check_poolable,
+    final_score,
+    finite_metric,
+)
 from sb3_pixgoal.common.saturation import COLLAPSE_DOCS, is_collapsed
-from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, evaluation_metric, find_runs, read_evaluations
+from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, find_runs, read_evaluations, run_env
 
 
 def scored_evaluations(run: Path, args: argparse.Namespace) -> list[dict]:
@@ -28,15 +34,38 @@ def scored_evaluations(run: Path, args: argparse.Namespace) -> list[dict]:
     return [json.loads(path.read_text())]
 
 
-def run_score(evaluations: list[dict], args: argparse.Namespace) -> float:
+def scored_file(run: Path, args: argparse.Namespace) -> str:
     """
+    :param run: A run folder.
+    :param args: Parsed arguments with ``eval_file``.
+    :return: The file its score comes from: its ``evaluations.jsonl``, or its ``--eval-file``.
+    """
+    return str(run / (args.eval_file or "evaluations.jsonl"))
+
+
+def run_score(run: Path, evaluations: list[dict], args: argparse.Namespace) -> float:
+    """
+    :param run: A run folder.
     :param evaluations: The run's :func:`scored_evaluations`.
     :param args: Parsed arguments with ``metric``, ``last`` and ``eval_file``.
     :return: The run's score: the mean of its last ``--last`` evaluations, or the metric in its ``--eval-file``.
+    :raises ValueError: If one of them holds a NaN (:func:`~sb3_pixgoal.cli.statistics.finite_metric`).
     """
     if args.eval_file is None:
-        return final_score(evaluations, args.metric, args.last)
-    return evaluation_metric(evaluations[0], args.metric)
+        return final_score(evaluations, args.metric, args.last, scored_file(run, args))
+    return finite_metric(evaluations[0], args.metric, scored_file(run, args))
+
+
+def run_identity(run: Path, evaluations: list[dict], args: argparse.Namespace) -> tuple[str | None, str | None]:
+    """
+    :param run: A run folder.
+    :param evaluations: The run's :func:`scored_evaluations`.
+    :param args: Parsed arguments with ``eval_file``.
+    :return: What runs pooled as seeds must share: the env (the ``--eval-file``'s, else the run's ``args.json``'s)
+        and the evaluation set its score comes from (``eval_pairs``); None for what they do not record.
+    """
+    env = evaluations[0].get("env") if args.eval_file is not None else None
+    return env or run_env(run), evaluations[-1].get("eval_pairs") if evaluations else None
 
 
 #: ``--metric`` -> the key of its value per goal in an evaluation, for the metrics that have one.
@@ -100,13 +129,18 @@ def summary(args: argparse.Namespace) -> dict:
     """
     if args.last < 1:
         raise ValueError(f"--last must be >= 1, got {args.last}.")
+    if args.reps < 1:
+        raise ValueError(f"--reps must be >= 1, got {args.reps}.")
     if args.output:
         check_output_file(args.output)
     source = f"{args.eval_file}" if args.eval_file else f"mean of the last {args.last} evaluations"
     groups = {}
     for label, runs in find_runs(args.runs, args.labels).items():
         evaluations = [scored_evaluations(run, args) for run in runs]
-        scores = [run_score(run_evaluations, args) for run_evaluations in evaluations]
+        identities = [run_identity(run, e, args) for run, e in zip(runs, evaluations, strict=True)]
+        named = [str(run) if args.eval_file is None else scored_file(run, args) for run in runs]
+        check_poolable(label, named, *zip(*identities, strict=True))
+        scores = [run_score(run, e, args) for run, e in zip(runs, evaluations, strict=True)]
         collapsed = []
         for run, run_evaluations in zip(runs, evaluations, strict=True):
             actions = run_actions(run_evaluations, args)

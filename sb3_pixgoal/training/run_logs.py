@@ -47,6 +47,20 @@ def find_runs(paths: list[str], labels: list[str] | None) -> dict[str, list[Path
     return groups
 
 
+def run_env(run: Path) -> str | None:
+    """
+    :param run: A run folder.
+    :return: The env id its ``args.json`` records (``sb3-pixgoal train``'s ``--env``), or None where it has none.
+    """
+    path = run / "args.json"
+    try:
+        settings = json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, ValueError):  # another program's args.json says nothing of the env
+        return None
+    env = settings.get("env") if isinstance(settings, dict) else None
+    return env if isinstance(env, str) else None
+
+
 #: Metrics of an ``evaluations.jsonl`` line: the deployed policy's, and the online actor's of a model that predicts
 #: with its target actor (``online_actor`` in the line).
 EVALUATION_METRICS = ("success_rate", "success_any", "final_distance", "online_actor_success_rate")
@@ -79,10 +93,16 @@ def read_evaluations(path: str | Path) -> list[dict]:
 
     :param path: ``evaluations.jsonl``, or the run folder holding it.
     :return: The evaluations, in order of gradient updates (``n_updates``), then agent steps (``timesteps``).
+    :raises ValueError: If a line has no ``n_updates``, naming the file and the line.
     """
     path = _run_file(path, "evaluations.jsonl")
     evaluations: list[dict] = []
-    for metrics in read_jsonl(path):
+    for number, metrics in numbered_jsonl(path):
+        if not isinstance(metrics.get("n_updates"), int | float):  # the order of a run's evaluations
+            raise ValueError(
+                f"{path}, line {number}, has no n_updates (a whole number of gradient updates): restore the file, or "
+                "delete that line."
+            )
         order = (metrics["n_updates"], metrics.get("timesteps", 0))  # .get: a log written by hand may count updates only
         evaluations = [e for e in evaluations if (e["n_updates"], e.get("timesteps", 0)) < order] + [metrics]
     return evaluations
@@ -101,6 +121,15 @@ def read_jsonl(path: str | Path) -> list[dict]:
     :return: One dict per complete line.
     :raises ValueError: If any other line is damaged, naming the file and the line.
     """
+    return [record for _, record in numbered_jsonl(path)]
+
+
+def numbered_jsonl(path: str | Path) -> list[tuple[int, dict]]:
+    """
+    :param path: An append-only JSON-lines log.
+    :return: :func:`read_jsonl`'s records, each with the number of its line in the file.
+    :raises ValueError: As :func:`read_jsonl`.
+    """
     text = Path(path).read_text(errors="replace")
     lines = text.split("\n")
     records = []
@@ -116,7 +145,7 @@ def read_jsonl(path: str | Path) -> list[dict]:
             raise ValueError(f"{path}, line {number}, is damaged ({error}): restore the file, or delete that line.") from error
         if not isinstance(record, dict):
             raise ValueError(f"{path}, line {number}, is not a JSON object: restore the file, or delete that line.")
-        records.append(record)
+        records.append((number, record))
     return records
 
 
