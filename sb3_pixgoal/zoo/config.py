@@ -3,9 +3,11 @@
 Kept free of rl-zoo3 imports so ``sb3-pixgoal train`` and the benchmarks read the same tuned values as the zoo.
 """
 
+import difflib
 import importlib
+import inspect
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +60,8 @@ ZOO_ONLY_KEYS = (
     "callback",
     "frame_stack",
 )
+#: Entry keys rl-zoo3 reads beyond :data:`ZOO_ONLY_KEYS` and the algorithm's arguments.
+ZOO_READ_KEYS = ("n_envs", "noise_type", "noise_std", "env_kwargs")
 #: Zoo-only keys that change the env rl-zoo3 trains on and that the readers here do not apply: only off is accepted.
 ZOO_ENV_KEYS = ("normalize", "frame_stack", "vec_env_wrapper")
 
@@ -115,22 +119,119 @@ def merge_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, A
     return merged
 
 
+def read_zoo_config(path: str, flag: str = "--config", loader: type[yaml.SafeLoader] = yaml.SafeLoader) -> dict[str, Any]:
+    """
+    :param path: A zoo config (YAML).
+    :param flag: The flag that named it, for the messages.
+    :param loader: The YAML loader (rl-zoo3 reads its config with ``yaml.UnsafeLoader``).
+    :return: Its entries, env id -> entry.
+    :raises FileNotFoundError: If there is no such file.
+    :raises ValueError: If it is not YAML, or not a mapping of env ids to mappings.
+    """
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"No file {path}: give {flag} a zoo YAML, e.g. the shipped {find_zoo_config()}.")
+    try:
+        entries = yaml.load(Path(path).read_text(), Loader=loader)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(error, "problem", None) or " ".join(str(error).split())
+        raise ValueError(f"{path} is not valid YAML ({at}{problem}): fix the file.") from None
+    if not isinstance(entries, dict) or not all(isinstance(entry, dict) for entry in entries.values()):
+        raise ValueError(
+            f"{path} is not a zoo config: it must map each env id to its entry of hyperparameters, e.g. "
+            "'PixelGoalReacher-v0: {batch_size: 128}'."
+        )
+    return entries
+
+
+def _argument_defaults() -> dict[str, Any]:
+    """:return: ContrastiveTD3's arguments that an entry may set, with their defaults."""
+    from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
+
+    parameters = inspect.signature(ContrastiveTD3.__init__).parameters
+    return {name: p.default for name, p in parameters.items() if name not in ("self", "policy", "env", "_init_setup_model")}
+
+
+def _as_number(value: Any, whole: bool) -> int | float | None:
+    """:return: ``value`` as a number (a whole one if ``whole``): PyYAML 1.1 reads ``2e2`` (no dot) as a string."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            return None
+    if not isinstance(value, int | float):
+        return None
+    if whole:
+        return int(value) if float(value).is_integer() else None
+    return value
+
+
+def entry_values(entry: dict[str, Any], where: str, params: Sequence[str] = ()) -> dict[str, Any]:
+    """
+    Check an entry's keys and the types of its values, before any work, and read the numbers PyYAML left as strings
+    (``2e2``, ``1e-3``: no dot) as numbers.
+
+    :param entry: An entry as the YAML has it (with ``-params`` overrides on top, for rl-zoo3).
+    :param where: The file and entry, for the messages (``"conf.yml: PixelGoalReacher-v0"``).
+    :param params: The keys that ``-params`` gave, named as such in the messages.
+    :return: A copy of the entry, its numbers read.
+    :raises ValueError: For a key that is neither a ContrastiveTD3 argument nor a zoo key (naming the nearest one),
+        a policy option at the top level, an unknown policy or a value of the wrong type.
+    """
+    from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
+
+    defaults = _argument_defaults()
+    known = [*defaults, *ZOO_ONLY_KEYS, *ZOO_READ_KEYS]
+    values = dict(entry)
+    for key, value in entry.items():
+        source = f"-params sets {key}" if key in params else f"{where} sets {key}"
+        if key in FORMER_ARGUMENTS:
+            fix = policy_kwargs_entry(FORMER_ARGUMENTS[key])
+            raise ValueError(f'{source}, a policy option: write policy_kwargs: "dict({fix})".')
+        if key not in known:
+            near = difflib.get_close_matches(key, known, n=1)
+            hint = f"did you mean {near[0]}?" if near else "remove it (docs/zoo.md lists the keys)."
+            raise ValueError(f"{source}, which is neither a ContrastiveTD3 argument nor an rl-zoo3 key: {hint}")
+        default = defaults.get(key)
+        if key == "policy":
+            if not isinstance(value, str) or (value not in ContrastiveTD3.policy_aliases and "." not in value):
+                raise ValueError(f"{source}: {value!r}, not a policy: write one of {sorted(ContrastiveTD3.policy_aliases)}.")
+        elif key == "n_timesteps" or (isinstance(default, int | float) and not isinstance(default, bool)):
+            whole = key == "n_timesteps" or isinstance(default, int)
+            if key == "train_freq" and isinstance(value, list | tuple):
+                continue  # (frequency, unit), rl-zoo3's other form
+            if key in SCHEDULE_KEYS and isinstance(value, str) and value.startswith("lin_"):
+                continue
+            number = _as_number(value, whole)
+            if number is None or (whole and number < 0) or (key == "n_timesteps" and number < 1):
+                kind = "a whole number" + (" >= 1" if key == "n_timesteps" else "") if whole else "a number"
+                raise ValueError(f"{source}: {value!r}, which is not {kind}: write e.g. {key}: {default or 10000}.")
+            values[key] = number
+        elif isinstance(default, bool) and not isinstance(value, bool):
+            raise ValueError(f"{source}: {value!r}, which is not true or false: write e.g. {key}: {default}.")
+        elif isinstance(default, str) and not isinstance(value, str):
+            raise ValueError(f"{source}: {value!r}, which is not a string: write e.g. {key}: {default!r}.")
+    return values
+
+
 def read_zoo_entry(env_id: str, path: str | None = None) -> dict[str, Any]:
     """
     :param env_id: Registered env id (the entry's key).
     :param path: Config file; None uses :func:`find_zoo_config`.
     :return: The raw entry of ``env_id``, every key as the YAML has it
-    :raises ValueError: If the config has no entry for ``env_id``
+    :raises ValueError: If the config has no entry for ``env_id``, or the entry an unknown key or a value of the wrong
+        type (:func:`entry_values`)
     :raises ValueError: If it sets ``normalize``, ``frame_stack`` or ``vec_env_wrapper``, which only rl-zoo3 applies
     """
     path = path or find_zoo_config()
-    entries = yaml.safe_load(Path(path).read_text())
+    entries = read_zoo_config(path)
     if env_id not in entries:
         raise ValueError(f"{path} has no entry for {env_id!r}; it has {sorted(entries)}: add one, or pass --config none.")
     entry = dict(entries[env_id])
-    for key in entry.keys() & FORMER_ARGUMENTS.keys():
-        fix = policy_kwargs_entry(FORMER_ARGUMENTS[key])
-        raise ValueError(f'{path}: {env_id} sets {key}, a policy option: write policy_kwargs: "dict({fix})".')
+    entry_values(entry, f"{path}: {env_id}")
     for key in ZOO_ENV_KEYS:
         if entry.get(key) not in (None, False):
             raise ValueError(
@@ -161,7 +262,7 @@ def parse_zoo_entry(raw: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]
     :param raw: An entry as :func:`read_zoo_entry` returns it.
     :return: ``(algorithm_kwargs, env_kwargs)``, see :func:`load_zoo_entry`.
     """
-    entry = {key: value for key, value in raw.items() if key not in ZOO_ONLY_KEYS}
+    entry = {key: value for key, value in entry_values(raw, "the zoo entry").items() if key not in ZOO_ONLY_KEYS}
     for key in ("replay_buffer_kwargs", "policy_kwargs"):
         if isinstance(entry.get(key), str):
             entry[key] = eval(entry[key], {"dict": dict})  # the zoo's convention: "dict(...)" strings

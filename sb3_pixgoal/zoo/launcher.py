@@ -7,12 +7,16 @@ Optuna sampler to ``HYPERPARAMS_SAMPLER``), fills in the flags this package alwa
 own ``train()`` / ``enjoy()``, so every zoo flag (``--optimize --storage --study-name``, ``-params``, ...) works.
 """
 
+import argparse
 import functools
+import importlib
 import os
 import random
 import sys
 import time
 from typing import Any
+
+import yaml
 
 import sb3_pixgoal.envs  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
 from sb3_pixgoal.training.allocator import reuse_freed_memory
@@ -32,7 +36,7 @@ except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("sb3_pixgoal.zoo needs rl-zoo3 and optuna: pip install 'sb3_pixgoal[zoo]'") from error
 
 from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
-from sb3_pixgoal.zoo.config import find_zoo_config
+from sb3_pixgoal.zoo.config import entry_values, find_zoo_config, read_zoo_config
 from sb3_pixgoal.zoo.sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
 
 #: Name of the algorithm in rl-zoo3 (``--algo``, log folder ``<log-folder>/contrastive_td3/``).
@@ -56,6 +60,9 @@ class PixGoalExperimentManager(ExperimentManager):
         # rl-zoo3 reads lin_<value> for learning_rate only; the policy has two more learning rates.
         from sb3_pixgoal.zoo.config import parse_policy_schedules
 
+        if self.algo == ALGO_NAME:  # checked, with its numbers read as sb3-pixgoal train reads them (2e2 is 200)
+            where = f"{self.config}: {self.env_name.gym_id}"
+            hyperparams = entry_values(hyperparams, where, tuple(self.custom_hyperparams or ()))
         processed = super()._preprocess_hyperparams(hyperparams)
         if isinstance(processed[0].get("policy_kwargs"), dict):
             processed[0]["policy_kwargs"] = parse_policy_schedules(processed[0]["policy_kwargs"])
@@ -268,6 +275,68 @@ class GoalSuccessZooCallback(BaseCallback):
         return True
 
 
+def _params(values: list[str]) -> dict[str, Any]:
+    """
+    :param values: The ``-params`` arguments, ``KEY:VALUE`` each.
+    :return: The values as rl-zoo3's ``StoreDict`` evaluates them (Python expressions, in its module's names).
+    :raises ValueError: For an argument without ``:`` or a value that does not evaluate, naming it.
+    """
+    import rl_zoo3.utils
+
+    params = {}
+    for argument in values:
+        key, colon, value = argument.partition(":")
+        if not colon or not key:
+            raise ValueError(f"-params {argument!r} is not KEY:VALUE: write e.g. -params batch_size:64.")
+        try:
+            params[key] = eval(value, vars(rl_zoo3.utils))  # as StoreDict does
+        except Exception as error:
+            raise ValueError(
+                f"-params {argument!r}: {value!r} is not a Python expression ({type(error).__name__}: {error}); "
+                "quote strings, e.g. -params reward_fn:\"'oracle'\"."
+            ) from None
+    return params
+
+
+def check_train_arguments(argv: list[str]) -> None:
+    """
+    Check what ``train`` reads before rl-zoo3 reads it, so that a mistake is one line naming the file, key or flag
+    (rl-zoo3 would fail later with a traceback): the env id, the config (a YAML mapping with an entry for the env),
+    the entry's keys and values and the ``-params`` on top of them (:func:`~sb3_pixgoal.zoo.config.entry_values`).
+
+    :param argv: The arguments handed to rl-zoo3 (:func:`with_defaults`).
+    :raises ValueError: Naming the problem and the fix.
+    :raises FileNotFoundError: If the config is missing.
+    """
+    import gymnasium as gym
+
+    from sb3_pixgoal.envs import ENV_IDS
+
+    parser = argparse.ArgumentParser(add_help=False)  # rl-zoo3's own flags, of the same names
+    parser.add_argument("--algo", default=ALGO_NAME)
+    parser.add_argument("--env", default="CartPole-v1")
+    parser.add_argument("-conf", "--conf-file", default=None)
+    parser.add_argument("-params", "--hyperparams", nargs="+", default=[])
+    parser.add_argument("--gym-packages", nargs="+", default=[])
+    args, _ = parser.parse_known_args(argv)
+    if args.algo != ALGO_NAME:
+        return
+    for package in args.gym_packages:
+        importlib.import_module(package)
+    if args.env not in gym.registry:
+        raise ValueError(f"Unknown --env {args.env!r}: give a registered env id, e.g. {', '.join(ENV_IDS)}.")
+    params = _params(args.hyperparams)
+    if args.conf_file is None or not args.conf_file.endswith((".yml", ".yaml")):
+        return  # rl-zoo3 reads a Python config module itself
+    entries = read_zoo_config(args.conf_file, flag="-conf", loader=yaml.UnsafeLoader)  # rl-zoo3's loader
+    entry = entries.get(args.env, entries.get("default"))
+    if entry is None:
+        raise ValueError(
+            f"{args.conf_file} has no entry for {args.env!r}; it has {sorted(entries)}: add one, or pass -conf PATH."
+        )
+    entry_values({**entry, **params}, f"{args.conf_file}: {args.env}", tuple(params))
+
+
 def main(argv: list[str] | None = None) -> None:
     """
     Entry point: ``python -m sb3_pixgoal.zoo train|enjoy [rl-zoo3 flags]``.
@@ -278,7 +347,14 @@ def main(argv: list[str] | None = None) -> None:
     if not argv or argv[0] not in COMMANDS:
         print(f"usage: python -m sb3_pixgoal.zoo {{{','.join(COMMANDS)}}} [rl-zoo3 options]", file=sys.stderr)
         raise SystemExit(2)
-    command, zoo_argv = argv[0], with_defaults(argv[0], argv[1:])
+    command = argv[0]
+    try:
+        zoo_argv = with_defaults(command, argv[1:])  # finds the shipped config
+        if command == "train":
+            check_train_arguments(zoo_argv)
+    except (ValueError, OSError) as error:  # a mistake in what the user gave: one line, as sb3-pixgoal's CLI prints
+        print(f"python -m sb3_pixgoal.zoo {command}: error: {' '.join(str(error).split())}", file=sys.stderr)
+        raise SystemExit(2) from None
     register_zoo()
     reuse_freed_memory()
     storage, study_name = _option_value(zoo_argv, "--storage"), _option_value(zoo_argv, "--study-name")
