@@ -176,3 +176,49 @@ def test_summary_reps_below_one_and_a_line_without_n_updates(tmp_path: Path, cap
     for command in (["summary", str(run), "--reps", "50"], ["plot", str(run), "--output", str(tmp_path / "c.png")]):
         line = one_line_error(capsys, *command)
         assert line.startswith(f"sb3-pixgoal {command[0]}: error: {path}, line 4, has no n_updates"), line
+
+
+def test_pretrain_encoder_on_a_truncated_dataset_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
+
+    save_dataset(str(tmp_path / "data.npz"), **collect_dataset(make_env("PixelGoalPointMass-v0"), 2, progress_bar=False))
+    whole = (tmp_path / "data.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(whole[: len(whole) // 2])  # a kill or a full disk mid-write
+    line = one_line_error(capsys, "pretrain-encoder", str(tmp_path / "cut.npz"), "--output", str(tmp_path / "enc.pt"))
+    assert line.startswith(f"sb3-pixgoal pretrain-encoder: error: {tmp_path / 'cut.npz'} is not a whole dataset .npz"), line
+    assert line.endswith("collect it again with `sb3-pixgoal collect`.")
+
+
+@pytest.fixture(scope="module")
+def stock_td3_zip(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A stock SB3 TD3 trained on point_mass at 36 px: its zip records no env id."""
+    from stable_baselines3 import TD3
+
+    model = TD3("MultiInputPolicy", make_env("PixelGoalPointMass-v0"), buffer_size=100, learning_starts=10, batch_size=8,
+                policy_kwargs=dict(net_arch=[16]), seed=0, device="cpu")  # fmt: skip
+    model.learn(12)
+    path = tmp_path_factory.mktemp("stock") / "td3.zip"
+    model.save(path)
+    return path
+
+
+def test_eval_of_a_zip_that_names_no_env(stock_td3_zip: Path, point_mass_zip: Path, capsys: pytest.CaptureFixture) -> None:
+    flags = ["--algo", "td3", "--n-pairs", "2", "--episode-length", "5", "--output", "", "--no-progress"]
+    # Without --env it was scored on the default env (reacher) without a word: now it needs --env.
+    line = one_line_error(capsys, "eval", str(stock_td3_zip), *flags)
+    assert line == (
+        f"sb3-pixgoal eval: error: The model records no env id ({stock_td3_zip}: a stock SB3 zip, or one saved before "
+        "sb3-pixgoal recorded it): pass --env, the env it was trained on."
+    )
+    # With --env, it is scored there, and a one-line warning names the zip and the env.
+    main(["eval", str(stock_td3_zip), "--env", "PixelGoalPointMass-v0", *flags])
+    captured = capsys.readouterr()
+    assert captured.err.strip().splitlines() == [
+        f"sb3-pixgoal eval: warning: The model records no env id ({stock_td3_zip}: a stock SB3 zip, or one saved before "
+        "sb3-pixgoal recorded it): it acts in --env PixelGoalPointMass-v0 as given, and only the observation and action "
+        "spaces are checked."
+    ]
+    assert json.loads(captured.out.strip().splitlines()[-1])["env"] == "PixelGoalPointMass-v0"
+    # A model that records its env is scored there without --env.
+    main(["eval", str(point_mass_zip), *flags[2:]])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["env"] == "PixelGoalPointMass-v0"

@@ -180,7 +180,29 @@ def image_size_of(model: Any, default: int) -> int:
     return default
 
 
-def check_model_fits_env(model: Any, env: gym.Env, env_id: str) -> None:
+def no_env_id(path: str) -> str:
+    """
+    :param path: A saved model that records no env id.
+    :return: What that means, the start of a message.
+    """
+    return f"The model records no env id ({path}: a stock SB3 zip, or one saved before sb3-pixgoal recorded it)"
+
+
+def env_of_model(model: Any, path: str, env_id: str | None) -> str:
+    """
+    :param model: A loaded model.
+    :param path: Its file.
+    :param env_id: The ``--env`` given, or None.
+    :return: The env to act in: ``--env``, else the one the model records.
+    :raises ValueError: If neither names one: a model that records no env is scored only on an env named for it.
+    """
+    chosen = env_id or getattr(model, "env_id", None)
+    if chosen is None:
+        raise ValueError(f"{no_env_id(path)}: pass --env, the env it was trained on.")
+    return chosen
+
+
+def check_model_fits_env(model: Any, env: gym.Env, env_id: str, path: str = "") -> None:
     """
     Check that a model can act in an env: the env it was trained on (where the model recorded it, as
     ``ContrastiveTD3.env_id`` and the ``env_id`` of its policy; a warning says when it did not), and the same
@@ -189,6 +211,7 @@ def check_model_fits_env(model: Any, env: gym.Env, env_id: str) -> None:
     :param model: A loaded model.
     :param env: The env it will act in.
     :param env_id: The env's id, as the user gave it.
+    :param path: The model's file, named in the warning.
     :raises ValueError: Naming what differs and the fix.
     """
     trained_on = getattr(model, "env_id", None)
@@ -196,8 +219,8 @@ def check_model_fits_env(model: Any, env: gym.Env, env_id: str) -> None:
         raise ValueError(f"The model was trained on {trained_on}, not {env_id}: pass --env {trained_on}.")
     if trained_on is None:
         warnings.warn(
-            f"The model records no env id (saved before sb3-pixgoal recorded one, or by another library): {env_id} is "
-            "taken as given, and only the observation and action spaces are checked.",
+            f"{no_env_id(path or 'its file')}: it acts in --env {env_id} as given, and only the observation and "
+            "action spaces are checked.",
             stacklevel=2,
         )
     model_space, env_space = getattr(model, "observation_space", None), env.observation_space

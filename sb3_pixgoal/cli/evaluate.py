@@ -11,6 +11,7 @@ from sb3_pixgoal.cli.common import (
     check_env_id,
     check_model_fits_env,
     check_output_file,
+    env_of_model,
     eval_set_argument,
     image_size_of,
     load_model,
@@ -70,8 +71,11 @@ def evaluate(args: argparse.Namespace) -> dict:
     set_kwargs = dict(n_pairs=args.n_pairs, n_starts=args.n_starts, n_goals=args.n_goals)
     seeds = eval_set_seeds(args.eval_set, args.protocol, **set_kwargs)  # a bad set fails before anything is loaded
     n_pairs = math.prod(len(seed_range) for seed_range in seeds)  # at least, for the benchmark's goals
-    check_env_id(args.env)
+    if args.env is not None:
+        check_env_id(args.env)  # before the model is loaded
     model = load_model(args.model, args.algo, args.device)
+    env_id = env_of_model(model, args.model, args.env)
+    check_env_id(env_id)
     choose_actor(model, args.actor)
     image_size = args.image_size or image_size_of(model, 64)
     env_kwargs = dict(image_size=image_size)
@@ -79,9 +83,9 @@ def evaluate(args: argparse.Namespace) -> dict:
         env_kwargs["episode_length"] = args.episode_length
     if args.action_repeat is not None:
         env_kwargs["action_repeat"] = args.action_repeat
-    envs = [gym.make(args.env, **env_kwargs)]
-    check_model_fits_env(model, envs[0], args.env)
-    envs += [gym.make(args.env, **env_kwargs) for _ in range(min(args.n_parallel, n_pairs) - 1)]
+    envs = [gym.make(env_id, **env_kwargs)]
+    check_model_fits_env(model, envs[0], env_id, args.model)
+    envs += [gym.make(env_id, **env_kwargs) for _ in range(min(args.n_parallel, n_pairs) - 1)]
     pairs = make_eval_pairs(envs[0], args.eval_set, args.protocol, **set_kwargs)
     summary: dict[str, Any] = evaluate_goal_success(
         model, envs, pairs, deterministic=not args.stochastic, progress_bar=not args.no_progress
@@ -92,7 +96,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         model=str(args.model),
         algo=args.algo,
         actor=args.actor,
-        env=args.env,
+        env=env_id,
         eval_set=args.eval_set,
         protocol=args.protocol,
         **set_sizes(args.protocol, **set_kwargs),
@@ -126,7 +130,11 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         help="ContrastiveTD3: act with the online or the target (Polyak-averaged) actor; 'saved' keeps the model's "
         "predict_with_target_actor.",
     )
-    parser.add_argument("--env", default="PixelGoalReacher-v0", help="Registered env id.")
+    parser.add_argument(
+        "--env",
+        default=None,
+        help="Registered env id (default: the one the model records; a model that records none needs it).",
+    )
     parser.add_argument(
         "--eval-set",
         default="dev",

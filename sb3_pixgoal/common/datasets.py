@@ -9,6 +9,8 @@ Keys (``E`` episodes of ``T`` steps, frames ``(C, H, W)``, actions of size ``A``
 - ``env_id`` (0-d string array), ``image_size`` and ``action_repeat`` (0-d int arrays)
 """
 
+import zipfile
+import zlib
 from collections.abc import Callable
 from typing import Any
 
@@ -90,9 +92,16 @@ def load_dataset(path: str) -> dict[str, Any]:
 
     :param path: The ``.npz`` file.
     :return: The arrays by key; ``env_id`` as ``str``, ``image_size`` and ``action_repeat`` as ``int``.
+    :raises ValueError: If the file is not a whole ``.npz`` (cut short by a kill or a full disk, or another file).
     """
-    with np.load(path, allow_pickle=False) as file:
-        data: dict[str, Any] = {key: file[key] for key in file.files}
+    try:
+        with np.load(path, allow_pickle=False) as file:
+            data: dict[str, Any] = {key: file[key] for key in file.files}
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError) as error:  # numpy reads a cut-off zip as these
+        raise ValueError(
+            f"{path} is not a whole dataset .npz ({type(error).__name__}: {error}; cut short, or another file): "
+            "collect it again with `sb3-pixgoal collect`."
+        ) from None
     validate_dataset(data)
     for key, kind in META_KEYS.items():
         data[key] = kind(data[key].item())
