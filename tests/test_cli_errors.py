@@ -5,6 +5,7 @@ subcommand's ``--help``.
 """
 
 import argparse
+import json
 import os
 import re
 import shlex
@@ -48,7 +49,46 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (root / "runs" / "notarun" / "checkpoints" / "my_other_model.pt").write_bytes(b"not sb3-pixgoal's")
     with zipfile.ZipFile(root / "runs" / "junk.zip", "w") as archive:
         archive.writestr("notes.txt", "a zip, but no model")
+    write_misreport_cases(root / "runs")
     return root
+
+
+def write_misreport_cases(runs: Path) -> None:
+    """The inputs of the table's rows on pooling, NaN scores, logs, datasets, stock zips and configs: ``mixed`` (a
+    point_mass and a reacher run), ``twosets`` (two seeds of other evaluation sets), ``nan``, ``noupdates``,
+    ``cut.npz``, ``stock.zip`` (a stock SB3 TD3) and the configs ``eight.yml``, ``typo.yml`` and ``bad.yml``."""
+    import gymnasium as gym
+    from stable_baselines3 import TD3
+
+    from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
+    from sb3_pixgoal.zoo.config import find_zoo_config
+
+    def write_run(folder: Path, success: list[float], env: str, pairs: str) -> None:
+        folder.mkdir(parents=True)
+        lines = [dict(success_rate=s, timesteps=200 * (i + 1), n_updates=100 * (i + 1), eval_pairs=pairs)
+                 for i, s in enumerate(success)]  # fmt: skip
+        (folder / "evaluations.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+        (folder / "args.json").write_text(json.dumps(dict(env=env, run_id="0")))
+
+    write_run(runs / "mixed" / "pm", [0.9] * 3, "PixelGoalPointMass-v0", "aaaa")
+    write_run(runs / "mixed" / "re", [0.1] * 3, "PixelGoalReacher-v0", "bbbb")
+    write_run(runs / "twosets" / "seed0", [0.5] * 3, "PixelGoalPointMass-v0", "aaaa")
+    write_run(runs / "twosets" / "seed1", [0.5] * 3, "PixelGoalPointMass-v0", "cccc")
+    write_run(runs / "nan" / "seed0", [0.5, float("nan"), 0.5], "PixelGoalPointMass-v0", "aaaa")
+    write_run(runs / "noupdates", [0.5] * 3, "PixelGoalPointMass-v0", "aaaa")
+    lines = (runs / "noupdates" / "evaluations.jsonl").read_text().splitlines()
+    lines[1] = json.dumps(dict(success_rate=0.5, timesteps=400))
+    (runs / "noupdates" / "evaluations.jsonl").write_text("\n".join(lines) + "\n")
+    env = gym.make("PixelGoalPointMass-v0", image_size=36, episode_length=5)
+    save_dataset(str(runs / "whole.npz"), **collect_dataset(env, 2, progress_bar=False))
+    (runs / "cut.npz").write_bytes((runs / "whole.npz").read_bytes()[:1000])
+    stock = TD3("MultiInputPolicy", env, buffer_size=100, learning_starts=10, batch_size=8, policy_kwargs=dict(net_arch=[16]))
+    stock.learn(12)
+    stock.save(runs / "stock.zip")
+    shipped = Path(find_zoo_config()).read_text()
+    (runs / "eight.yml").write_text(shipped.replace("  batch_size: 128\n", "  batch_size: eight\n", 1))
+    (runs / "typo.yml").write_text(shipped.replace("  batch_size: 128\n", "  batch_sise: 128\n", 1))
+    (runs / "bad.yml").write_text("PixelGoalReacher-v0:\n  batch_size: [1,\n")
 
 
 def test_the_table_covers_every_kind_of_error() -> None:
