@@ -23,7 +23,7 @@ def collect(args: argparse.Namespace) -> dict:
     policy = None
     if args.model:
         model = load_model(args.model, args.algo, args.device)
-        check_model_fits_env(model, env, args.env)
+        check_model_fits_env(model, env, args.env, args.model)
         rng = np.random.default_rng(args.seed)
 
         def policy(obs: dict[str, np.ndarray]) -> np.ndarray:

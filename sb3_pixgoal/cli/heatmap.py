@@ -112,7 +112,7 @@ def heatmap(args: argparse.Namespace) -> dict:
     model = None
     if args.model:  # loaded once, for its reward encoder and its actions
         model = load_model(args.model, "contrastive_td3", args.device)
-        check_model_fits_env(model, env, args.env)
+        check_model_fits_env(model, env, args.env, args.model)
     encode = model.policy.reward_latents if model is not None else encoder_from_args(args)
     if args.goal_x is not None or args.goal_y is not None:
         if args.goal_x is None or args.goal_y is None:
