@@ -9,9 +9,11 @@ values. The rows that need code outside the package run from ``experiments/repro
 """
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
@@ -29,10 +31,11 @@ from stable_baselines3.common.noise import NormalActionNoise
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.contrastive_td3.arguments import DEFAULT_NOISE_STD
-from sb3_pixgoal.training.checkpoints import list_checkpoints
+from sb3_pixgoal.training.checkpoints import atomic_write, list_checkpoints, write_json_atomic
 from sb3_pixgoal.training.curriculum import DiverseGoalCurriculumCallback, GoalPoolWrapper
+from sb3_pixgoal.training.run import Run
+from sb3_pixgoal.training.run_lock import RunLockedError
 from sb3_pixgoal.training.run_logs import wall_clock_seconds
-from sb3_pixgoal.training.runs import build_or_resume, learn_to, run_callbacks, set_run_logger
 from sb3_pixgoal.zoo.config import (
     apply_zoo_action_noise,
     linear_schedule,
@@ -395,6 +398,39 @@ def main(
     row = dict(rows[args.row])
     env_id = row.pop("env")
     args.eval_protocol = eval_protocol_of(parser, args, env_id)
+    out = Path(args.output) / args.row / f"seed{args.seed}"
+    run = Run(out, TD3 if row.get("baseline") == "sb3_her" else algo_class, settings_file="config.json")
+    with contextlib.ExitStack() as held:
+        try:
+            held.enter_context(run.held())  # before the folder is read or written: a live run keeps it
+        except (RunLockedError, FileExistsError) as error:
+            print(f"reproduce.py: error: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
+        train_row(run, args, env_id, row, algo_class, env_wrappers, eval_wrapped)
+
+
+def train_row(
+    run: Run,
+    args: argparse.Namespace,
+    env_id: str,
+    row: dict[str, Any],
+    algo_class: type[ContrastiveTD3],
+    env_wrappers: Mapping[str, Callable[[gym.Env, Any], gym.Env]],
+    eval_wrapped: Collection[str],
+) -> None:
+    """
+    Train a row's run in its folder, which this process holds: resumed from its last complete checkpoint if it has
+    one, with the config it started with.
+
+    :param run: The run.
+    :param args: The parsed command line.
+    :param env_id: The row's env.
+    :param row: The row's other keys (as in :data:`ROWS`).
+    :param algo_class: The class of a row without a ``baseline``.
+    :param env_wrappers: As :func:`main` takes them.
+    :param eval_wrapped: As :func:`main` takes them.
+    """
+    out = run.folder
     curriculum = row.pop("curriculum", False)
     wrapping = {key: row.pop(key) for key in env_wrappers if key in row}
     baseline = row.pop("baseline", None)
@@ -403,8 +439,6 @@ def main(
     zoo_wrapper = read_zoo_entry(env_id).get("env_wrapper")
     env_kwargs = {**env_kwargs, **row.pop("env_kwargs", {})}
     hyperparams = merge_kwargs(hyperparams, row)
-    out = Path(args.output) / args.row / f"seed{args.seed}"
-    out.mkdir(parents=True, exist_ok=True)
     if pretrained:
         reward_encoder = pretrain_reward_encoder(env_id, env_kwargs, args, out)
         hyperparams = merge_kwargs(hyperparams, dict(policy_kwargs=dict(reward_encoder=reward_encoder)))
@@ -412,73 +446,69 @@ def main(
     wrapper = dict(wrapping)
     if zoo_wrapper is not None:
         wrapper["env_wrapper"] = zoo_wrapper
-    config = json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), indent=2, default=str)
-    checkpoints = str(out / "checkpoints")
-    resumed = bool(list_checkpoints(checkpoints))
-    if resumed and (out / "config.json").exists() and json.loads((out / "config.json").read_text()) != json.loads(config):
-        # The checkpoint carries the old hyperparameters; rewriting config.json would misrecord the run.
-        raise SystemExit(
-            f"{out / 'config.json'} differs from what {args.row!r} now means (the zoo YAML or the row changed since "
-            "this run started). Resume it with the config it started with, or pass a new --output folder."
+    config = json.loads(json.dumps(dict(env=env_id, env_kwargs=env_kwargs, **wrapper, **hyperparams), default=str))
+    resumed = bool(list_checkpoints(str(run.checkpoints)))
+    if resumed:  # the checkpoint carries the old hyperparameters; rewriting config.json would misrecord the run
+        try:
+            run.check_settings(config)
+        except ValueError as error:
+            print(f"reproduce.py: error: {args.row!r}: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
+    with run.start(config, new=False):
+        if baseline == "inverse":
+            metrics = run_inverse_baseline(env_id, env_kwargs, args, out)
+            metrics.update(row=args.row, seed=args.seed)
+            write_json_atomic(str(out / "final.json"), metrics)
+            print(json.dumps(metrics))
+            return
+        env = gym.make(env_id, **env_kwargs)
+        if zoo_wrapper is not None:
+            env = parse_env_wrapper(zoo_wrapper)(env)
+        callbacks: list = []
+        if curriculum:
+            env = GoalPoolWrapper(env, pool_ratio=0.5)
+            callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
+        env = wrap_env(env, wrapping, env_wrappers)
+        eval_wrapping = {key: value for key, value in wrapping.items() if key in eval_wrapped}
+
+        def build() -> Any:
+            if baseline == "sb3_her":
+                return make_sb3_her_baseline(env, hyperparams, args.seed)
+            return algo_class("MultiInputPolicy", env, seed=args.seed, **apply_zoo_action_noise(hyperparams, env.action_space))
+
+        # A killed run continues from its last complete checkpoint (model + replay buffer).
+        model, resumed, notices = run.build_or_resume(env, build, resume=resumed)
+        for notice in notices:
+            print(notice)
+        run.set_logger(model, ["csv", "log"], resumed)
+        env_steps_per_update = steps_per_update(model)  # the callbacks count env steps
+        row_callbacks, callback = run.callbacks(
+            math.ceil(args.checkpoint_freq * env_steps_per_update),
+            checkpoint_keep=1,
+            eval_env=env_id,
+            eval_freq=math.ceil(args.eval_freq * env_steps_per_update),
+            env_kwargs=env_kwargs,
+            env_wrapper=lambda eval_env: wrap_env(eval_env, eval_wrapping, env_wrappers),
+            critic_probes=args.diagnostics,
+            other_actor=args.diagnostics,
+            **eval_set_kwargs(args),
         )
-    (out / "config.json").write_text(config)
-
-    if baseline == "inverse":
-        metrics = run_inverse_baseline(env_id, env_kwargs, args, out)
-        metrics.update(row=args.row, seed=args.seed)
-        (out / "final.json").write_text(json.dumps(metrics, indent=2))
+        callbacks += row_callbacks
+        start = time.time()
+        run.learn(model, model.learning_starts + math.ceil(args.updates * env_steps_per_update), callbacks, resumed)
+        assert callback is not None
+        metrics = callback.evaluate()
+        atomic_write(str(out / "final_model.zip"), model.save)
+        atomic_write(str(out / "final_policy.zip"), model.policy.save)  # the networks alone: what results/ keeps
+        # wall_clock_s: training time summed over every resumed segment; segment_wall_clock_s: this process only.
+        metrics.update(
+            row=args.row,
+            seed=args.seed,
+            wall_clock_s=wall_clock_seconds(out),
+            segment_wall_clock_s=round(time.time() - start, 1),
+        )
+        write_json_atomic(str(out / "final.json"), metrics)
         print(json.dumps(metrics))
-        return
-    env = gym.make(env_id, **env_kwargs)
-    if zoo_wrapper is not None:
-        env = parse_env_wrapper(zoo_wrapper)(env)
-    callbacks: list = []
-    if curriculum:
-        env = GoalPoolWrapper(env, pool_ratio=0.5)
-        callbacks.append(DiverseGoalCurriculumCallback(n_goals=32, n_candidates=1024, refresh_freq=1000))
-    env = wrap_env(env, wrapping, env_wrappers)
-    eval_wrapping = {key: value for key, value in wrapping.items() if key in eval_wrapped}
-
-    def build() -> Any:
-        if baseline == "sb3_her":
-            return make_sb3_her_baseline(env, hyperparams, args.seed)
-        return algo_class("MultiInputPolicy", env, seed=args.seed, **apply_zoo_action_noise(hyperparams, env.action_space))
-
-    # A killed run continues from its last complete checkpoint (model + replay buffer).
-    model_class = TD3 if baseline == "sb3_her" else algo_class
-    model, resumed, notices = build_or_resume(out, env, build, resume=resumed, algo_class=model_class)
-    for notice in notices:
-        print(notice)
-    set_run_logger(model, out, ["csv", "log"], resumed)
-    env_steps_per_update = steps_per_update(model)  # the callbacks count env steps
-    run, callback = run_callbacks(
-        out,
-        math.ceil(args.checkpoint_freq * env_steps_per_update),
-        checkpoint_keep=1,
-        eval_env=env_id,
-        eval_freq=math.ceil(args.eval_freq * env_steps_per_update),
-        env_kwargs=env_kwargs,
-        env_wrapper=lambda eval_env: wrap_env(eval_env, eval_wrapping, env_wrappers),
-        critic_probes=args.diagnostics,
-        other_actor=args.diagnostics,
-        **eval_set_kwargs(args),
-    )
-    callbacks += run
-    start = time.time()
-    learn_to(model, model.learning_starts + math.ceil(args.updates * env_steps_per_update), callbacks, resumed)
-    assert callback is not None
-    metrics = callback.evaluate()
-    model.save(out / "final_model")
-    model.policy.save(out / "final_policy.zip")  # the networks alone: what results/ keeps to re-score a run
-    # wall_clock_s: training time summed over every resumed segment; segment_wall_clock_s: this process only.
-    metrics.update(
-        row=args.row,
-        seed=args.seed,
-        wall_clock_s=wall_clock_seconds(out),
-        segment_wall_clock_s=round(time.time() - start, 1),
-    )
-    (out / "final.json").write_text(json.dumps(metrics, indent=2))
-    print(json.dumps(metrics))
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ MOVED = {
     "sb3_pixgoal.common.buffers": "sb3_pixgoal.her.buffers",
     "sb3_pixgoal.common.labellers": "sb3_pixgoal.her.labellers",
     "sb3_pixgoal.common.rewards": "sb3_pixgoal.her.rewards",
-    "sb3_pixgoal.common.training": "sb3_pixgoal.training.runs",
+    "sb3_pixgoal.common.training": "sb3_pixgoal.training.run",
     "sb3_pixgoal.common.checkpoints": "sb3_pixgoal.training.checkpoints",
     "sb3_pixgoal.common.callbacks": "sb3_pixgoal.training.callbacks",
     "sb3_pixgoal.common.eval_sets": "sb3_pixgoal.training.eval_sets",

@@ -23,8 +23,8 @@ from sb3_pixgoal.training.checkpoints import (
     load_latest_checkpoint,
     read_manifest,
     record_name,
-    resume_logger,
 )
+from sb3_pixgoal.training.run_logs import resume_logger
 
 ENV_KWARGS = dict(image_size=36, episode_length=5)
 TINY_CLI = '{"net_arch": [32, 32], "features_extractor_kwargs": {"features_dim": 16, "n_filters": [8, 8], "strides": [2, 2]}}'

@@ -5,20 +5,29 @@ import glob
 import json
 import os
 import secrets
-import sys
 import warnings
 from collections.abc import Callable
 from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import CSVOutputFormat, HumanOutputFormat, KVWriter, Logger, make_output_format
 from stable_baselines3.common.type_aliases import GymEnv
 
 #: The manifest names the newest complete checkpoint; it is written last, so whatever it names is whole.
 MANIFEST = "checkpoint.json"
-#: Prefix of files being written; they are never read and are removed when a checkpoint callback starts.
+#: Prefix of files being written; they are never read, and :func:`remove_half_written` removes them.
 TMP_PREFIX = ".tmp-"
+
+
+def remove_half_written(folder: str) -> None:
+    """
+    Remove the files that a kill left half written in a folder (:data:`TMP_PREFIX`): never complete, never named.
+
+    :param folder: A folder that :func:`atomic_write` writes into (nothing happens if it is missing).
+    """
+    for path in glob.glob(os.path.join(glob.escape(folder), TMP_PREFIX + "*")):
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(path)
 
 
 def _fsync_dir(folder: str) -> None:
@@ -187,9 +196,7 @@ class AtomicCheckpointCallback(BaseCallback):
 
     def _init_callback(self) -> None:
         os.makedirs(self.save_path, exist_ok=True)
-        # Leftovers of a crash mid-write: never complete, never named by the manifest.
-        for path in glob.glob(os.path.join(glob.escape(self.save_path), TMP_PREFIX + "*")):
-            os.remove(path)
+        remove_half_written(self.save_path)
         entries = list_checkpoints(self.save_path)
         check_run_id(self.save_path, entries, self.run_id)
         # The model was loaded from a checkpoint at its step (or starts at 0): the next save is due after it.
@@ -224,7 +231,6 @@ class AtomicCheckpointCallback(BaseCallback):
             entry["replay_buffer"] = f"{self.name_prefix}_replay_buffer_{steps}_steps.pkl"
             atomic_write(os.path.join(self.save_path, entry["replay_buffer"]), self.model.save_replay_buffer)  # type: ignore[attr-defined]
         write_json_atomic(os.path.join(self.save_path, record_name(entry["model"])), entry)
-        # Checkpoints at or past this step are of an attempt that was resumed from an older one: they go too.
         # Checkpoints past this step are of an attempt that was resumed from an older one: they go too.
         history = [e for e in reversed(list_checkpoints(self.save_path)) if e["num_timesteps"] < steps] + [entry]
         kept = history[-self.keep_last :]
@@ -322,48 +328,3 @@ def existing_file(save_path: str, name: str) -> str:
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path} is missing")
     return path
-
-
-class AppendingCSVOutputFormat(CSVOutputFormat):
-    """
-    SB3's CSV writer that continues an existing file instead of truncating it (for resumed runs).
-
-    :param filename: The CSV file.
-    """
-
-    def __init__(self, filename: str) -> None:
-        if not os.path.exists(filename) or os.path.getsize(filename) == 0:
-            super().__init__(filename)
-            return
-        self.file = open(filename, "r+")  # closed by close(), as upstream
-        text = self.file.read()
-        if not text.endswith("\n"):
-            # A kill mid-row leaves a partial last line: drop it.
-            text = text[: text.rfind("\n") + 1]
-            self.file.seek(0)
-            self.file.truncate()
-            self.file.write(text)
-        header = text.split("\n", 1)[0]
-        self.keys = header.split(",") if header else []
-        self.separator, self.quotechar = ",", '"'
-        self.file.seek(0, os.SEEK_END)
-
-
-def resume_logger(folder: str, format_strings: list[str]) -> Logger:
-    """
-    An SB3 logger like ``configure(folder, format_strings)`` whose ``progress.csv`` is appended to, not overwritten.
-
-    :param folder: Log folder.
-    :param format_strings: Output formats (``stdout``, ``csv``, ``log``, ``json``, ``tensorboard``).
-    :return: The logger.
-    """
-    os.makedirs(folder, exist_ok=True)
-    outputs: list[KVWriter] = []
-    for name in format_strings:
-        if name == "csv":
-            outputs.append(AppendingCSVOutputFormat(os.path.join(folder, "progress.csv")))
-        elif name == "stdout":
-            outputs.append(HumanOutputFormat(sys.stdout))
-        else:
-            outputs.append(make_output_format(name, folder))
-    return Logger(folder=folder, output_formats=outputs)

@@ -39,6 +39,20 @@ def _flock(fd: int) -> bool:
     return False
 
 
+def _open_lock(path: Path, flags: int) -> int:
+    """Open the lock file itself, never a file a symbolic link in its place points to (the run would write its pid
+    there)."""
+    try:
+        return os.open(path, flags | getattr(os, "O_NOFOLLOW", 0), 0o666)
+    except OSError as error:
+        if os.path.islink(path):
+            raise FileExistsError(
+                f"{path} is a symbolic link, and a run's lock is never written through one: remove it "
+                f"(rm {path}) and start again."
+            ) from error
+        raise
+
+
 def _locked_error(folder: Path, fd: int) -> RunLockedError:
     return RunLockedError(
         f"{folder} is in use by a live run (pid {_holder_pid(fd)}): wait for it to end or stop it, or give another --output."
@@ -52,11 +66,12 @@ def check_unlocked(folder: str | Path) -> None:
 
     :param folder: The run folder.
     :raises RunLockedError: If another live process holds it, naming that process's pid.
+    :raises FileExistsError: If the lock file is a symbolic link.
     """
     path = Path(folder) / LOCK_FILE
-    if not path.exists():
+    if not os.path.lexists(path):
         return
-    fd = os.open(path, os.O_RDONLY)
+    fd = _open_lock(path, os.O_RDONLY)
     try:
         if not _flock(fd):
             raise _locked_error(Path(folder), fd)
@@ -68,16 +83,17 @@ def check_unlocked(folder: str | Path) -> None:
 def run_lock(folder: str | Path) -> Iterator[None]:
     """
     Hold the run folder for the ``with`` block: ``fcntl.flock`` on :data:`LOCK_FILE` in it (the folder is made if
-    missing). The kernel drops the lock when the process ends however it ends, SIGKILL included, so a killed run's
-    folder is free at once and no lock is ever stale.
+    missing), opened without following a symbolic link. The kernel drops the lock when the process ends however it
+    ends, SIGKILL included, so a killed run's folder is free at once and no lock is ever stale.
 
     :param folder: The run folder.
     :raises RunLockedError: If another live process holds it, naming that process's pid.
+    :raises FileExistsError: If the lock file is a symbolic link.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_FILE
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    fd = _open_lock(path, os.O_RDWR | os.O_CREAT)
     try:
         if not _flock(fd):
             raise _locked_error(folder, fd)

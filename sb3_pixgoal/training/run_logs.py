@@ -1,13 +1,24 @@
 """A run folder's logs: ``evaluations.jsonl`` (one line per evaluation, appended so that a kill can only cut off its
-last line) and SB3's ``progress.csv``, and reading them back."""
+last line) and SB3's logger files (``progress.csv``, ``progress.json``, ``log.txt``), appended to across the segments
+of a resumed run, and reading them back."""
 
 import csv
 import json
 import os
+import sys
 import warnings
 from itertools import pairwise
 from pathlib import Path
 from typing import BinaryIO
+
+from stable_baselines3.common.logger import (
+    CSVOutputFormat,
+    HumanOutputFormat,
+    JSONOutputFormat,
+    KVWriter,
+    Logger,
+    make_output_format,
+)
 
 
 def _run_file(path: str | Path, name: str) -> Path:
@@ -197,3 +208,84 @@ def window_means(path: str | Path, keys: list[str], window: int = 2000) -> dict[
             if by_update[n_updates].get(key):
                 values.setdefault(key, []).append(float(by_update[n_updates][key]))
     return {start: {key: sum(v) / len(v) for key, v in values.items()} for start, values in windows.items()}
+
+
+class AppendingCSVOutputFormat(CSVOutputFormat):
+    """
+    SB3's CSV writer that continues an existing file instead of truncating it (for resumed runs).
+
+    :param filename: The CSV file.
+    """
+
+    def __init__(self, filename: str) -> None:
+        if not os.path.exists(filename) or os.path.getsize(filename) == 0:
+            super().__init__(filename)
+            return
+        self.file = open(filename, "r+")  # closed by close(), as upstream
+        text = self.file.read()
+        if not text.endswith("\n"):
+            # A kill mid-row leaves a partial last line: drop it.
+            text = text[: text.rfind("\n") + 1]
+            self.file.seek(0)
+            self.file.truncate()
+            self.file.write(text)
+        header = text.split("\n", 1)[0]
+        self.keys = header.split(",") if header else []
+        self.separator, self.quotechar = ",", '"'
+        self.file.seek(0, os.SEEK_END)
+
+
+class AppendingJSONOutputFormat(JSONOutputFormat):
+    """
+    SB3's JSON-lines writer (``progress.json``) that continues an existing file, a line cut off by a kill dropped.
+
+    :param filename: The JSON-lines file.
+    """
+
+    def __init__(self, filename: str) -> None:
+        with open(filename, "ab+") as file_handler:
+            _end_last_line(file_handler)
+        self.file = open(filename, "a")  # closed by close(), as upstream
+
+
+class AppendingHumanOutputFormat(HumanOutputFormat):
+    """
+    SB3's human-readable writer (``log.txt``) that continues an existing file.
+
+    :param filename: The text file.
+    """
+
+    def __init__(self, filename: str) -> None:
+        super().__init__(open(filename, "a"))
+        self.own_file = True  # close() closes it, as for a file SB3 opened itself
+
+
+#: SB3 logger format -> the file it writes in the run folder and the writer that appends to it.
+APPENDING_FORMATS = {
+    "csv": ("progress.csv", AppendingCSVOutputFormat),
+    "json": ("progress.json", AppendingJSONOutputFormat),
+    "log": ("log.txt", AppendingHumanOutputFormat),
+}
+
+
+def resume_logger(folder: str | Path, format_strings: list[str]) -> Logger:
+    """
+    An SB3 logger like ``configure(folder, format_strings)`` whose files are appended to, not overwritten: the rows
+    of earlier segments of a run stay in ``progress.csv``, ``progress.json`` and ``log.txt`` (TensorBoard starts an
+    event file of its own).
+
+    :param folder: Log folder.
+    :param format_strings: Output formats (``stdout``, ``csv``, ``log``, ``json``, ``tensorboard``).
+    :return: The logger.
+    """
+    os.makedirs(folder, exist_ok=True)
+    outputs: list[KVWriter] = []
+    for name in format_strings:
+        if name in APPENDING_FORMATS:
+            file_name, writer = APPENDING_FORMATS[name]
+            outputs.append(writer(os.path.join(folder, file_name)))
+        elif name == "stdout":
+            outputs.append(HumanOutputFormat(sys.stdout))
+        else:
+            outputs.append(make_output_format(name, str(folder)))
+    return Logger(folder=str(folder), output_formats=outputs)

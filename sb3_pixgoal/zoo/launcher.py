@@ -7,6 +7,7 @@ Optuna sampler to ``HYPERPARAMS_SAMPLER``), fills in the flags this package alwa
 own ``train()`` / ``enjoy()``, so every zoo flag (``--optimize --storage --study-name``, ``-params``, ...) works.
 """
 
+import contextlib
 import functools
 import os
 import random
@@ -18,7 +19,7 @@ import sb3_pixgoal.envs  # noqa: F401  (registers the PixelGoal* envs; sets MUJO
 from sb3_pixgoal.training.allocator import reuse_freed_memory
 from sb3_pixgoal.training.callbacks import GoalSuccessEvalCallback, evaluation_due
 from sb3_pixgoal.training.checkpoints import existing_file, read_json, record_name
-from sb3_pixgoal.training.runs import run_callbacks
+from sb3_pixgoal.training.run import Run
 
 try:
     import rl_zoo3
@@ -76,15 +77,43 @@ class PixGoalExperimentManager(ExperimentManager):
     def create_callbacks(self) -> None:
         """
         rl-zoo3's callbacks, with its ``--save-freq`` checkpoint (the model alone) replaced by the package's
-        (:func:`~sb3_pixgoal.training.runs.run_callbacks`): model and replay buffer, written atomically in
+        (:meth:`~sb3_pixgoal.training.run.Run.callbacks`): model and replay buffer, written atomically in
         ``<run folder>/checkpoints``, so that ``--trained-agent`` on one of them resumes the run with its buffer.
         """
         save_freq, self.save_freq = self.save_freq, 0
         super().create_callbacks()
         self.save_freq = save_freq
         if save_freq > 0:
-            checkpoints, _ = run_callbacks(self.save_path, max(save_freq // self.n_envs, 1))
+            checkpoints, _ = Run(self.save_path, ContrastiveTD3).callbacks(max(save_freq // self.n_envs, 1))
             self.callbacks += checkpoints
+
+    def learn(self, model: BaseAlgorithm) -> None:
+        """
+        rl-zoo3's training, with the run folder held by this process (:meth:`~sb3_pixgoal.training.run.Run.held`)
+        until the trained model is saved (:meth:`save_trained_model`), so that no other run writes into it meanwhile.
+
+        :param model: The model to train.
+        """
+        self._held = contextlib.ExitStack()
+        self._held.enter_context(Run(self.save_path, ContrastiveTD3).held())
+        try:
+            super().learn(model)
+        except BaseException:
+            self._held.close()
+            raise
+
+    def save_trained_model(self, model: BaseAlgorithm) -> None:
+        """
+        rl-zoo3's final save, then the run folder's lock released.
+
+        :param model: The trained model.
+        """
+        try:
+            super().save_trained_model(model)
+        finally:
+            held = getattr(self, "_held", None)
+            if held is not None:
+                held.close()
 
     def _load_pretrained_agent(self, hyperparams: dict[str, Any], env: VecEnv) -> BaseAlgorithm:
         # rl-zoo3 restores a replay_buffer.pkl beside the model; a package checkpoint names its own in its record.

@@ -9,6 +9,10 @@ from typing import Any
 
 import numpy as np
 
+from sb3_pixgoal.training.callbacks import rollout_episode
+from sb3_pixgoal.training.checkpoints import atomic_write, write_json_atomic
+from sb3_pixgoal.training.eval_sets import success_standard_error
+
 
 def image_strip(frames: list[np.ndarray], goal: np.ndarray, scale: int = 3) -> np.ndarray:
     """
@@ -65,9 +69,6 @@ def write_rollouts(path: Path, model: Any, evaluation: Any, n_episodes: int) -> 
     """
     import cv2
 
-    from sb3_pixgoal.training.callbacks import rollout_episode
-    from sb3_pixgoal.training.checkpoints import atomic_write
-
     strips = []
     for episode in range(n_episodes):
         start, goal = evaluation.pairs[episode % len(evaluation.pairs)]
@@ -83,6 +84,20 @@ def write_rollouts(path: Path, model: Any, evaluation: Any, n_episodes: int) -> 
             raise OSError(f"cv2.imwrite could not write {path}")
 
     atomic_write(str(path), write)
+
+
+def final_evaluation(model: Any, evaluation: Any) -> dict[str, Any]:
+    """
+    :param model: The trained model.
+    :param evaluation: The run's evaluation callback, initialised on ``model``.
+    :return: The last evaluation if it is of this model (at its step and its update: an evaluation at the last step
+        may come before that step's updates), else a new one of it.
+    """
+    last = evaluation.evaluations[-1] if evaluation.evaluations else None
+    now = (model.num_timesteps, getattr(model, "_n_updates", 0))
+    if last is not None and (last["timesteps"], last.get("n_updates")) == now:
+        return last
+    return evaluation.evaluate()
 
 
 def write_final_outputs(
@@ -101,15 +116,11 @@ def write_final_outputs(
     :param write: The outputs to write (:func:`final_outputs`, or those of them that are missing).
     :return: The run's summary (as in ``summary.json``).
     """
-    from sb3_pixgoal.training.checkpoints import atomic_write, write_json_atomic
-    from sb3_pixgoal.training.eval_sets import success_standard_error
-
     output = Path(settings["output"])
     if "model.zip" in write:
         atomic_write(str(output / "model.zip"), model.save)
     # The summary's success is the default evaluation of the final model, not a handful of rollouts.
-    last = evaluation.evaluations[-1] if evaluation.evaluations else None
-    final = last if last is not None and last["timesteps"] == model.num_timesteps else evaluation.evaluate()
+    final = final_evaluation(model, evaluation)
     best = output / "best_model.zip"
     if "best_model.zip" in write and not zipfile.is_zipfile(best):  # the evaluation above did not write it
         if final["success_rate"] >= max(e["success_rate"] for e in evaluation.evaluations):
