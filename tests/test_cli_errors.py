@@ -35,7 +35,8 @@ def error_table() -> list[tuple[str, str, str]]:
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """``runs/pm`` (a finished 20-step point_mass run at 36 px), ``runs/empty``, ``runs/notarun`` (a folder with
-    another program's ``checkpoints/``) and ``runs/junk.zip`` (a zip that is no model)."""
+    another program's ``checkpoints/``), ``runs/linked`` (whose ``run.lock`` is a symbolic link) and ``runs/junk.zip``
+    (a zip that is no model)."""
     root = tmp_path_factory.mktemp("errors")
     run = root / "runs" / "pm"
     flags = ["--env", "PixelGoalPointMass-v0", "--output", str(run), "--timesteps", "20", "--image-size", "36"]
@@ -44,6 +45,8 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     flags += ["--policy-kwargs", TINY]
     main(["train", *flags, "--no-progress"])
     (root / "runs" / "empty").mkdir()
+    (root / "runs" / "linked").mkdir()
+    (root / "runs" / "linked" / "run.lock").symlink_to(root / "runs" / "empty" / "notes.txt")  # dangling
     (root / "runs" / "notarun" / "checkpoints").mkdir(parents=True)
     (root / "runs" / "notarun" / "checkpoints" / "my_other_model.pt").write_bytes(b"not sb3-pixgoal's")
     with zipfile.ZipFile(root / "runs" / "junk.zip", "w") as archive:

@@ -15,9 +15,10 @@ def collect(args: argparse.Namespace) -> dict:
     :param args: Parsed command-line arguments.
     :return: A summary: file, shapes, env.
     """
-    from sb3_pixgoal.cli.common import check_model_fits_env, load_model, make_env
+    from sb3_pixgoal.cli.common import check_model_fits_env, check_output_file, load_model, make_env
     from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
 
+    check_output_file(args.output, inputs=[args.model] if args.model else [])
     repeat = {} if args.action_repeat is None else dict(action_repeat=args.action_repeat)
     env = make_env(args.env, image_size=args.image_size, episode_length=args.episode_length, **repeat)
     policy = None

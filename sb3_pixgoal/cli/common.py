@@ -5,11 +5,13 @@ import importlib
 import os
 import warnings
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
 import torch as th
+
+from sb3_pixgoal.training.run_folder import check_not_run_file
 
 #: ``--algo`` name -> ``"module:Class"`` whose ``load(path, device=...)`` reads the saved model (imported lazily).
 ALGOS: dict[str, str] = {
@@ -67,15 +69,22 @@ def existing_file(path: str, what: str) -> str:
     return path
 
 
-def check_output_file(path: str, flag: str = "--output") -> None:
+def check_output_file(path: str, flag: str = "--output", inputs: Sequence[str] = ()) -> None:
     """
-    Check, before any work is done, that a file can be written at ``path``.
+    Check, before any work is done, that a file can be written at ``path``, and that it replaces neither an input
+    nor a file of a run.
 
     :param path: The file a subcommand writes its results to (its folders may be missing: they are made).
     :param flag: The flag that gave it.
-    :raises ValueError: If ``path`` is a folder, or a file stands where one of its folders would go.
+    :param inputs: The files the subcommand reads.
+    :raises ValueError: If ``path`` is a folder, one of ``inputs``, a file of a run folder, or a file stands where
+        one of its folders would go.
     :raises PermissionError: If the folder it would go into cannot be written.
     """
+    for read in inputs:
+        if os.path.realpath(path) == os.path.realpath(read):
+            raise ValueError(f"{flag} {path} is the file this command reads, which it would replace: give another path.")
+    check_not_run_file(path, flag)
     if os.path.isdir(path):
         raise ValueError(f"{flag} {path} is a folder: give a file path, e.g. {os.path.join(path, 'eval.json')}.")
     folder = os.path.dirname(os.path.abspath(path))

@@ -66,7 +66,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     if args.n_parallel < 1:
         raise ValueError(f"--n-parallel must be >= 1, got {args.n_parallel}.")
     if args.output:
-        check_output_file(args.output)  # before the evaluation, whose results would be lost
+        check_output_file(args.output, inputs=[args.model])  # before the evaluation, whose results would be lost
     set_kwargs = dict(n_pairs=args.n_pairs, n_starts=args.n_starts, n_goals=args.n_goals)
     seeds = eval_set_seeds(args.eval_set, args.protocol, **set_kwargs)  # a bad set fails before anything is loaded
     n_pairs = math.prod(len(seed_range) for seed_range in seeds)  # at least, for the benchmark's goals

@@ -103,9 +103,10 @@ def heatmap(args: argparse.Namespace) -> dict:
     """
     from tqdm.auto import tqdm
 
-    from sb3_pixgoal.cli.common import check_model_fits_env, load_model, make_env
+    from sb3_pixgoal.cli.common import check_model_fits_env, check_output_file, load_model, make_env
     from sb3_pixgoal.common.goal_subsets import encode_frames
 
+    check_output_file(args.output, inputs=[path for path in (args.model, args.encoder) if path])
     if args.actions and not args.model:
         raise ValueError("--actions plots a policy: give --model (a ContrastiveTD3 .zip), not --encoder.")
     env = make_env(args.env, image_size=args.image_size)

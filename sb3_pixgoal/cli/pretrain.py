@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_pixgoal.cli.common import DATASET, add_progress_argument, existing_file
+from sb3_pixgoal.cli.common import DATASET, add_progress_argument, check_output_file, existing_file
 
 
 def pretrain(args: argparse.Namespace) -> dict:
@@ -22,6 +22,9 @@ def pretrain(args: argparse.Namespace) -> dict:
     from sb3_pixgoal.common.encoders import PixelEncoder, save_pixel_encoder
     from sb3_pixgoal.common.pretraining import pretrain_encoder
 
+    # The encoder and its summary beside it (<name>.json).
+    for path in (args.output, str(Path(args.output).with_suffix(".json"))):
+        check_output_file(path, inputs=[args.dataset])
     th.manual_seed(args.seed)
     data = load_dataset(existing_file(args.dataset, DATASET))
     frames = data["frames"].reshape(-1, *data["frames"].shape[2:])
