@@ -97,8 +97,9 @@ def test_a_torn_evaluation_line_is_left_out_when_resuming(run: Path, capsys: pyt
     code, summary, err = run_cli(capsys, "train", "--resume", str(run), "--timesteps", "30")
     assert code == 0, err
     path = run / "evaluations.jsonl"
-    assert f"sb3-pixgoal train: warning: {path}: its last line was cut off (line 3" in err
-    assert [e["timesteps"] for e in read_jsonl(path)] == [10, 20, 30] and summary["num_timesteps"] == 30
+    assert f"sb3-pixgoal train: warning: {path}: its last line was cut off (line 4" in err
+    # Each length's last step is evaluated twice: before its update, then as the final model.
+    assert [e["timesteps"] for e in read_jsonl(path)] == [10, 20, 20, 30, 30] and summary["num_timesteps"] == 30
     assert path.read_text().endswith("}\n")
 
 

@@ -56,7 +56,9 @@ def test_train_reads_the_zoo_entry_and_writes_everything(tmp_path, capsys):
     assert zoo["policy_kwargs"]["predict_with_target_actor"] and model.policy.predict_with_target_actor
 
     evaluations = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
-    assert [e["timesteps"] for e in evaluations] == [12, 24] and all(e["n_episodes"] == 2 for e in evaluations)
+    # The evaluation at step 24 runs before that step's update: the final model is evaluated after it.
+    assert [e["timesteps"] for e in evaluations] == [12, 24, 24] and all(e["n_episodes"] == 2 for e in evaluations)
+    assert evaluations[-1]["n_updates"] == summary["n_updates"] > evaluations[-2]["n_updates"]
     assert not any("online_actor" in e or "critic_at_goal" in e for e in evaluations)
     # The summary reports the final evaluation on the development set, not the rollout episodes
     assert summary["success_rate"] == evaluations[-1]["success_rate"] and summary["eval_pairs"] == 2

@@ -191,6 +191,7 @@ def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_train_from_shipped_yaml(trained_run: Path) -> None:
     run_dir = trained_run / ALGO_NAME / f"{ENV_ID}_1"
     assert (run_dir / f"{ENV_ID}.zip").is_file()
+    assert (run_dir / "run.lock").is_file()  # the run held its folder (sb3_pixgoal.training.run.Run)
     config = (run_dir / ENV_ID / "config.yml").read_text()
     assert "EncoderHerReplayBuffer" in config and "GoalSuccessZooCallback" in config and "is_success" in config
     monitor = (run_dir / "0.monitor.csv").read_text().splitlines()
