@@ -290,3 +290,23 @@ def test_eval_scores_a_state_control_on_its_true_state(tmp_path, capsys):
     summary = json.loads((tmp_path / "eval.json").read_text())
     assert summary["n_episodes"] == 3 and summary["image_size"] == 64  # the pixel env's own size: nothing is drawn
     assert json.loads(capsys.readouterr().out)["success_rate"] == summary["success_rate"]
+
+
+def test_train_observation_state_trains_resumes_and_summarises(tmp_path, capsys):
+    import json
+
+    from sb3_pixgoal.cli import main
+
+    out = tmp_path / "state"
+    flags = ["--episode-length", str(EPISODE), "--learning-starts", "12", "--n-eval", "2", "--log-formats", "csv"]
+    main(
+        ["train", "--env", "PixelGoalReacher-v0", "--observation", "state", "--timesteps", "24", "--output", str(out), *flags]
+    )
+    main(["train", "--resume", str(out), "--timesteps", "30", "--no-progress"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["num_timesteps"] == 30 and 0.0 <= summary["success_rate"] <= 1.0
+    assert not list(out.glob("*.png"))  # it renders no frame to draw
+    assert json.loads((out / "args.json").read_text())["observation"] == "state"
+    capsys.readouterr()
+    main(["eval", str(out / "model.zip"), "--algo", "td3", "--env", "PixelGoalReacher-v0", "--n-pairs", "2", *flags[:2]])
+    assert json.loads(capsys.readouterr().out)["n_episodes"] == 2

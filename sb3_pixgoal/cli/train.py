@@ -3,12 +3,15 @@
 import argparse
 from collections.abc import Callable
 
+from stable_baselines3 import TD3
+
 from sb3_pixgoal.cli.common import add_progress_argument
 from sb3_pixgoal.cli.train_settings import (
     DEFAULT_TIMESTEPS,
     DEFAULTS,
     log_formats_of,
     new_run_settings,
+    observes_state,
     resumed_run_settings,
     training_env,
 )
@@ -34,10 +37,12 @@ def train(args: argparse.Namespace) -> dict:
     resume = args.resume is not None
     settings = resumed_run_settings(args) if resume else new_run_settings(args)
     formats = log_formats_of(settings["log_formats"])
-    env, build, env_kwargs = training_env(settings)
-    run = Run(settings["output"], ContrastiveTD3)
+    env, build, env_kwargs, eval_wrapper = training_env(settings)
+    run = Run(settings["output"], TD3 if observes_state(settings) else ContrastiveTD3)
     length = args.timesteps if resume else None
-    return run.train(settings, env, build, formats, env_kwargs, resume, args.overwrite, length, not args.no_progress)
+    return run.train(
+        settings, env, build, formats, env_kwargs, resume, args.overwrite, length, not args.no_progress, eval_wrapper
+    )
 
 
 def whole_number(text: str) -> int:
@@ -98,6 +103,14 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "--overwrite", action="store_true", help="Replace the run already in --output (the files it wrote are deleted)."
     )
     p_train.add_argument("--seed", type=int, default=None, help="Seed of the run (default: 0).")
+    p_train.add_argument(
+        "--observation",
+        choices=("pixels", "state"),
+        default=None,
+        help="pixels (default): ContrastiveTD3 on the frames; state: the true-state control, stock TD3 with HER on the "
+        "env's true state, its success as the reward (minus its scaled distance for reward_fn oracle_dense), with the "
+        "entry's TD3 settings, scored on the same pairs (no rollouts.png).",
+    )
     p_train.add_argument(
         "--config",
         default=None,

@@ -11,6 +11,7 @@ from typing import Any
 from sb3_pixgoal.cli.common import check_env_id, make_env
 from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
 from sb3_pixgoal.training.run import Run, run_identity
+from sb3_pixgoal.training.state_control import make_state_control, make_state_env
 from sb3_pixgoal.zoo.config import (
     apply_zoo_action_noise,
     merge_kwargs,
@@ -26,7 +27,7 @@ NOT_SAVED = ("func", "resume", "overwrite", "no_progress", "debug", "command")
 #: Defaults of the flags whose parser default is None, so that what was typed can be told from what was not.
 DEFAULTS: dict[str, Any] = dict(
     env="PixelGoalReacher-v0", output="runs/train", seed=0, eval_freq=0, n_eval=100, eval_episodes=4,
-    log_formats="stdout,csv,tensorboard", policy_kwargs="{}", checkpoint_freq=0, checkpoint_keep=2,
+    log_formats="stdout,csv,tensorboard", policy_kwargs="{}", checkpoint_freq=0, checkpoint_keep=2, observation="pixels",
 )  # fmt: skip
 #: The flags that ``--resume`` takes: any other would change the run.
 RESUME_FLAGS = ("resume", "timesteps", "no_progress")
@@ -149,20 +150,34 @@ def log_formats_of(text: str) -> list[str]:
     return formats
 
 
-def training_env(settings: dict[str, Any]) -> tuple[Any, Callable[[], ContrastiveTD3], dict[str, Any]]:
+def observes_state(settings: dict[str, Any]) -> bool:
+    """:return: Whether the run is the true-state control (``--observation state``; runs saved before it: pixels)."""
+    return settings.get("observation", "pixels") == "state"
+
+
+def training_env(
+    settings: dict[str, Any],
+) -> tuple[Any, Callable[[], Any], dict[str, Any], Callable[[Any], Any] | None]:
     """
     :param settings: A run's settings.
     :return: The training env (wrapped by the zoo entry's ``env_wrapper``, rl-zoo3's key: the evaluations keep the
-        env's own goals), what builds a new model of the run, and the env's kwargs.
+        env's own goals; for ``--observation state``, observed through its true state), what builds a new model of
+        the run (ContrastiveTD3, or the true-state control's TD3), the env's kwargs, and what wraps the evaluation
+        envs (None: nothing).
     """
     hyperparams, env_kwargs = hyperparams_of(settings)
     env = make_env(settings["env"], **env_kwargs)
     wrap = parse_env_wrapper(settings["zoo_entry"].get("env_wrapper"))
     if wrap is not None:
         env = wrap(env)
+    state = observes_state(settings)
+    if state:
+        env = make_state_env(env, hyperparams)
 
-    def build() -> ContrastiveTD3:
+    def build() -> Any:
         kwargs = apply_zoo_action_noise(hyperparams, env.action_space)
+        if state:
+            return make_state_control(env, kwargs, seed=settings["seed"], verbose=1)
         return ContrastiveTD3("MultiInputPolicy", env, seed=settings["seed"], verbose=1, **kwargs)
 
-    return env, build, env_kwargs
+    return env, build, env_kwargs, (lambda eval_env: make_state_env(eval_env, hyperparams)) if state else None

@@ -30,9 +30,11 @@ def image_strip(frames: list[np.ndarray], goal: np.ndarray, scale: int = 3) -> n
 def final_outputs(settings: dict[str, Any]) -> list[str]:
     """
     :param settings: A run's settings.
-    :return: The files it writes once trained, each atomically, ``summary.json`` last.
+    :return: The files it writes once trained, each atomically, ``summary.json`` last (a true-state control draws no
+        ``rollouts.png``: it renders no frame).
     """
-    return ["model.zip", "best_model.zip", *(["rollouts.png"] if settings["eval_episodes"] else []), "summary.json"]
+    draws = settings["eval_episodes"] and settings.get("observation", "pixels") == "pixels"
+    return ["model.zip", "best_model.zip", *(["rollouts.png"] if draws else []), "summary.json"]
 
 
 def missing_outputs(output: Path, settings: dict[str, Any], num_timesteps: int) -> list[str]:

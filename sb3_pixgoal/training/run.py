@@ -284,6 +284,7 @@ class Run:
         overwrite: bool = False,
         length: int | None = None,
         progress_bar: bool = True,
+        eval_wrapper: Callable[[Any], Any] | None = None,
     ) -> dict[str, Any]:
         """
         Train the run of ``sb3-pixgoal train`` to its length, score the final model on the development set and write
@@ -300,6 +301,7 @@ class Run:
         :param overwrite: Replace the run the folder holds.
         :param length: A resume's new length in env steps (None: the saved one).
         :param progress_bar: Show SB3's progress bar.
+        :param eval_wrapper: Wraps each evaluation env (the true-state control's view), None: nothing.
         :return: The run's summary (as in ``summary.json``).
         """
         run_id = settings["run_id"]
@@ -340,6 +342,7 @@ class Run:
                         eval_set="dev",
                         n_pairs=settings["n_eval"],
                         env_kwargs=env_kwargs,
+                        env_wrapper=eval_wrapper,
                     )
                     assert evaluation is not None
                     if finished:  # learn() is not called: the evaluation is set up as learn() would
