@@ -40,8 +40,8 @@ def test_train_takes_the_data_rate_and_logs_steps_and_updates_apart(tmp_path, ca
     model = ContrastiveTD3.load(out / "model.zip", device="cpu", custom_objects=PREDICT_ONLY)
     assert model.train_freq.frequency == 2 and model.gradient_steps == 1
     evaluations = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
-    # an evaluation runs after its agent step and before that step's update
-    assert [(e["timesteps"], e["n_updates"]) for e in evaluations] == [(10, 0), (20, 5)]
+    # an evaluation runs after its agent step and before that step's update, so the final model is scored again
+    assert [(e["timesteps"], e["n_updates"]) for e in evaluations] == [(10, 0), (20, 5), (20, 6)]
     header = (out / "progress.csv").read_text().splitlines()[0].split(",")
     assert "time/total_timesteps" in header and "train/n_updates" in header
     # the oracle reward is the pose success, so it agrees with the true success exactly
