@@ -28,6 +28,7 @@ PROBES = [
     "final_step_diagnostics",
     "pose_final_states",
     "pose_reward_probe",
+    "pose_success_frames",
     "reward_near_goals",
     "reward_profile",
     "value_landscape",
@@ -334,3 +335,23 @@ def test_pose_final_states_of_a_policy_that_never_acts():
     assert to_goals.shape == (3, len(goals))
     for k in (0, 5, 11):
         np.testing.assert_allclose(to_goals[:, k], envs[0].unwrapped.compute_distance(ends, np.repeat(goals[k : k + 1], 3, 0)))
+
+
+def test_pose_success_frames_draws_the_successes_of_a_state_control(tmp_path, monkeypatch, capsys):
+    from stable_baselines3 import TD3
+
+    import experiments.pose_success_frames as frames
+    from sb3_pixgoal.envs.true_state import TrueStateGoalEnv
+    from sb3_pixgoal.her.state_buffer import StateHerReplayBuffer
+
+    env = TrueStateGoalEnv(gym.make("PixelGoalWalkerPose-v0", image_size=36, episode_length=3))
+    TD3("MultiInputPolicy", env, replay_buffer_class=StateHerReplayBuffer, policy_kwargs=dict(net_arch=[8])).policy.save(
+        tmp_path / "policy.zip"
+    )
+    output = tmp_path / "frames.png"
+    argv = [str(tmp_path / "policy.zip"), "PixelGoalWalkerPose-v0", "--algo", "td3", "--n-starts", "1", "--n-parallel", "4"]
+    argv += ["--env-kwargs", '{"image_size": 36, "episode_length": 3}', "--output", str(output)]
+    monkeypatch.setattr("sys.argv", ["pose_success_frames.py", *argv])
+    frames.main()
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["n_episodes"] == 12 and result["n_success"] == len(result["successes"]) and output.stat().st_size > 0
