@@ -211,6 +211,8 @@ STATE_STUDY: dict[str, dict[str, Any]] = {
     "entry": {},
     "gamma_0.99": dict(gamma=0.99),
     "goal_mix": dict(gamma=0.99, replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX)),
+    "commanded": dict(gamma=0.99, replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX), commanded_goals=True),
+    "n_step_3": dict(gamma=0.99, replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX), commanded_goals=True, n_steps=3),
 }
 for _short in POSE_ENV_IDS:
     for _name, _options in STATE_STUDY.items():
