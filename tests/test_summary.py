@@ -52,7 +52,8 @@ def test_mean_and_iqm_with_intervals(tmp_path: Path, capsys: pytest.CaptureFixtu
         (tmp_path / "main" / f"seed{seed}" / "test.json").write_text(json.dumps(dict(success_rate=0.9)))
     runs = [str(tmp_path / "main" / f"seed{k}") for k in range(3)]
     tested = summary(capsys, *runs, "--eval-file", "test.json", "--reps", "2000")
-    assert tested["groups"]["main"]["mean_ci"] == pytest.approx([0.9, 0.9])
+    # Three seeds: a bootstrap over them would only return their min and max, so they get their range, named so.
+    assert tested["groups"]["main"]["range"] == pytest.approx([0.9, 0.9]) and "mean_ci" not in tested["groups"]["main"]
     with pytest.raises(FileNotFoundError, match=r"test\.json"):
         summary(capsys, str(tmp_path / "main"), "--eval-file", "test.json")
 
@@ -85,6 +86,26 @@ def test_interval_of_the_mean_matches_the_normal_approximation() -> None:
     assert result["mean_ci"] == pytest.approx([0.5 - half_width, 0.5 + half_width], abs=0.02)
     low, high = mean_curve_interval(np.array([[0.0, 0.2, 1.0], [0.0, 0.6, 1.0]]), reps=2000)
     assert low.tolist() == pytest.approx([0.0, 0.2, 1.0]) and high.tolist() == pytest.approx([0.0, 0.6, 1.0])
+
+
+def test_fewer_than_five_seeds_get_their_range_not_an_interval(
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for seed, score in enumerate([0.2, 0.5, 0.9]):
+        write_run(tmp_path / "three" / f"seed{seed}", [score] * 3)
+    group = summary(capsys, str(tmp_path / "three"), "--reps", "100")["groups"]["three"]
+    assert group["range"] == pytest.approx([0.2, 0.9]) and group["mean"] == pytest.approx(1.6 / 3)
+    assert "mean_ci" not in group and "iqm_ci" not in group
+    assert "mean_ci" in aggregate_with_intervals([0.2, 0.5, 0.9, 0.4, 0.6], reps=100)
+    from matplotlib.axes import Axes
+
+    titles: list[str] = []
+    set_title = Axes.set_title
+    monkeypatch.setattr(Axes, "set_title", lambda ax, title, *a, **k: titles.append(title) or set_title(ax, title, *a, **k))
+    main(["plot", str(tmp_path / "three"), "--output", str(tmp_path / "three.png")])
+    write_run(tmp_path / "one" / "seed0", [0.1, 0.2, 0.3])
+    main(["plot", str(tmp_path / "one"), "--output", str(tmp_path / "one.png")])
+    assert titles[0] == "range (min-max) over seeds" and titles[-1] == "one run: no band"
 
 
 def test_plot_draws_the_interval_band(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

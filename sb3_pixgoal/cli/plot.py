@@ -6,12 +6,17 @@ from pathlib import Path
 import numpy as np
 
 from sb3_pixgoal.cli.common import add_runs_arguments
-from sb3_pixgoal.cli.statistics import check_poolable, finite_metric, mean_curve_interval
+from sb3_pixgoal.cli.statistics import MIN_RUNS_FOR_INTERVAL, check_poolable, finite_metric, mean_curve_interval
 from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, default_label, find_runs, read_evaluations, run_env
 
 X_AXES = (("n_updates", "gradient updates"), ("timesteps", "env steps"))
 #: ``--band`` choices and their titles.
-BANDS = {"ci": "95% bootstrap interval of the mean", "minmax": "min-max over seeds", "std": "mean ± std over seeds"}
+BANDS = {
+    "ci": "95% bootstrap interval of the mean",
+    "minmax": "range (min-max) over seeds",
+    "std": "mean ± std over seeds",
+    "none": "one run: no band",
+}
 
 
 def group_metrics(paths: list[str], labels: list[str] | None, metrics: list[str]) -> dict[str, str]:
@@ -82,6 +87,7 @@ def plot(args: argparse.Namespace) -> dict:
     metrics = group_metrics(args.runs, args.labels, [args.metric] if isinstance(args.metric, str) else args.metric)
     fig, axes = plt.subplots(1, len(X_AXES), figsize=(6 * len(X_AXES), 4), constrained_layout=True)
     summary: dict = dict(output=str(args.output), groups={}, references=dict(args.reference))
+    drawn: set[str] = set()  # the bands drawn: a 95% interval needs 5 seeds, and one seed has no band
     for label, runs in groups.items():
         logged = [(run, evals) for run in runs if (evals := read_evaluations(run))]
         if not logged:
@@ -100,7 +106,9 @@ def plot(args: argparse.Namespace) -> dict:
                 for evals, source in zip(evaluations, sources, strict=True)
             ]
             grid, mean, std, low, high, count, values = aggregate(curves)
-            lower, upper = {"minmax": (low, high), "std": (mean - std, mean + std)}.get(args.band) or mean_interval(values)
+            band = args.band if args.band != "ci" or len(curves) >= MIN_RUNS_FOR_INTERVAL else "minmax"
+            drawn.add(band if len(curves) > 1 else "none")
+            lower, upper = {"minmax": (low, high), "std": (mean - std, mean + std)}.get(band) or mean_interval(values)
             full = count == len(curves)
             if not full.any():
                 raise ValueError(
@@ -111,7 +119,8 @@ def plot(args: argparse.Namespace) -> dict:
             (line,) = ax.plot(
                 grid[full], mean[full], label=f"{label} (n={len(curves)})", marker="o" if full.sum() == 1 else None
             )
-            ax.fill_between(grid[full], lower[full], upper[full], color=line.get_color(), alpha=0.2)
+            if len(curves) > 1:
+                ax.fill_between(grid[full], lower[full], upper[full], color=line.get_color(), alpha=0.2)
             if not full.all():  # past the shortest seed: the longer seeds alone, dashed
                 tail = slice(last_full, None)
                 ax.plot(grid[tail], mean[tail], color=line.get_color(), linestyle="--", label=f"{label} (fewer seeds)")
@@ -126,7 +135,7 @@ def plot(args: argparse.Namespace) -> dict:
                     all_seeds_until_updates=int(grid[last_full]),
                 )
             ax.set_ylabel(" / ".join(dict.fromkeys(metrics.values())).replace("_", " "))
-    band = BANDS[args.band]
+    band = "; ".join(BANDS[name] for name in ("ci", "minmax", "std", "none") if name in drawn)
     for ax in axes:
         for name, value in args.reference:
             ax.axhline(value, color="gray", linestyle=":", label=f"{name} ({value:g})")
@@ -177,8 +186,9 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument(
         "--band",
         default="ci",
-        choices=list(BANDS),
-        help="Band around the mean over seeds: its 95%% stratified-bootstrap interval (rliable), min-max, or std.",
+        choices=[name for name in BANDS if name != "none"],
+        help="Band around the mean over seeds: its 95%% stratified-bootstrap interval (rliable; a group of fewer than 5 "
+        "seeds gets its range instead, and one seed no band), min-max, or std.",
     )
     parser.add_argument(
         "--reference",

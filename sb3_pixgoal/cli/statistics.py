@@ -98,6 +98,11 @@ def final_score(evaluations: Sequence[dict], metric: str = "success_rate", last:
     return float(np.mean([finite_metric(e, metric, source) for e in evaluations[-last:]]))
 
 
+#: Runs below which a percentile bootstrap over runs returns about their min and max (rliable advises 5 or more): fewer
+#: runs are given their range instead of an interval.
+MIN_RUNS_FOR_INTERVAL = 5
+
+
 def aggregate_with_intervals(
     scores: Sequence[float], reps: int = BOOTSTRAP_REPS, seed: int = 0, confidence: float = 0.95
 ) -> dict[str, float | list[float] | int]:
@@ -107,7 +112,8 @@ def aggregate_with_intervals(
     :param seed: Seed of the bootstrap.
     :param confidence: Coverage of the intervals.
     :return: ``n_runs``, ``mean`` and ``iqm`` (the mean of the middle 50% of runs), and ``mean_ci`` and ``iqm_ci``,
-        their ``[low, high]`` percentile-bootstrap intervals over runs.
+        their ``[low, high]`` percentile-bootstrap intervals over runs; with fewer than :data:`MIN_RUNS_FOR_INTERVAL`
+        runs, ``range`` (the lowest and highest run) instead of the intervals.
     """
     from rliable import metrics
 
@@ -117,6 +123,9 @@ def aggregate_with_intervals(
     if len(matrix) == 0:
         raise ValueError("No scores to aggregate.")
     aggregate = lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])  # noqa: E731
+    if len(matrix) < MIN_RUNS_FOR_INTERVAL:
+        mean, iqm = aggregate(matrix)
+        return dict(n_runs=len(matrix), mean=float(mean), iqm=float(iqm), range=[float(matrix.min()), float(matrix.max())])
     (mean, iqm), ((mean_low, iqm_low), (mean_high, iqm_high)) = _interval_estimates(matrix, aggregate, reps, seed, confidence)
     return dict(
         n_runs=len(matrix),

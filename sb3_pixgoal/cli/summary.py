@@ -1,4 +1,5 @@
-"""``sb3-pixgoal summary``: the result of each group of runs, the mean and the IQM over seeds with 95% intervals."""
+"""``sb3-pixgoal summary``: the result of each group of runs, the mean and the IQM over seeds with 95% intervals (with
+fewer than 5 seeds, the seeds' range)."""
 
 import argparse
 import json
@@ -117,10 +118,12 @@ def run_experience(run: Path, evaluations: list[dict], args: argparse.Namespace)
 def summary(args: argparse.Namespace) -> dict:
     """
     Score each run, then aggregate each group over its runs (seeds) with rliable: the mean and the interquartile
-    mean, each with its 95% stratified-bootstrap interval.
+    mean, each with its 95% stratified-bootstrap interval; with fewer than 5 runs, which such a bootstrap only brackets
+    by their lowest and highest, their ``range`` instead.
 
     :param args: Parsed command-line arguments.
-    :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``mean_ci``, ``iqm`` and ``iqm_ci``; and,
+    :return: Per group: its runs and their scores, ``n_runs``, ``mean``, ``iqm``, and ``mean_ci`` and ``iqm_ci`` (5 or
+        more runs) or ``range`` (fewer); and,
         for ``success_rate`` (``success_any``) of runs scored on an env's fixed goals, ``success_by_goal``
         (``success_any_by_goal``), the mean over runs of each goal's success at the final step (at any step).
         ``collapsed_runs`` lists the runs whose actor gave one constant action at the bounds in those evaluations
@@ -184,7 +187,8 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     """
     parser = commands.add_parser(
         "summary",
-        help="The mean and IQM over seeds of each group of runs, with 95%% bootstrap intervals (rliable).",
+        help="The mean and IQM over seeds of each group of runs, with 95%% bootstrap intervals (rliable) from 5 or "
+        "more seeds, else the seeds' range.",
         description="Score each run by the mean of its last --last evaluations (or by an --eval-file that "
         "`sb3-pixgoal eval` wrote in it), then aggregate each group over its runs with rliable.",
     )
