@@ -136,3 +136,13 @@ def test_summary_and_plot_leave_out_a_torn_last_line(tmp_path: Path, capsys: pyt
     with pytest.raises(SystemExit):
         main(["summary", str(tmp_path / "runs")])
     assert capsys.readouterr().err.startswith(f"sb3-pixgoal summary: error: {path}, line 1, is damaged")
+
+
+def test_until_scores_runs_at_equal_updates(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    write_run(tmp_path / "long" / "seed0", [0.1, 0.2, 0.3, 0.4, 0.9, 1.0])  # updates 100 ... 600
+    group = summary(capsys, str(tmp_path / "long"), "--until", "400", "--reps", "50")["groups"]["long"]
+    assert group["scores"] == pytest.approx([0.3]) and group["updates"] == [400]
+    with pytest.raises(ValueError, match="A score is the mean of the last 3 evaluations, but the run has 2"):
+        summary(capsys, str(tmp_path / "long"), "--until", "250")
+    with pytest.raises(ValueError, match="--until"):
+        summary(capsys, str(tmp_path / "long"), "--until", "400", "--eval-file", "test.json")

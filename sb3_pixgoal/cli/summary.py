@@ -23,12 +23,16 @@ from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, find_runs, read_ev
 def scored_evaluations(run: Path, args: argparse.Namespace) -> list[dict]:
     """
     :param run: A run folder.
-    :param args: Parsed arguments with ``eval_file``.
-    :return: What the run is scored on, read once: its evaluations (``evaluations.jsonl``), or the one in its
-        ``--eval-file``.
+    :param args: Parsed arguments with ``eval_file`` and ``until``.
+    :return: What the run is scored on, read once: its evaluations (``evaluations.jsonl``) up to ``--until`` updates,
+        or the one in its ``--eval-file``.
+    :raises ValueError: If ``--until`` is given with ``--eval-file`` (a file scores one model).
     """
     if args.eval_file is None:
-        return read_evaluations(run)
+        evaluations = read_evaluations(run)
+        return evaluations if args.until is None else [e for e in evaluations if e["n_updates"] <= args.until]
+    if args.until is not None:
+        raise ValueError("--until cuts a run's evaluations.jsonl; an --eval-file scores one model: drop one of them.")
     path = run / args.eval_file
     if not path.is_file():
         raise FileNotFoundError(f"No file {path}: write it with `sb3-pixgoal eval MODEL --output {path}`.")
@@ -197,6 +201,13 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
     parser.add_argument("--last", type=int, default=3, help="A run's score is the mean of its last this many evaluations.")
     parser.add_argument(
         "--eval-file", default=None, help="Score each run by this JSON in its folder instead (e.g. test.json from eval)."
+    )
+    parser.add_argument(
+        "--until",
+        type=int,
+        default=None,
+        help="Score each run on its evaluations up to this many gradient updates, so that runs of different lengths "
+        "compare at equal updates.",
     )
     parser.add_argument("--reps", type=int, default=BOOTSTRAP_REPS, help="Bootstrap replications.")
     parser.add_argument("--seed", type=int, default=0, help="Seed of the bootstrap.")
