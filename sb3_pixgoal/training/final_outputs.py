@@ -12,6 +12,7 @@ import numpy as np
 from sb3_pixgoal.training.callbacks import rollout_episode
 from sb3_pixgoal.training.checkpoints import atomic_write, write_json_atomic
 from sb3_pixgoal.training.eval_sets import success_standard_error
+from sb3_pixgoal.training.run_logs import wall_clock_seconds
 
 
 def image_strip(frames: list[np.ndarray], goal: np.ndarray, scale: int = 3) -> np.ndarray:
@@ -146,6 +147,8 @@ def write_final_outputs(
         final_distance=final["final_distance"],
         eval_set=final["eval_set"],
         eval_pairs=final["n_episodes"],
+        # training time up to the last row of progress.csv, summed over resumed segments (None without that log)
+        wall_clock_s=wall_clock_seconds(output) if (output / "progress.csv").is_file() else None,
         output=str(output),
     )
     write_json_atomic(str(output / "summary.json"), summary)
