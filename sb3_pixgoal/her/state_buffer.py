@@ -71,7 +71,7 @@ class StateHerReplayBuffer(HerReplayBuffer):
         n_step_window(np.zeros(1, np.int64), np.ones(1, np.int64), n_steps)  # checks n_steps
         self.n_steps = int(n_steps)
         self.gamma = float(gamma)
-        self._reached: list[float] = []
+        self._reached_sum, self._reached_batches = 0.0, 0  # since the last pop_reached_fraction()
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> DictReplayBufferSamples:  # type: ignore[override]
         """
@@ -136,7 +136,8 @@ class StateHerReplayBuffer(HerReplayBuffer):
         if self.env.has_attr("compute_success"):
             first = np.arange(0, batch * n, n)
             reached = self.env.env_method("compute_success", achieved[first], goals, indices=[0])[0]
-            self._reached.append(float(np.mean(reached)))
+            self._reached_sum += float(np.mean(reached))
+            self._reached_batches += 1
         return np.asarray(rewards, dtype=np.float32).reshape(batch, n)
 
     def pop_reached_fraction(self) -> float | None:
@@ -144,8 +145,9 @@ class StateHerReplayBuffer(HerReplayBuffer):
         :return: The mean, over the batches sampled since the last call, of the share of transitions whose next state
             already reaches the sample's goal (None if none was sampled or the env has no ``compute_success``).
         """
-        reached, self._reached = self._reached, []
-        return float(np.mean(reached)) if reached else None
+        total, batches = self._reached_sum, self._reached_batches
+        self._reached_sum, self._reached_batches = 0.0, 0
+        return total / batches if batches else None
 
     def sample_achieved_states(self, n: int) -> np.ndarray:
         """
