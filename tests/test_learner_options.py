@@ -310,3 +310,19 @@ def test_train_observation_state_trains_resumes_and_summarises(tmp_path, capsys)
     capsys.readouterr()
     main(["eval", str(out / "model.zip"), "--algo", "td3", "--env", "PixelGoalReacher-v0", "--n-pairs", "2", *flags[:2]])
     assert json.loads(capsys.readouterr().out)["n_episodes"] == 2
+
+
+def test_reached_fraction_is_the_share_of_sampled_goals_already_reached():
+    np.random.seed(4)
+    buffer, vec_env = filled_buffer(4, goal_mix=dict(current=0.5, future=0.5))
+    env = vec_env.envs[0]
+    shares = []
+    for _ in range(2):
+        samples = buffer.sample(64)
+        reached = env.compute_success(
+            samples.next_observations["achieved_goal"].numpy(), samples.observations["desired_goal"].numpy()
+        )
+        shares.append(reached.mean())
+    assert shares[0] > 0.3  # half the relabelled goals are the transitions' own next states
+    assert buffer.pop_reached_fraction() == pytest.approx(np.mean(shares))
+    assert buffer.pop_reached_fraction() is None
