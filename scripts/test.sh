@@ -21,7 +21,6 @@ versions .venv/bin/python
 # The sdist and wheel; the wheel installed (not -e) in a fresh venv trains from outside the tree, so that a file the
 # package reads at run time and the wheel lacks fails here.
 rm -rf dist .venv-wheel
-.venv/bin/pip install -q build
 .venv/bin/python -m build -q --outdir dist .
 python3 -m venv .venv-wheel
 .venv-wheel/bin/pip install -q torch==2.13.0

@@ -48,7 +48,7 @@ def run_zoo(*args: str, cwd: Path, timeout: float = 600) -> subprocess.Completed
 
 def test_defaults_injected_once() -> None:
     config = find_zoo_config()
-    assert Path(config) == REPO_ROOT / "sb3_pixgoal" / "zoo" / "contrastive_td3.yml"
+    assert Path(config) == REPO_ROOT / "zoo_configs" / "contrastive_td3.yml"
     argv = with_defaults("train", ["--env", ENV_ID])
     assert argv[:6] == ["--algo", ALGO_NAME, "--gym-packages", GYM_PACKAGE, "-conf", config]
     assert argv[6:] == ["--env", ENV_ID]
@@ -147,7 +147,7 @@ def test_goal_success_zoo_callback(tmp_path: Path, tiny_policy_kwargs: dict) -> 
 
 
 def test_pose_entries_are_scored_on_the_benchmark_goals(tmp_path: Path, tiny_policy_kwargs: dict) -> None:
-    entries = yaml.safe_load((REPO_ROOT / "sb3_pixgoal" / "zoo" / "contrastive_td3.yml").read_text())
+    entries = yaml.safe_load((REPO_ROOT / "zoo_configs" / "contrastive_td3.yml").read_text())
     kwargs = [entries[env_id]["callback"][0]["sb3_pixgoal.zoo.GoalSuccessZooCallback"]
               for env_id in ("PixelGoalWalkerPose-v0", "PixelGoalQuadrupedPose-v0")]  # fmt: skip
     assert kwargs[0] == kwargs[1] and kwargs[0]["protocol"] == "benchmark"

@@ -115,7 +115,8 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "--config",
         default=None,
         help="rl-zoo-style YAML whose entry for --env gives the hyperparameters (default: the shipped "
-        "sb3_pixgoal/zoo/contrastive_td3.yml; 'none': ContrastiveTD3's defaults). The flags below override it.",
+        "zoo_configs/contrastive_td3.yml, which the wheel carries; 'none': ContrastiveTD3's defaults). The flags below "
+        "override it.",
     )
     p_train.add_argument("--image-size", type=int, default=None, help="Frame size (config / env default: 64).")
     p_train.add_argument("--episode-length", type=_positive_int, default=None, help="Agent steps per episode (default 50).")

@@ -1,4 +1,4 @@
-"""The shipped rl-zoo-style config (``sb3_pixgoal/zoo/contrastive_td3.yml``): where it is and what an entry holds.
+"""The shipped rl-zoo-style config (``zoo_configs/contrastive_td3.yml``): where it is and what an entry holds.
 
 Kept free of rl-zoo3 imports so ``sb3-pixgoal train`` and the benchmarks read the same tuned values as the zoo.
 """
@@ -21,19 +21,24 @@ from sb3_pixgoal.contrastive_td3.policies import FORMER_ARGUMENTS, policy_kwargs
 
 #: File name of the shipped zoo config.
 CONFIG_NAME = "contrastive_td3.yml"
+#: Folder of the zoo configs: at the top of the repository, and inside the installed package (setup.py copies it).
+CONFIG_DIR = "zoo_configs"
 #: Environment variable that points to another default config.
 CONFIG_ENV_VAR = "SB3_PIXGOAL_ZOO_CONFIG"
 
 
 def find_zoo_config() -> str:
     """
-    Locate the zoo config: ``$SB3_PIXGOAL_ZOO_CONFIG`` if set, else the ``contrastive_td3.yml`` shipped beside this
-    module (package data).
+    Locate the zoo config: ``$SB3_PIXGOAL_ZOO_CONFIG`` if set, else ``zoo_configs/contrastive_td3.yml``: at the top of
+    the clone when the package is imported from one, else the copy that the installed wheel carries
+    (``sb3_pixgoal/zoo_configs/``).
 
     :return: Path of the config file
     :raises FileNotFoundError: With the places looked at, if none has it
     """
-    candidates = [Path(__file__).resolve().parent / CONFIG_NAME]
+    package = Path(__file__).resolve().parents[1]
+    in_clone = (package.parent / "setup.cfg").is_file()
+    candidates = [(package.parent if in_clone else package) / CONFIG_DIR / CONFIG_NAME]
     if os.environ.get(CONFIG_ENV_VAR):
         candidates.insert(0, Path(os.environ[CONFIG_ENV_VAR]))
     for candidate in candidates:
