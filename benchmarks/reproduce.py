@@ -4,7 +4,7 @@ Resumable: run the same command again after a crash and it continues from the la
 
 Usage: ``python benchmarks/reproduce.py ROW [--seed 0] [--updates 20000] [--eval-freq 2000]`` (the numbers count
 gradient updates); ``python benchmarks/reproduce.py --list`` shows the rows. Hyperparameters come from
-``sb3_pixgoal/zoo/contrastive_td3.yml`` (the shipped config), with the row's overrides on top; every seed uses the same
+``zoo_configs/contrastive_td3.yml`` (the shipped config), with the row's overrides on top; every seed uses the same
 values. The rows that need code outside the package run from ``experiments/reproduce.py``, with the same flags.
 """
 
