@@ -133,10 +133,10 @@ ROWS["action_repeat_5_gamma_0.975-point_mass"] = dict(
 # Two env steps per gradient update: the same 20k updates learn from 800 episodes instead of 400 (more goals, more
 # wall visits), at the cost of the extra env steps.
 ROWS["train_freq_2-point_mass"] = dict(env="PixelGoalPointMass-v0", train_freq=2)
-# One, two and four agent steps per update on reacher with its penalty: an update costs far more than an agent step,
-# so more experience per update costs little wall clock. Two is the entry's (docs/benchmarks.md, "Agent steps per
-# update").
-for _freq in (1, 2, 4):
+# One and four agent steps per update on reacher with its penalty, beside the entry's two ("main-reacher"): an update
+# costs far more than an agent step, so more experience per update costs little wall clock (docs/benchmarks.md, "Agent
+# steps per update").
+for _freq in (1, 4):
     ROWS[f"train_freq_{_freq}-reacher"] = dict(env="PixelGoalReacher-v0", train_freq=_freq)
 # Half TD3's target policy smoothing (0.2, clip 0.5): the critic's target averages over the next action, which
 # flattens Q in the action where the last centimetres to a goal need a precise one.
@@ -193,9 +193,10 @@ for _short in ("reacher", "fetch_reach"):
     ROWS[f"routing-critic+contrastive-{_short}"] = dict(
         env=ENV_IDS[_short], encoder_gradients="critic+contrastive", **ONE_STEP_NO_PENALTY
     )
-# Pose copying: the entries train at LEXA's one update per 5 agent steps (orybkin/lexa, train_every 5) with the pre-tanh
-# penalty. Beside them, twice that experience per update, and one agent step per update without the penalty (the
-# entries' former config, its runs in results/runs/train_freq_1-*_pose).
+# Pose copying: the entries ("main-*_pose", their runs in results/runs/main-*_pose) train at LEXA's one update per 5
+# agent steps (orybkin/lexa, train_every 5) with the pre-tanh penalty. Beside them, twice that experience per update,
+# and one agent step per update without the penalty (the entries' former config, its runs in
+# results/runs/train_freq_1-*_pose).
 for _short in POSE_ENV_IDS:
     ROWS[f"train_freq_10-{_short}"] = dict(env=POSE_ENV_IDS[_short], train_freq=10)
     ROWS[f"train_freq_1-{_short}"] = dict(env=POSE_ENV_IDS[_short], **ONE_STEP_NO_PENALTY)
