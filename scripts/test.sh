@@ -9,6 +9,13 @@ versions() {
     "$1" -c 'from importlib.metadata import version as v
 print("testing with", *(f"{p} {v(p)}" for p in ("mujoco", "dm-control", "gymnasium-robotics")))'
 }
+# The PostgreSQL sweep test (tests/test_zoo.py) starts a throwaway server of its own; install the server only where
+# the image lacks it (without root or apt-get, that test skips and says why).
+if ! command -v initdb >/dev/null && ! compgen -G "/usr/lib/postgresql/*/bin/initdb" >/dev/null; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        apt-get update -qq && apt-get install -y -qq postgresql >/dev/null
+    fi
+fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/pip install -q torch==2.13.0
 .venv/bin/pip install -q -e ".[tests,docs]"

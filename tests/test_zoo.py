@@ -1,9 +1,14 @@
-"""rl-zoo3 integration: the launcher, the Optuna sampler, and a two-worker sweep on one shared SQLite storage."""
+"""rl-zoo3 integration: the launcher, the Optuna sampler, and two-worker sweeps on a SQLite file and on PostgreSQL."""
 
 import json
 import os
+import pwd
+import shutil
+import socket
 import subprocess
 import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import gymnasium as gym
@@ -227,9 +232,12 @@ def test_enjoy(trained_run: Path) -> None:
     assert "Success rate:" in result.stdout
 
 
-def test_optuna_two_workers_share_sqlite(tmp_path: Path) -> None:
-    # Two workers started together on one fresh database, as on two machines of a sweep
-    storage, study_name = f"sqlite:///{tmp_path / 'sweep.db'}", "pixgoal-sweep"
+def run_two_workers(storage: str, study_name: str, folder: Path) -> set[str]:
+    """
+    Start two launcher workers together on one study, as on two machines of a sweep, and wait for both.
+
+    :return: The workers' pids, as their trials record them (``worker`` is ``host:pid``).
+    """
     env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1", PYTHONPATH=str(REPO_ROOT))
     workers = []
     for seed in (1, 2):
@@ -237,14 +245,14 @@ def test_optuna_two_workers_share_sqlite(tmp_path: Path) -> None:
             "train", "--env", ENV_ID, "-optimize", "--storage", storage, "--study-name", study_name,
             "--n-trials", "2", "--n-jobs", "1", "--sampler", "random", "--pruner", "none",
             "-n", "60", "--eval-episodes", "1", "--n-evaluations", "1", "--no-optim-plots",
-            "-f", str(tmp_path / f"logs_{seed}"), "--seed", str(seed), "--num-threads", "1",
+            "-f", str(folder / f"logs_{seed}"), "--seed", str(seed), "--num-threads", "1",
             "-params", "env_kwargs:dict(image_size=36, episode_length=5)", "buffer_size:500", "learning_starts:20",
             "batch_size:8", f"policy_kwargs:{TINY_POLICY}",
         ]  # fmt: skip
         workers.append(
             subprocess.Popen(
                 [sys.executable, "-m", "sb3_pixgoal.zoo", *args],
-                cwd=tmp_path,
+                cwd=folder,
                 env=env,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
@@ -254,14 +262,116 @@ def test_optuna_two_workers_share_sqlite(tmp_path: Path) -> None:
     outputs = [worker.communicate(timeout=600)[0] for worker in workers]  # a guard against a hang
     for worker, output in zip(workers, outputs, strict=True):
         assert worker.returncode == 0, output[-4000:]
+    return {str(worker.pid) for worker in workers}
 
+
+def check_shared_study(storage: str, study_name: str, pids: set[str]) -> None:
+    """Both workers' trials are in the study, complete, scored, distinct, and two from each worker."""
     study = optuna.load_study(study_name=study_name, storage=storage)
     trials = study.get_trials(deepcopy=False)
-    assert len(trials) >= 4
+    assert len(trials) == 4
+    assert sorted(trial.number for trial in trials) == [0, 1, 2, 3]
     assert all(trial.state == TrialState.COMPLETE for trial in trials), [trial.state for trial in trials]
     # rl-zoo3's own evaluation scored each trial: 1 episode of 5 steps, reward in [-5, 0]
     assert all(-5.0 <= trial.value <= 0.0 for trial in trials)
-    pids = {str(worker.pid) for worker in workers}
     assert {trial.user_attrs["worker"].rsplit(":", 1)[1] for trial in trials} == pids
     assert all(sum(t.user_attrs["worker"].endswith(f":{pid}") for t in trials) == 2 for pid in pids)
     assert {"learning_rate", "encoder_tau", "reward_fn", "n_sampled_goal", "pre_tanh_coef"} <= set(trials[0].params)
+    # The random sampler drew each trial's own hyperparameters: no two trials share them
+    assert len({tuple(sorted(trial.params.items())) for trial in trials}) == 4
+
+
+def test_optuna_two_workers_share_sqlite(tmp_path: Path) -> None:
+    # Two workers started together on one fresh database, as on two machines of a sweep
+    storage, study_name = f"sqlite:///{tmp_path / 'sweep.db'}", "pixgoal-sweep"
+    pids = run_two_workers(storage, study_name, tmp_path)
+    check_shared_study(storage, study_name, pids)
+
+
+def postgresql_bin() -> Path | None:
+    """:return: The folder of PostgreSQL's server programs (Debian keeps them off ``PATH``), or None."""
+    pg_ctl = shutil.which("pg_ctl")
+    if pg_ctl is not None and shutil.which("initdb") is not None:
+        return Path(pg_ctl).parent
+    folders = sorted(Path("/usr/lib/postgresql").glob("*/bin"), key=lambda path: int(path.parent.name))
+    found = [folder for folder in folders if (folder / "initdb").is_file() and (folder / "pg_ctl").is_file()]
+    return found[-1] if found else None
+
+
+def server_user() -> tuple[int, int] | None:
+    """:return: The ``(uid, gid)`` to run the server as: postgres refuses root, so a non-root user there."""
+    if os.geteuid() != 0:
+        return None
+    for name in ("postgres", "sb3pg"):
+        try:
+            entry = pwd.getpwnam(name)
+            return entry.pw_uid, entry.pw_gid
+        except KeyError:
+            pass
+    created = subprocess.run(["useradd", "--system", "--no-create-home", "sb3pg"], capture_output=True, text=True)
+    if created.returncode != 0:
+        pytest.skip(f"PostgreSQL refuses to run as root, and no user could be made for it: {created.stderr.strip()}")
+    entry = pwd.getpwnam("sb3pg")
+    return entry.pw_uid, entry.pw_gid
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture
+def postgresql_url() -> Iterator[str]:
+    """
+    A throwaway PostgreSQL server on 127.0.0.1 (TCP only, a free port, trust authentication, its data in a fresh
+    temporary folder), with one empty database; stopped and removed at the end. Skips where none can be started.
+
+    :return: The database's SQLAlchemy URL, a sweep's ``--storage``.
+    """
+    pytest.importorskip("psycopg2", reason="psycopg2 (the tests extra) talks to PostgreSQL")
+    bin_dir = postgresql_bin()
+    if bin_dir is None:
+        pytest.skip("no PostgreSQL server here: initdb and pg_ctl are neither on PATH nor in /usr/lib/postgresql")
+    user = server_user()
+    run_as = {} if user is None else dict(user=user[0], group=user[1], extra_groups=[])
+    data_dir = Path(tempfile.mkdtemp(prefix="sb3pg-"))  # not under pytest's tmp_path: only root may enter that
+    if user is not None:
+        os.chown(data_dir, *user)
+    port = free_port()
+    pg_ctl = [str(bin_dir / "pg_ctl"), "-D", str(data_dir / "data"), "-w", "-t", "60"]
+    try:
+        initdb = subprocess.run(
+            [str(bin_dir / "initdb"), "-D", str(data_dir / "data"), "-U", "sb3pg", "-A", "trust", "-E", "UTF8"],
+            capture_output=True, text=True, cwd=data_dir, **run_as,
+        )  # fmt: skip
+        if initdb.returncode != 0:
+            pytest.skip(f"initdb failed: {initdb.stderr.strip()[-500:]}")
+        options = f"-c listen_addresses=127.0.0.1 -p {port} -c unix_socket_directories=''"
+        started = subprocess.run(
+            [*pg_ctl, "-o", options, "-l", str(data_dir / "server.log"), "start"],
+            capture_output=True, text=True, cwd=data_dir, **run_as,
+        )  # fmt: skip
+        if started.returncode != 0:
+            log = (data_dir / "server.log").read_text() if (data_dir / "server.log").exists() else started.stderr
+            pytest.skip(f"the PostgreSQL server did not start: {log.strip()[-500:]}")
+        try:
+            import psycopg2
+
+            connection = psycopg2.connect(host="127.0.0.1", port=port, user="sb3pg", dbname="postgres")
+            connection.autocommit = True
+            with connection.cursor() as cursor:
+                cursor.execute("CREATE DATABASE optuna")
+            connection.close()
+            # The driver named: SQLAlchemy 2.1 reads a bare postgresql:// as psycopg 3, the tests extra has psycopg2
+            yield f"postgresql+psycopg2://sb3pg@127.0.0.1:{port}/optuna"
+        finally:
+            subprocess.run([*pg_ctl, "-m", "fast", "stop"], capture_output=True, cwd=data_dir, **run_as)
+    finally:
+        shutil.rmtree(data_dir, ignore_errors=True)
+
+
+def test_optuna_two_workers_share_postgresql(postgresql_url: str, tmp_path: Path) -> None:
+    # Optuna's storage for workers on several machines: an RDB server, here PostgreSQL on 127.0.0.1
+    pids = run_two_workers(postgresql_url, "pixgoal-sweep", tmp_path)
+    check_shared_study(postgresql_url, "pixgoal-sweep", pids)
