@@ -225,7 +225,7 @@ ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **ONE_STEP_NO_PENAL
 def run_inverse_baseline(env_id: str, env_kwargs: dict[str, Any], args: argparse.Namespace, out: Path) -> dict:
     """Paper III.F: fit the inverse model on random-policy data (``--updates`` steps), then the same evaluation."""
     from sb3_pixgoal.baselines import InverseModel
-    from sb3_pixgoal.common.datasets import collect_dataset
+    from sb3_pixgoal.data.datasets import collect_dataset
     from sb3_pixgoal.training.callbacks import evaluate_goal_success
     from sb3_pixgoal.training.eval_sets import make_eval_pairs
 
@@ -252,9 +252,9 @@ def pretrain_reward_encoder(env_id: str, env_kwargs: dict[str, Any], args: argpa
     """
     import numpy as np
 
-    from sb3_pixgoal.common.datasets import collect_dataset
     from sb3_pixgoal.common.encoders import PixelEncoder, save_pixel_encoder
-    from sb3_pixgoal.common.pretraining import pretrain_encoder
+    from sb3_pixgoal.data.datasets import collect_dataset
+    from sb3_pixgoal.data.pretraining import pretrain_encoder
 
     path = out / "reward_encoder.pt"
     if path.exists():

@@ -24,7 +24,7 @@ from stable_baselines3.common.logger import configure
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.saturation import is_collapsed
+from sb3_pixgoal.diagnostics.saturation import is_collapsed
 from sb3_pixgoal.zoo.config import apply_zoo_action_noise, load_zoo_entry
 
 #: The statistics recorded, by their train/ names.
@@ -64,7 +64,7 @@ def first_crossings(rows: list[dict[str, float]]) -> dict[str, int | None]:
     :param rows: Per-update statistics, in update order.
     :return: Per mark, the first update at which it held (None if never): the latents' and the reward's spread at a
         fifth of their first value, the actor's pre-tanh output past 2.65 (tanh 0.99), and the actor collapsed
-        (:func:`~sb3_pixgoal.common.saturation.is_collapsed`: one constant action at the bounds).
+        (:func:`~sb3_pixgoal.diagnostics.saturation.is_collapsed`: one constant action at the bounds).
     """
     first = {name: next(row[name] for row in rows if row[name] == row[name]) for name in ("latent_std", "reward_std")}
     marks = {

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sb3_pixgoal.common.saturation import is_collapsed
+from sb3_pixgoal.diagnostics.saturation import is_collapsed
 from sb3_pixgoal.training.run_logs import read_evaluations
 
 #: Latents spread less than this over a batch count as collapsed: the shipped configs' runs that learn keep 0.6-0.8.

@@ -35,7 +35,7 @@ from scipy.stats import spearmanr
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import EncoderHerReplayBuffer
 from sb3_pixgoal.cli.common import load_model, make_env
-from sb3_pixgoal.common.goal_subsets import encode_frames
+from sb3_pixgoal.data.goal_subsets import encode_frames
 from sb3_pixgoal.her.labellers import NON_ENCODER_REWARDS
 from sb3_pixgoal.her.rewards import get_reward_fn, reward_agreement, reward_decision_threshold
 

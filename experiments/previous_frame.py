@@ -18,7 +18,7 @@ from gymnasium import spaces
 
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer, GoalImageEncoder
 from sb3_pixgoal.common.augmentations import random_offsets, translate_by
-from sb3_pixgoal.her.buffers import EncoderHerSamples, _Transitions
+from sb3_pixgoal.her.buffers import EncoderHerSamples, Transitions
 from sb3_pixgoal.her.labellers import RewardLabels
 
 #: The frame before ``observation``, in the observations of a :class:`PreviousFrameWrapper`.
@@ -114,13 +114,13 @@ class PreviousFrameHerReplayBuffer(EncoderHerReplayBuffer):
         self._check_previous_frames(obs, next_obs)
         super().add(obs, next_obs, *args)
 
-    def _gather_extra_frames(self, idx: _Transitions, out: np.ndarray) -> None:
+    def _gather_extra_frames(self, idx: Transitions, out: np.ndarray) -> None:
         # The frame one ring row earlier, except at an episode's first step, whose previous frame is itself.
         rows = np.where(idx.t > 0, (idx.batch_indices - 1) % self.buffer_size, idx.batch_indices)
         flat = self.frames.reshape(-1, *self.frame_shape)
         np.take(flat, rows * self.n_envs + idx.env_indices, axis=0, out=out[0], mode="clip")
 
-    def _assemble(self, idx: _Transitions, frames: th.Tensor, labels: RewardLabels) -> EncoderHerSamples:
+    def _assemble(self, idx: Transitions, frames: th.Tensor, labels: RewardLabels) -> EncoderHerSamples:
         samples = super()._assemble(idx, frames, labels)
         # The next step's previous frame is this step's frame.
         samples.observations[PREVIOUS_FRAME_KEY] = frames[3]

@@ -27,7 +27,7 @@ from wall_goals import stop_lines, wall_distance
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
-from sb3_pixgoal.common.goal_subsets import encode_frames
+from sb3_pixgoal.data.goal_subsets import encode_frames
 from sb3_pixgoal.her.rewards import get_reward_fn
 from sb3_pixgoal.training.eval_sets import make_eval_pairs
 from sb3_pixgoal.zoo.config import load_zoo_entry

@@ -36,7 +36,7 @@ from wall_goals import stop_lines
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli.evaluate import ACTORS, choose_actor
-from sb3_pixgoal.common.goal_subsets import encode_frames
+from sb3_pixgoal.data.goal_subsets import encode_frames
 
 
 def grid_axis(center: float, half_width: float, step: float, low: float, high: float) -> np.ndarray:

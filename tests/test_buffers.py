@@ -10,6 +10,7 @@ from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from sb3_pixgoal.contrastive_td3.compat import upgrade_replay_buffer
 from sb3_pixgoal.her.buffers import IMAGE_KEYS, EncoderHerReplayBuffer, EncoderHerSamples
 from sb3_pixgoal.her.labellers import LatentRewardLabeller, RewardLabeller
 
@@ -465,6 +466,7 @@ def test_buffer_pickled_before_labellers_loads(tmp_path):
     state.update(encode_fn=None, _last_rewards=None, decision_threshold=-0.5, _latent_reward=None)
     old = EncoderHerReplayBuffer.__new__(EncoderHerReplayBuffer)
     old.__setstate__(state)
+    upgrade_replay_buffer(old)  # as ContrastiveTD3.load_replay_buffer does
     assert isinstance(old.labeller, LatentRewardLabeller) and old.labeller.reward_fn.keywords == {"eps": 0.9}
     old.set_reward_latents(_time_encoder)
     assert old.sample(8).rewards.shape == (8, 1)

@@ -13,7 +13,7 @@ import pytest
 
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
-from sb3_pixgoal.common import checkpoints
+from sb3_pixgoal.training import checkpoints
 from sb3_pixgoal.training.checkpoints import (
     MANIFEST,
     TMP_PREFIX,

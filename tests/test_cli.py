@@ -18,7 +18,7 @@ from sb3_pixgoal import ContrastiveTD3, PixelEncoder, load_pixel_encoder, save_p
 from sb3_pixgoal.cli import build_parser, main
 from sb3_pixgoal.cli.common import load_model
 from sb3_pixgoal.cli.plot import aggregate
-from sb3_pixgoal.common.datasets import load_dataset, save_dataset
+from sb3_pixgoal.data.datasets import load_dataset, save_dataset
 from sb3_pixgoal.training.eval_sets import make_eval_pairs, pairs_digest
 
 ENV_ID = "PixelGoalPointMass-v0"

@@ -63,7 +63,7 @@ def write_misreport_cases(runs: Path) -> None:
     import gymnasium as gym
     from stable_baselines3 import TD3
 
-    from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
+    from sb3_pixgoal.data.datasets import collect_dataset, save_dataset
     from sb3_pixgoal.zoo.config import find_zoo_config
 
     def write_run(folder: Path, success: list[float], env: str, pairs: str) -> None:

@@ -17,7 +17,7 @@ from stable_baselines3.common.utils import polyak_update
 
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
-from sb3_pixgoal.common.utils import foreach_polyak_update
+from sb3_pixgoal.common.updates import foreach_polyak_update
 from sb3_pixgoal.contrastive_td3.arguments import ENCODER_GRADIENTS
 from sb3_pixgoal.her.rewards import cosine_dense
 from sb3_pixgoal.zoo.config import merge_kwargs

@@ -9,7 +9,7 @@ from gymnasium import spaces
 from sb3_pixgoal.common.augmentations import center_translate, random_offsets, random_translate
 from sb3_pixgoal.common.curl import CurlHead, duplicate_frames
 from sb3_pixgoal.common.encoders import GoalImageEncoder, PixelEncoder, load_pixel_encoder, save_pixel_encoder
-from sb3_pixgoal.common.pretraining import pretrain_encoder
+from sb3_pixgoal.data.pretraining import pretrain_encoder
 
 
 def _offset(canvas: th.Tensor, image: th.Tensor, pad: int) -> list[tuple[int, int]]:

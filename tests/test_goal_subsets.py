@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_pixgoal.common.goal_subsets import encode_frames, select_diverse_goals
+from sb3_pixgoal.data.goal_subsets import encode_frames, select_diverse_goals
 
 
 def clustered_latents(n_clusters: int = 5, per_cluster: int = 20, dim: int = 8, seed: int = 0) -> tuple[th.Tensor, np.ndarray]:

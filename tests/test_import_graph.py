@@ -1,4 +1,7 @@
-"""The package's imports run down its floors only: no back-arrow, no cycle, no private name, no sys.path edit."""
+"""
+The package's imports run down its floors only: no back-arrow, no cycle, no private name, no sys.path edit.
+experiments/ and benchmarks/ sit above the package: they import any of its modules, but no private name.
+"""
 
 import ast
 from pathlib import Path
@@ -9,8 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "sb3_pixgoal"
 # Lowest first: a module imports from its own subpackage or from a lower floor, never from a higher or a neighbour.
 FLOORS = [
-    ("common",),  # model parts shared by the algorithm and the baselines
-    ("envs", "her"),  # the envs; the HER buffer and its reward labellers
+    ("common", "diagnostics"),  # model parts shared by the algorithm and the baselines; measures of a run
+    ("envs", "her", "data"),  # the envs; the HER buffer and its reward labellers; offline datasets and their uses
     ("contrastive_td3", "baselines"),  # the algorithm; the baselines
     ("training",),  # run infrastructure, given the algorithm class
     ("zoo",),  # rl-zoo3 integration
@@ -27,7 +30,7 @@ def module_name(path: Path) -> str:
 
 def subpackage(module: str) -> str:
     parts = module.split(".")
-    top_level = len(parts) == 1 or (PACKAGE / f"{parts[1]}.py").exists()  # __init__, __main__, aliases
+    top_level = len(parts) == 1 or (PACKAGE / f"{parts[1]}.py").exists()  # __init__, __main__
     return "__init__" if top_level else parts[1]
 
 
@@ -83,15 +86,31 @@ def test_no_cycles():
         visit(module, [])
 
 
-def test_no_private_names_across_modules():
+#: The scripts outside the package, which import from it.
+SCRIPTS = {
+    str(path.relative_to(ROOT)): path for folder in ("experiments", "benchmarks") for path in (ROOT / folder).rglob("*.py")
+}
+
+
+@pytest.mark.parametrize("where", ["package", "scripts"])
+def test_no_private_names_across_modules(where):
+    files = {"package": MODULES, "scripts": SCRIPTS}[where]
+    assert files
     private = [
         f"{module} imports {name} from {imported}"
-        for module, path in MODULES.items()
+        for module, path in files.items()
         for imported, names in imports(path)
-        for name in names
+        for name in [*names, *imported.split(".")]
         if name.startswith("_") and not name.startswith("__")
     ]
     assert not private
+
+
+@pytest.mark.parametrize("script", sorted(SCRIPTS))
+def test_scripts_import_modules_that_exist(script):
+    # An experiment that names a moved or removed module fails here, not when it is next run
+    missing = [imported for imported, _ in imports(SCRIPTS[script]) if imported not in MODULES]
+    assert not missing, f"{script} imports {missing}"
 
 
 @pytest.mark.parametrize("folder", ["sb3_pixgoal", "benchmarks", "experiments"])

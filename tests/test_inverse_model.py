@@ -7,7 +7,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_pixgoal import PixelEncoder, save_pixel_encoder
 from sb3_pixgoal.baselines import InverseModel
-from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
+from sb3_pixgoal.data.datasets import collect_dataset, save_dataset
 from sb3_pixgoal.training.callbacks import evaluate_goal_success
 from sb3_pixgoal.training.eval_sets import make_eval_pairs
 

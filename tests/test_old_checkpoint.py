@@ -1,11 +1,16 @@
 """A checkpoint written by sb3_pixgoal 0.1.0 (module paths before 1.0, a buffer without a labeller) resumes."""
 
+import importlib
 import shutil
+import sys
 from pathlib import Path
 
+import pytest
 from stable_baselines3.common.envs import BitFlippingEnv
 
 from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.contrastive_td3.compat import OLD_MODULE_PATHS, old_module_paths
+from sb3_pixgoal.diagnostics.saturation import SaturationMonitor
 from sb3_pixgoal.her import EncoderHerReplayBuffer, LatentRewardLabeller
 from sb3_pixgoal.training.checkpoints import load_latest_checkpoint
 
@@ -29,3 +34,17 @@ def test_a_0_1_0_checkpoint_resumes(tmp_path):
     assert buffer.labeller.reward_latents == model.policy.reward_latents  # re-attached by load_replay_buffer
     model.learn(20, reset_num_timesteps=False)
     assert model.num_timesteps == 60 and model._n_updates == 40
+
+
+def test_old_module_paths_import_only_on_load():
+    # The paths that saved files name resolve to their new homes inside a load, and nowhere else
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("sb3_pixgoal.common.buffers")
+    with old_module_paths():
+        assert importlib.import_module("sb3_pixgoal.common.buffers") is importlib.import_module("sb3_pixgoal.her.buffers")
+        assert importlib.import_module("sb3_pixgoal.common.saturation").SaturationMonitor is SaturationMonitor
+        with pytest.raises(ModuleNotFoundError):
+            importlib.import_module("sb3_pixgoal.common.checkpoints")  # moved, but no saved file names it
+    assert not set(OLD_MODULE_PATHS) & sys.modules.keys()
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("sb3_pixgoal.common.saturation")

@@ -179,7 +179,7 @@ def test_summary_reps_below_one_and_a_line_without_n_updates(tmp_path: Path, cap
 
 
 def test_pretrain_encoder_on_a_truncated_dataset_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
+    from sb3_pixgoal.data.datasets import collect_dataset, save_dataset
 
     save_dataset(str(tmp_path / "data.npz"), **collect_dataset(make_env("PixelGoalPointMass-v0"), 2, progress_bar=False))
     whole = (tmp_path / "data.npz").read_bytes()

@@ -13,14 +13,14 @@ from stable_baselines3.common.envs import BitFlippingEnv
 import sb3_pixgoal  # noqa: F401
 from sb3_pixgoal import ContrastiveTD3
 from sb3_pixgoal.cli import main
-from sb3_pixgoal.common.saturation import (
+from sb3_pixgoal.contrastive_td3.contrastive_td3 import LOGGED_STATS
+from sb3_pixgoal.diagnostics.saturation import (
     ActorSaturationWarning,
     SaturationMonitor,
     action_saturation,
     action_spread,
     is_collapsed,
 )
-from sb3_pixgoal.contrastive_td3.contrastive_td3 import LOGGED_STATS
 from sb3_pixgoal.training.callbacks import evaluate_goal_success
 from sb3_pixgoal.training.eval_sets import make_eval_pairs
 

@@ -15,8 +15,8 @@ from torch import nn
 
 from sb3_pixgoal.common.augmentations import random_translate
 from sb3_pixgoal.common.curl import CurlHead, duplicate_frames
-from sb3_pixgoal.common.datasets import load_dataset
 from sb3_pixgoal.common.encoders import GoalImageEncoder, check_goal_image_space, load_pixel_encoder
+from sb3_pixgoal.data.datasets import load_dataset
 
 
 def check_transitions(dataset: dict[str, Any], image_shape: tuple[int, ...], action_dim: int) -> None:

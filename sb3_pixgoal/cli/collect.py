@@ -1,4 +1,4 @@
-"""``sb3-pixgoal collect``: an offline dataset of rendered episodes with true states (see ``common/datasets.py``)."""
+"""``sb3-pixgoal collect``: an offline dataset of rendered episodes with true states (see ``data/datasets.py``)."""
 
 import argparse
 from pathlib import Path
@@ -16,7 +16,7 @@ def collect(args: argparse.Namespace) -> dict:
     :return: A summary: file, shapes, env.
     """
     from sb3_pixgoal.cli.common import check_model_fits_env, check_output_file, load_model, make_env
-    from sb3_pixgoal.common.datasets import collect_dataset, save_dataset
+    from sb3_pixgoal.data.datasets import collect_dataset, save_dataset
 
     check_output_file(args.output, inputs=[args.model] if args.model else [])
     repeat = {} if args.action_repeat is None else dict(action_repeat=args.action_repeat)
@@ -57,7 +57,7 @@ def add_parser(commands: "argparse._SubParsersAction") -> None:
         "collect",
         help="Collect an offline dataset (npz) of frames, actions and true states.",
         description="Roll out a random policy (default) or a saved model and write frames, actions, true states and "
-        "goals of every episode to one .npz (format: sb3_pixgoal.common.datasets).",
+        "goals of every episode to one .npz (format: sb3_pixgoal.data.datasets).",
     )
     parser.add_argument("--env", default="PixelGoalPointMass-v0", help="Registered env id.")
     parser.add_argument("--episodes", type=int, default=100)

@@ -104,7 +104,7 @@ def heatmap(args: argparse.Namespace) -> dict:
     from tqdm.auto import tqdm
 
     from sb3_pixgoal.cli.common import check_model_fits_env, check_output_file, load_model, make_env
-    from sb3_pixgoal.common.goal_subsets import encode_frames
+    from sb3_pixgoal.data.goal_subsets import encode_frames
 
     check_output_file(args.output, inputs=[path for path in (args.model, args.encoder) if path])
     if args.actions and not args.model:

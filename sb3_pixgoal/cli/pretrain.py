@@ -18,9 +18,9 @@ def pretrain(args: argparse.Namespace) -> dict:
     """
     import torch as th
 
-    from sb3_pixgoal.common.datasets import load_dataset
     from sb3_pixgoal.common.encoders import PixelEncoder, save_pixel_encoder
-    from sb3_pixgoal.common.pretraining import pretrain_encoder
+    from sb3_pixgoal.data.datasets import load_dataset
+    from sb3_pixgoal.data.pretraining import pretrain_encoder
 
     # The encoder and its summary beside it (<name>.json).
     for path in (args.output, str(Path(args.output).with_suffix(".json"))):

@@ -17,7 +17,7 @@ def load_candidates(args: argparse.Namespace) -> dict[str, Any]:
         flat index (None for buffers, whose flat index is ``ring_row * n_envs + env``).
     """
     if args.dataset:
-        from sb3_pixgoal.common.datasets import load_dataset
+        from sb3_pixgoal.data.datasets import load_dataset
 
         data = load_dataset(existing_file(args.dataset, DATASET))
         n_episodes, n_frames = data["frames"].shape[:2]
@@ -28,7 +28,10 @@ def load_candidates(args: argparse.Namespace) -> dict[str, Any]:
         )
     from stable_baselines3.common.save_util import load_from_pkl
 
-    buffer = load_from_pkl(existing_file(args.buffer, "a replay buffer .pkl saved by model.save_replay_buffer()"))
+    from sb3_pixgoal.contrastive_td3.compat import old_module_paths
+
+    with old_module_paths():  # a buffer saved by an earlier version names them
+        buffer = load_from_pkl(existing_file(args.buffer, "a replay buffer .pkl saved by model.save_replay_buffer()"))
     if not hasattr(buffer, "frames"):
         raise ValueError(f"{args.buffer} is not a saved EncoderHerReplayBuffer (it has no 'frames').")
     frames = buffer.frames[: buffer.size()]
@@ -63,7 +66,7 @@ def select_goals(args: argparse.Namespace) -> dict:
     """
     import cv2
 
-    from sb3_pixgoal.common.goal_subsets import encode_frames, select_diverse_goals
+    from sb3_pixgoal.data.goal_subsets import encode_frames, select_diverse_goals
 
     candidates = load_candidates(args)
     frames = candidates["frames"]

@@ -15,7 +15,7 @@ from sb3_pixgoal.cli.statistics import (
     final_score,
     finite_metric,
 )
-from sb3_pixgoal.common.saturation import COLLAPSE_DOCS, is_collapsed
+from sb3_pixgoal.diagnostics.saturation import COLLAPSE_DOCS, is_collapsed
 from sb3_pixgoal.training.run_logs import EVALUATION_METRICS, find_runs, read_evaluations, run_env
 
 
@@ -124,7 +124,7 @@ def summary(args: argparse.Namespace) -> dict:
         for ``success_rate`` (``success_any``) of runs scored on an env's fixed goals, ``success_by_goal``
         (``success_any_by_goal``), the mean over runs of each goal's success at the final step (at any step).
         ``collapsed_runs`` lists the runs whose actor gave one constant action at the bounds in those evaluations
-        (:func:`~sb3_pixgoal.common.saturation.is_collapsed`: a dead seed), each also named in a warning on stderr.
+        (:func:`~sb3_pixgoal.diagnostics.saturation.is_collapsed`: a dead seed), each also named in a warning on stderr.
         ``agent_steps`` and ``updates`` give, per run, how far it trained (:func:`run_experience`).
     """
     if args.last < 1:

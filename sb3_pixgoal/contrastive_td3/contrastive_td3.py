@@ -16,9 +16,9 @@ from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 
 from sb3_pixgoal.common.curl import duplicate_frames
 from sb3_pixgoal.common.encoders import save_pixel_encoder
-from sb3_pixgoal.common.saturation import SaturationMonitor, action_saturation, action_spread
-from sb3_pixgoal.common.utils import foreach_polyak_update, step_optimizers
+from sb3_pixgoal.common.updates import foreach_polyak_update, step_optimizers
 from sb3_pixgoal.contrastive_td3.arguments import check_arguments, check_encoder_gradients
+from sb3_pixgoal.contrastive_td3.compat import adopt_saved_options, old_module_paths, upgrade_replay_buffer
 from sb3_pixgoal.contrastive_td3.env_defaults import adopted_env_id, env_defaults
 from sb3_pixgoal.contrastive_td3.policies import (
     CnnPolicy,
@@ -27,14 +27,9 @@ from sb3_pixgoal.contrastive_td3.policies import (
     check_policy_kwargs,
     with_reward_encoder_kwargs,
 )
-from sb3_pixgoal.contrastive_td3.saved_models import (
-    OPTIMIZERS,
-    PARAMETER_LISTS,
-    adopt_saved_options,
-    buffer_mismatch,
-    replay_buffer_without_env,
-)
+from sb3_pixgoal.contrastive_td3.saved_models import OPTIMIZERS, PARAMETER_LISTS, buffer_mismatch, replay_buffer_without_env
 from sb3_pixgoal.contrastive_td3.train_logs import LOGGED_STATS, TrainLogs, new_train_logs, record_train_logs
+from sb3_pixgoal.diagnostics.saturation import SaturationMonitor, action_saturation, action_spread
 from sb3_pixgoal.her.buffers import EncoderHerReplayBuffer, EncoderHerSamples
 
 SelfContrastiveTD3 = TypeVar("SelfContrastiveTD3", bound="ContrastiveTD3")
@@ -122,9 +117,7 @@ class ContrastiveTD3(TD3):
             env, policy, verbose, replay_buffer_class, action_noise, self.extra_image_keys
         )
         self.encoder_tau = encoder_tau
-        # load() builds with _init_setup_model=False, then restores the saved attributes: a model saved without
-        # pre_tanh_coef (0.1.0) trained without the penalty.
-        self.pre_tanh_coef = pre_tanh_coef if _init_setup_model else 0.0
+        self.pre_tanh_coef = pre_tanh_coef
         self.encoder_gradients = encoder_gradients
         # Saved with the model (load() restores it over this one), so a resumed run warns at most once too.
         self.saturation_monitor = SaturationMonitor()
@@ -141,7 +134,7 @@ class ContrastiveTD3(TD3):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        adopt_saved_options(self.__dict__)
+        adopt_saved_options(self.__dict__)  # load() restored a saved model's attributes: move a 0.1.0 model's options
         if self.env is None and self.replay_buffer is None:
             self.replay_buffer = replay_buffer_without_env(self)
         with warnings.catch_warnings():
@@ -194,7 +187,8 @@ class ContrastiveTD3(TD3):
         :return: The loaded model.
         :raises ValueError: If ``env``'s id is not the model's and ``adopt_env`` is False.
         """
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        with old_module_paths():  # the module paths that earlier versions' files name
+            model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if env is not None:
             model.env_id = adopted_env_id(model.env_id, env, model.observation_space, model.action_space, adopt_env)
             model.policy.env_id = model.env_id
@@ -218,8 +212,10 @@ class ContrastiveTD3(TD3):
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         previous = self.replay_buffer
-        super().load_replay_buffer(path, truncate_last_traj)
+        with old_module_paths():
+            super().load_replay_buffer(path, truncate_last_traj)
         assert self.replay_buffer is not None
+        upgrade_replay_buffer(self.replay_buffer)
         if mismatch := buffer_mismatch(self.replay_buffer, self.observation_space, self.action_space, path):
             self.replay_buffer = previous
             raise ValueError(mismatch)

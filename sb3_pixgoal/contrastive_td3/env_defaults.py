@@ -12,11 +12,20 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import check_for_correct_spaces
+from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_pixgoal.common.utils import env_id_of
 from sb3_pixgoal.contrastive_td3.arguments import DEFAULT_NOISE_STD
 from sb3_pixgoal.contrastive_td3.policies import check_observation_space
 from sb3_pixgoal.her.buffers import EncoderHerReplayBuffer
+
+
+def env_id_of(env: GymEnv) -> str | None:
+    """
+    :param env: An env or a VecEnv.
+    :return: The registered id it was made from (of its first env for a VecEnv), or None.
+    """
+    spec = env.get_attr("spec", indices=[0])[0] if isinstance(env, VecEnv) else getattr(env, "spec", None)
+    return None if spec is None else spec.id
 
 
 class EnvDefaults(NamedTuple):

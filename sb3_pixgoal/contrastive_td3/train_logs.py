@@ -4,7 +4,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from sb3_pixgoal.common.saturation import SaturationMonitor
+from sb3_pixgoal.diagnostics.saturation import SaturationMonitor
 
 # The losses logged under train/, and those that must stay finite, in the order in which an update computes them.
 LOGGED_LOSSES = ("critic_loss", "actor_loss", "contrastive_loss")

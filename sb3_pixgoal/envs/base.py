@@ -15,7 +15,7 @@ farama_notifications.notifications.pop("gymnasium_robotics", None)
 from gymnasium_robotics.core import GoalEnv  # noqa: E402
 
 from sb3_pixgoal.common.observation_keys import GOAL_KEYS  # noqa: E402
-from sb3_pixgoal.common.true_state import DistanceFn, SuccessFn, state_distance, state_success  # noqa: E402
+from sb3_pixgoal.diagnostics.true_state import DistanceFn, SuccessFn, state_distance, state_success  # noqa: E402
 
 #: Smallest image side SB3 treats as an image (``NatureCNN`` needs 36x36).
 MIN_IMAGE_SIZE = 36

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sb3_pixgoal.common.true_state import DistanceFn
+from sb3_pixgoal.diagnostics.true_state import DistanceFn
 from sb3_pixgoal.envs.wrapper import PixelGoalDMCEnv, PixelGoalWrapper
 
 #: The benchmark's success threshold on the largest joint error (radians, and metres for heights).

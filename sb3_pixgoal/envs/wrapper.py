@@ -5,7 +5,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pixgoal.common.true_state import DistanceFn, SuccessFn
+from sb3_pixgoal.diagnostics.true_state import DistanceFn, SuccessFn
 from sb3_pixgoal.envs.base import PixelGoalEnv
 from sb3_pixgoal.envs.render import FastRenderer, gl_error, hide_geom, mujoco  # mujoco via render.py: it checks GL
 

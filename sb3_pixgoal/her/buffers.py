@@ -23,7 +23,7 @@ except ImportError:  # optional, as in SB3
 
 from sb3_pixgoal.common.encoders import check_goal_image_space
 from sb3_pixgoal.common.observation_keys import GOAL_KEYS
-from sb3_pixgoal.common.true_state import state_distance, state_success
+from sb3_pixgoal.diagnostics.true_state import state_distance, state_success
 from sb3_pixgoal.her.goal_mix import GoalMix, make_goal_mix
 from sb3_pixgoal.her.labellers import (
     EncodeFn,
@@ -72,8 +72,11 @@ class EncoderHerSamples(NamedTuple):
     reward_stats: RewardStats | None = None
 
 
-class _Transitions(NamedTuple):
-    """Where a sampled batch lies in the buffer: its first ``n_real`` transitions keep their goal."""
+class Transitions(NamedTuple):
+    """
+    Where a sampled batch lies in the buffer: its first ``n_real`` transitions keep their goal. A subclass that
+    gathers more frames or assembles other samples (``_gather_extra_frames``, ``_assemble``) is given one.
+    """
 
     batch_indices: np.ndarray
     env_indices: np.ndarray
@@ -356,7 +359,9 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         """
         Restores pickled state.
 
-        User must call ``set_env()`` (for ``reward_fn="env"``) and ``set_reward_latents()`` after unpickling.
+        User must call ``set_env()`` (for ``reward_fn="env"``) and ``set_reward_latents()`` after unpickling. A buffer
+        pickled by an earlier version loads through ``ContrastiveTD3.load_replay_buffer``
+        (:mod:`sb3_pixgoal.contrastive_td3.compat`).
 
         :param state: Pickled state
         """
@@ -367,18 +372,6 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
             # np.zeros is lazy: the unwritten capacity costs no memory until it fills
             state[name] = np.zeros(shape, dtype=written.dtype) if fill == 0 else np.full(shape, fill, dtype=written.dtype)
             state[name][: len(written)] = written
-        # Buffers pickled before the labeller held the reward: build it from their options.
-        for name in ("last_reward_stats", "_last_rewards", "encode_fn", "_latent_reward", "decision_threshold"):
-            state.pop(name, None)
-        if "labeller" not in state:
-            state["labeller"] = make_labeller(state["reward_fn"], state["reward_eps"])
-        # Buffers pickled before they kept the env's success: the L2 distance below distance_threshold.
-        for name in ("distance_fn", "success_fn", "distance_scale"):
-            state.setdefault(name, None)
-        # Buffers pickled before the goal mix and n-step returns: HER's future, one-step targets.
-        state.setdefault("goal_mix", GoalMix())
-        state.setdefault("n_steps", 1)
-        state.setdefault("gamma", 0.99)
         self.__dict__.update(state)
         self.env = None
 
@@ -636,7 +629,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         is_last = t == self.ep_length[batch_indices, env_indices] - 1
         out[is_last] = self.final_frames[slots[is_last]]
 
-    def _true_outcome(self, idx: _Transitions, rows: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _true_outcome(self, idx: Transitions, rows: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
         """
         :param idx: The sampled transitions.
         :param rows: ``(B, n)`` ring indices of the transitions whose next states are scored (None: the sampled ones).
@@ -694,7 +687,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         return self._assemble(idx, frames, labels)
 
     def _sample_n_step(
-        self, idx: _Transitions, host_frames: np.ndarray, frames: th.Tensor, env: VecNormalize | None
+        self, idx: Transitions, host_frames: np.ndarray, frames: th.Tensor, env: VecNormalize | None
     ) -> EncoderHerSamples:
         """
         :return: The samples with n-step returns: the labeller scores every step of each window against the sample's
@@ -737,7 +730,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
             discounts=self.to_device(th.from_numpy(discounts.reshape(-1, 1))),
         )
 
-    def _sample_transitions(self, batch_size: int) -> _Transitions:
+    def _sample_transitions(self, batch_size: int) -> Transitions:
         """
         :return: ``batch_size`` transitions of finished episodes (with replacement), and the goal positions of the
             relabelled ones.
@@ -770,11 +763,11 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
             goal_batch_indices[is_random], goal_env_indices[is_random] = rows, envs
             goal_t[is_random] = (rows - self.ep_start[rows, envs]) % self.buffer_size
         goal_slots = self.ep_slot[goal_batch_indices, goal_env_indices]
-        return _Transitions(
+        return Transitions(
             batch_indices, env_indices, t, slots, n_real, goal_t, goal_batch_indices, goal_env_indices, goal_slots
         )
 
-    def _gather_frames(self, idx: _Transitions) -> tuple[np.ndarray, th.Tensor]:
+    def _gather_frames(self, idx: Transitions) -> tuple[np.ndarray, th.Tensor]:
         """
         :return: The frames ``[obs, next_obs, goal, *extra]`` of the transitions, on the host (a numpy view)
             and on the buffer's device (still uint8: a quarter of the bytes of float frames), in ONE copy;
@@ -793,7 +786,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self._gather_next_frames(idx.goal_batch_indices, idx.goal_env_indices, idx.goal_t, idx.goal_slots, frames[2, n_real:])
         return frames, self.to_device(frames_host)
 
-    def _gather_extra_frames(self, idx: _Transitions, out: np.ndarray) -> None:
+    def _gather_extra_frames(self, idx: Transitions, out: np.ndarray) -> None:
         """
         Write the frames of :attr:`extra_image_keys` into ``out``; a subclass that sets them implements it.
 
@@ -801,7 +794,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         :param out: ``(len(extra_image_keys), B, C, H, W)``, in the order of :attr:`extra_image_keys`.
         """
 
-    def _assemble(self, idx: _Transitions, frames: th.Tensor, labels: RewardLabels) -> EncoderHerSamples:
+    def _assemble(self, idx: Transitions, frames: th.Tensor, labels: RewardLabels) -> EncoderHerSamples:
         """
         :return: The samples: observation dicts that share the frames, actions, dones and the labels.
         """

@@ -10,7 +10,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
-from sb3_pixgoal.common.saturation import action_saturation, action_spread
+from sb3_pixgoal.diagnostics.saturation import action_saturation, action_spread
 from sb3_pixgoal.training.checkpoints import atomic_write
 from sb3_pixgoal.training.eval_sets import Pairs, distinct_goals, make_eval_pairs, pairs_digest
 from sb3_pixgoal.training.run_logs import append_jsonl, read_evaluations

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_pixgoal.common.goal_subsets import encode_frames, select_diverse_goals
+from sb3_pixgoal.data.goal_subsets import encode_frames, select_diverse_goals
 from sb3_pixgoal.her.buffers import EncoderHerReplayBuffer
 
 

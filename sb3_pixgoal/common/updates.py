@@ -1,8 +1,6 @@
-"""Small helpers of the algorithm and the baselines: a multi-tensor Polyak update, and the id an env was made from."""
+"""The update step's parts: a multi-tensor Polyak update, and one backward through several optimizers."""
 
 import torch as th
-from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.vec_env import VecEnv
 
 
 @th.no_grad()
@@ -19,15 +17,6 @@ def foreach_polyak_update(params: list[th.Tensor], target_params: list[th.Tensor
         raise ValueError(f"{len(params)} parameters for {len(target_params)} targets.")
     th._foreach_mul_(target_params, 1 - tau)
     th._foreach_add_(target_params, params, alpha=tau)
-
-
-def env_id_of(env: GymEnv) -> str | None:
-    """
-    :param env: An env or a VecEnv.
-    :return: The registered id it was made from (of its first env for a VecEnv), or None.
-    """
-    spec = env.get_attr("spec", indices=[0])[0] if isinstance(env, VecEnv) else getattr(env, "spec", None)
-    return None if spec is None else spec.id
 
 
 def step_optimizers(loss: th.Tensor, optimizers: list[th.optim.Optimizer]) -> None:
