@@ -2,6 +2,7 @@
 
 import importlib
 import json
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -253,9 +254,17 @@ def test_the_collapse_table_reads_a_run_folder(tmp_path):
 
 
 @pytest.mark.parametrize("name", PROBES)
-def test_the_probe_scripts_import(name, monkeypatch):
+def test_the_probe_scripts_import(name, monkeypatch, capsys):
     monkeypatch.syspath_prepend(str(ROOT / "experiments"))  # they import the scripts beside them
-    assert callable(importlib.import_module(name).main)
+    module = importlib.import_module(name)
+    # Imported, its command line is built: --help prints the script's own description and options, and exits 0
+    monkeypatch.setattr(sys, "argv", [f"{name}.py", "--help"])
+    with pytest.raises(SystemExit) as stopped:
+        module.main()
+    assert stopped.value.code == 0
+    usage = capsys.readouterr().out
+    assert usage.startswith(f"usage: {name}.py") and "--" in usage.split("options:", 1)[1]
+    assert module.__doc__.strip().splitlines()[0] in usage
 
 
 def test_reference_policies_on_the_eval_pairs():
