@@ -353,9 +353,17 @@ def test_bad_options():
 def test_bfloat16_precision_learns_with_float32_heads(tiny_policy_kwargs):
     model = make_model(bitflip_env(), tiny_policy_kwargs, encoder=dict(precision="bfloat16"))
     assert model.policy.encoder.pixel_encoder.conv_dtype == th.bfloat16
+    conv_outputs = []
+    conv = next(m for m in model.policy.encoder.pixel_encoder.modules() if isinstance(m, th.nn.Conv2d))
+    conv.register_forward_hook(lambda module, inputs, output: conv_outputs.append(output.dtype))
+    before = {name: p.detach().clone() for name, p in model.policy.named_parameters()}
     model.learn(40)
     assert model._n_updates > 0
-    assert all(p.dtype == th.float32 for p in model.policy.parameters())
+    assert conv_outputs and set(conv_outputs) == {th.bfloat16}  # the convolutions ran in bfloat16
+    assert all(p.dtype == th.float32 for p in model.policy.parameters())  # the weights stay float32
+    # it learned: the encoder, the critic and the actor heads all moved
+    moved = {name.split(".")[0] for name, p in model.policy.named_parameters() if not th.equal(p, before[name])}
+    assert {"encoder", "critic", "actor"} <= moved, moved
     assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
 
 

@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import shimmy  # noqa: F401  (registers gymnasium's dm_control/* ids)
+import torch as th
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -84,5 +85,12 @@ def test_contrastive_td3_trains_on_a_wrapped_task(tiny_policy_kwargs: dict) -> N
     env = PixelGoalWrapper(gym.make("dm_control/finger-spin-v0"), image_size=36, episode_length=5)
     model = ContrastiveTD3("MultiInputPolicy", env, buffer_size=100, learning_starts=10, batch_size=8,
                            policy_kwargs=tiny_policy_kwargs, seed=0)  # fmt: skip
+    before = [p.detach().clone() for p in model.policy.encoder.parameters()]
     model.learn(30)
     assert model._n_updates == 10 and model.env_id is None  # one update per 2 agent steps (the default), steps 12-30
+    # the wrapped task's frames filled the buffer, and its labelled rewards trained the shared encoder
+    assert model.replay_buffer.size() == 30 and model.replay_buffer.frames.shape[-3:] == (3, 36, 36)
+    rewards = model.replay_buffer.sample(8).rewards
+    assert rewards.shape == (8, 1) and bool(((rewards >= -1) & (rewards <= 0)).all())
+    assert any(not th.equal(p, q) for p, q in zip(model.policy.encoder.parameters(), before, strict=True))
+    assert np.isfinite(model.logger.name_to_value["train/critic_loss"])

@@ -267,6 +267,12 @@ def test_td3_her_baseline_runs() -> None:
         seed=0,
     )
     model.learn(30)
-    assert model.num_timesteps == 30
-    assert model.replay_buffer.size() > 0
+    assert model.num_timesteps == 30 and model._n_updates == 15  # one update per step after learning_starts
+    assert model.replay_buffer.size() == 30
+    # HER relabels with the env's own compute_reward: -1 off the goal frame, 0 on it
+    samples = model.replay_buffer.sample(16, env=model.get_vec_normalize_env())
+    expected = env.compute_reward(
+        samples.next_observations["achieved_goal"].numpy(), samples.observations["desired_goal"].numpy(), {}
+    )
+    assert np.array_equal(samples.rewards.numpy().ravel(), expected) and set(np.unique(expected)) <= {-1.0, 0.0}
     env.close()
