@@ -9,8 +9,9 @@ PixelGoalReacher-v0: &pixgoal-defaults
   buffer_size: 100000
   learning_starts: 1000
   # The data rate: one gradient update (gradient_steps) every train_freq agent steps. An update costs far more than an
-  # agent step; two agent steps per update reached 90% success in fewer updates and less wall clock than one
-  # (docs/benchmarks.md, "Agent steps per update").
+  # agent step. Over 3 seeds, two agent steps per update first reached 0.9 (last three evaluations) after 11.5k, 8.5k
+  # and 12.5k updates, against 14.0k, 15.0k and 19.0k at one and 8.7k, 10.7k and 9.7k at four; between two and four
+  # the data do not choose (docs/benchmarks.md, "Agent steps per update").
   train_freq: 2
   gradient_steps: 1
   batch_size: 128
@@ -21,8 +22,10 @@ PixelGoalReacher-v0: &pixgoal-defaults
   # The policy's options (ContrastiveTD3Policy): the encoder's random-translation margin, in its kwargs
   policy_kwargs: "dict(features_extractor_kwargs=dict(augmentation_pad=2))"
   # Critic only: no contrastive loss, so the encoder, and the momentum encoder that labels the rewards, follow the
-  # critic alone. Reacher: 0.95 [0.93, 0.97] against 0.87 [0.84, 0.89] for critic+contrastive (docs/benchmarks.md,
-  # "Gradient routing"); FetchReach too, point_mass keeps critic+contrastive below.
+  # critic alone; the config reacher's main table measured. At equal updates the two routings do not separate on
+  # reacher (3 seeds, ranges over seeds: 0.70, 0.65-0.75, against 0.77, 0.71-0.84, for critic+contrastive at 12k
+  # updates; 0.85, 0.79-0.97, against 0.87, 0.84-0.89, at 15k; docs/ablations.md, "Gradient routing"). FetchReach
+  # ships it too, point_mass keeps critic+contrastive below.
   encoder_gradients: 'critic'
   # The mean squared pre-tanh output of the actor in its loss, x 0.001: it holds the actor off its bounds while the
   # critic has no signal, where a seed's actor could otherwise stay at one constant action (docs/contrastive_td3.md,
@@ -54,7 +57,8 @@ PixelGoalPointMass-v0:
   # Measured at one update per agent step.
   train_freq: 1
   gradient_steps: 1
-  # Critic+contrastive: critic only was not ahead at 20k updates here (docs/ablations.md, "Gradient routing").
+  # Critic+contrastive: critic only did not separate from it at equal updates here (3 seeds at 15k on the base
+  # config, 2 at 20k with n_sampled_goal=4; docs/ablations.md, "Gradient routing").
   encoder_gradients: 'critic+contrastive'
   # shared_translation: one translation offset for the current and goal frames: independent ones blur their relative
   # position by up to 4 px, about the success radius (docs/ablations.md, "Components of the shipped configs").
@@ -64,18 +68,20 @@ PixelGoalPointMass-v0:
   # Measured without the pre-tanh penalty.
   pre_tanh_coef: 0.0
   # HER relabels 8 of 9 sampled goals with future ones (4 of 5 above): more resting states near a wall get the success
-  # reward they earn. 0.92 [0.89, 0.94] on seeds 4-8, as 4 of 5 on the same seeds, 0.92 [0.90, 0.94]
+  # reward they earn. 0.92 [0.89, 0.94] on seeds 4-8, as 4 of 5 on the same seeds, 0.92 [0.90, 0.94] (95% CIs)
   # (docs/ablations.md, "Components of the shipped configs").
   replay_buffer_kwargs: "dict(reward_fn='cosine_sqrt_dense', n_sampled_goal=8, goal_selection_strategy='future')"
 
 PixelGoalFetchReach-v0:
   <<: *pixgoal-defaults
-  n_timesteps: 21000
+  # 10k gradient updates after the 1000 warm-up steps, the budget measured: no FetchReach run went past 10k, and
+  # its online reward dropped off after 5k (docs/ablations.md, "The drop-off and its fix").
+  n_timesteps: 11000
   # Measured at one update per agent step.
   train_freq: 1
   gradient_steps: 1
-  # Critic only: 1.00 [1.00, 1.00] on three seeds to 10k updates, against 0.90 [0.81, 0.96] for critic+contrastive
-  # (docs/ablations.md, "Gradient routing").
+  # Critic only: 1.00 (range over three seeds 1.00-1.00) to 10k updates, against 0.90 (range 0.81-0.96) for
+  # critic+contrastive to the same 10k (docs/ablations.md, "Gradient routing").
   encoder_gradients: 'critic'
   # Its online reward sharpens after the policy is good and success then falls (docs/ablations.md, "The drop-off and
   # its fix"): the reward encoder is frozen where the online reward's mean success peaks.
@@ -91,8 +97,8 @@ PixelGoalFetchReach-v0:
 # RoboYoga pose copying (docs/envs.md, "Pose copying"): reacher's config on the benchmark's frames, action repeat and
 # 500-step episodes, at LEXA's data rate, scored on the benchmark's 12 held-out goals from two development-set starts
 # each (eval/success_rate; success_by_goal in evaluations.jsonl). At 25k updates (126k agent steps), the
-# final policies score 0.03 [0.02, 0.05] on walker's test starts (3 seeds) and 0.00 [0.00, 0.01] on quadruped's (2
-# seeds), against LEXA's 0.73 and 0.56; with the benchmark's success as the reward (1 seed each), walker scores 0.07
+# final policies score 0.03 on walker's test starts (range over 3 seeds 0.02-0.05) and 0.00 on quadruped's (range
+# over 2 seeds 0.00-0.01), against LEXA's 0.73 and 0.56; with the benchmark's success as the reward (1 seed each), walker scores 0.07
 # (0.12 with its dense form) and quadruped 0.02 (docs/benchmarks.md, "Pose copying").
 # n_timesteps: those 25k updates after the 1000 warm-up steps.
 PixelGoalWalkerPose-v0: &pose-defaults
