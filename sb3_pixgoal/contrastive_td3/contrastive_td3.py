@@ -68,8 +68,9 @@ class ContrastiveTD3(TD3):
         reads detached latents. "critic+contrastive" is CURL's routing (see docs/ablations.md, "Gradient routing").
 
     Other parameters are TD3's, with one gradient update per ``train_freq=2`` agent steps (reacher's measured
-    config: an update costs far more than an agent step, and two agent steps per update reach 90% success in fewer
-    updates and less wall clock; docs/benchmarks.md, "Agent steps per update"); when ``action_noise`` is None a
+    config: an update costs far more than an agent step; over 3 seeds, two and four agent steps per update reached
+    90% success after fewer updates than one, and between two and four the data do not choose; docs/benchmarks.md,
+    "Agent steps per update"); when ``action_noise`` is None a
     Gaussian noise of std 0.1 is used, and when ``replay_buffer_class`` is None on a goal env the
     :class:`EncoderHerReplayBuffer` is used. The id of the training env (``env.spec.id``, None for an env made
     without ``gym.make``) is kept as ``env_id`` and saved with the model and with its policy, so that an evaluation
