@@ -75,8 +75,9 @@ def pose_table(args: argparse.Namespace) -> dict[str, Any]:
     """
     names = GOAL_NAMES[args.env]
     groups = find_runs(args.runs, args.labels)
+    scoring = argparse.Namespace(eval_file=args.eval_file, until=None)  # each run's --eval-file, whole
     seeds = {
-        label: [by_goal(scored_evaluations(run, args)[0], args.env, str(run / args.eval_file), SCORE_RUN) for run in runs]
+        label: [by_goal(scored_evaluations(run, scoring)[0], args.env, str(run / args.eval_file), SCORE_RUN) for run in runs]
         for label, runs in groups.items()
     }
     if args.reference:
