@@ -27,7 +27,6 @@ from sb3_pixgoal.diagnostics.true_state import state_distance, state_success
 from sb3_pixgoal.her.goal_mix import GoalMix, make_goal_mix
 from sb3_pixgoal.her.labellers import (
     EncodeFn,
-    OracleDenseRewardLabeller,
     RewardBatch,
     RewardLabeller,
     RewardLabels,
@@ -284,18 +283,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         if distance_scale is not None and not (np.isfinite(distance_scale) and distance_scale > 0):
             raise ValueError(f"distance_scale={distance_scale}: the dense oracle's scale must be > 0 (None: the env's).")
         self.distance_scale = None if distance_scale is None else float(distance_scale)
-        if reward_fn in ("oracle", "oracle_dense") and self.distance_threshold is None and self.success_fn is None:
-            raise ValueError(
-                f"reward_fn={reward_fn!r} needs distance_threshold (none given and the env has no such attribute)"
-            )
-        if reward_fn == "oracle_dense" and self.distance_scale is None:
-            raise ValueError(
-                "reward_fn='oracle_dense' needs distance_scale: pass replay_buffer_kwargs=dict(distance_scale=...) "
-                "(the distance where the reward reaches -1), or use an env with a distance_scale"
-            )
-        if isinstance(self.labeller, OracleDenseRewardLabeller) and self.distance_threshold is not None:
-            assert self.distance_scale is not None
-            self.labeller.decision_threshold = -self.distance_threshold / self.distance_scale
+        self.labeller.configure(self)
 
     @property
     def uses_encoder(self) -> bool:

@@ -44,7 +44,9 @@ class LabelledBuffer(Protocol):
     infos: np.ndarray
     copy_info_dict: bool
     next_states: np.ndarray | None
+    distance_threshold: float | None
     distance_scale: float | None
+    success_fn: Any
 
     def to_device(self, tensor: th.Tensor) -> th.Tensor: ...
 
@@ -124,6 +126,15 @@ class RewardLabeller(ABC):
     #: The reward encoder where ``uses_encoder``, attached by ``EncoderHerReplayBuffer.set_reward_latents``.
     reward_latents: EncodeFn | None = None
 
+    def configure(self, buffer: LabelledBuffer) -> None:  # noqa: B027 (optional hook)
+        """
+        Configure and check itself from the buffer it labels, once, when the buffer is built (the buffer has read its
+        env's ``distance_threshold``, ``distance_scale`` and ``success_fn`` by then).
+
+        :param buffer: The buffer.
+        :raises ValueError: If the buffer lacks what this labeller needs.
+        """
+
     def check(self, buffer: LabelledBuffer) -> None:  # noqa: B027 (optional hook)
         """
         :param buffer: The buffer about to sample.
@@ -200,6 +211,12 @@ class OracleRewardLabeller(RewardLabeller):
     #: The name of its ``reward_fn``, in errors.
     name = "oracle"
 
+    def configure(self, buffer: LabelledBuffer) -> None:
+        if buffer.distance_threshold is None and buffer.success_fn is None:
+            raise ValueError(
+                f"reward_fn={self.name!r} needs distance_threshold (none given and the env has no such attribute)"
+            )
+
     def check(self, buffer: LabelledBuffer) -> None:
         if buffer.next_states is None:
             raise RuntimeError(f"reward_fn={self.name!r} needs true states: infos must carry 'state' and 'goal_state'")
@@ -218,6 +235,16 @@ class OracleDenseRewardLabeller(OracleRewardLabeller):
     """
 
     name = "oracle_dense"
+
+    def configure(self, buffer: LabelledBuffer) -> None:
+        super().configure(buffer)
+        if buffer.distance_scale is None:
+            raise ValueError(
+                "reward_fn='oracle_dense' needs distance_scale: pass replay_buffer_kwargs=dict(distance_scale=...) "
+                "(the distance where the reward reaches -1), or use an env with a distance_scale"
+            )
+        if buffer.distance_threshold is not None:  # the agreement statistics' success: distance < distance_threshold
+            self.decision_threshold = -buffer.distance_threshold / buffer.distance_scale
 
     def rewards(self, batch: RewardBatch, buffer: LabelledBuffer, env: VecNormalize | None) -> tuple[th.Tensor, None, None]:
         assert batch.distance is not None and buffer.distance_scale is not None
