@@ -308,7 +308,8 @@ def test_train_observation_state_trains_resumes_and_summarises(tmp_path, capsys)
     assert not list(out.glob("*.png"))  # it renders no frame to draw
     assert json.loads((out / "args.json").read_text())["observation"] == "state"
     capsys.readouterr()
-    main(["eval", str(out / "model.zip"), "--algo", "td3", "--env", "PixelGoalReacher-v0", "--n-pairs", "2", *flags[:2]])
+    scored = ["--n-pairs", "2", *flags[:2], "--output", str(tmp_path / "eval.json")]
+    main(["eval", str(out / "model.zip"), "--algo", "td3", "--env", "PixelGoalReacher-v0", *scored])
     assert json.loads(capsys.readouterr().out)["n_episodes"] == 2
 
 
