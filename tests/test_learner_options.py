@@ -129,7 +129,7 @@ def test_n_step_window_and_return_by_hand():
     window = n_step_window(np.array([0, 3, 4]), np.array([5, 5, 5]), 3)
     np.testing.assert_array_equal(window.positions, [[0, 1, 2], [3, 4, 4], [4, 4, 4]])
     np.testing.assert_array_equal(window.n_valid, [3, 2, 1])
-    np.testing.assert_array_equal(window.last, [2, 4, 4])
+    np.testing.assert_array_equal(window.positions[:, -1], [2, 4, 4])
     rewards = np.array([[-1.0, -1.0, 0.0], [-1.0, 0.0, -7.0], [0.0, -7.0, -7.0]])
     returns, discounts = n_step_return(rewards, window, gamma=0.9)
     np.testing.assert_allclose(returns, [-1 - 0.9, -1.0, 0.0], rtol=1e-6)

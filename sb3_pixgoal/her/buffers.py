@@ -33,7 +33,7 @@ from sb3_pixgoal.her.labellers import (
     RewardStats,
     make_labeller,
 )
-from sb3_pixgoal.her.n_step import n_step_return, n_step_window
+from sb3_pixgoal.her.n_step import check_n_steps, n_step_return, n_step_window
 from sb3_pixgoal.her.rewards import RewardFn
 
 #: The observation keys, all uint8 (C, H, W) frames.
@@ -259,8 +259,7 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         self.goal_mix = make_goal_mix(goal_mix)
         if not self.goal_mix.is_her_future and goal_selection_strategy != GoalSelectionStrategy.FUTURE:
             raise ValueError("goal_mix replaces the 'future' strategy: drop it, or use goal_selection_strategy='future'.")
-        n_step_window(np.zeros(1, np.int64), np.ones(1, np.int64), n_steps)  # checks n_steps
-        self.n_steps, self.gamma = int(n_steps), float(gamma)
+        self.n_steps, self.gamma = check_n_steps(n_steps), float(gamma)
         self.n_sampled_goal = n_sampled_goal
         self.her_ratio = 1 - (1.0 / (self.n_sampled_goal + 1))
         # Only allocated when used: HerReplayBuffer keeps an empty dict per transition even when not copying
@@ -704,15 +703,14 @@ class EncoderHerReplayBuffer(HerReplayBuffer):
         )
         labels = self.labeller(batch, self, env)
         returns, discounts = n_step_return(labels.rewards.cpu().numpy().reshape(batch_size, n), window, self.gamma)
-        last = np.arange(batch_size) * n + window.n_valid - 1
+        last = np.arange(batch_size) * n + n - 1  # the window's last column: its last valid step (cut-off steps repeat it)
         frames[1].copy_(self.to_device(th.from_numpy(steps_host[1][last])))
         first = np.arange(batch_size) * n
         stats = labels.stats._replace(rewards=labels.rewards[first], success=None if success is None else success[first])
         latents = (None, None) if labels.next_latents is None else (labels.next_latents[last], labels.goal_latents[first])
         rewards = self.to_device(th.from_numpy(returns.reshape(-1, 1)))
         samples = self._assemble(idx, frames, RewardLabels(rewards, stats, *latents))
-        last_rows = rows[np.arange(batch_size), window.n_valid - 1]
-        dones = self.dones[last_rows, env_indices] * (1 - self.timeouts[last_rows, env_indices])
+        dones = self.dones[rows[:, -1], env_indices] * (1 - self.timeouts[rows[:, -1], env_indices])
         return samples._replace(
             dones=self.to_device(th.from_numpy(dones)).reshape(-1, 1),
             discounts=self.to_device(th.from_numpy(discounts.reshape(-1, 1))),

@@ -15,16 +15,25 @@ import numpy as np
 class NStepWindow(NamedTuple):
     """
     :param positions: ``(B, n)`` positions in the episode of the window's transitions, the cut-off ones repeating
-        the last valid one.
+        the last valid one: the last column is the transition whose next state the target bootstraps from.
     :param valid: ``(B, n)`` whether each step lies in the episode.
-    :param last: ``(B,)`` position of the window's last transition, whose next state the target bootstraps from.
     :param n_valid: ``(B,)`` number of steps in the window, at least 1.
     """
 
     positions: np.ndarray
     valid: np.ndarray
-    last: np.ndarray
     n_valid: np.ndarray
+
+
+def check_n_steps(n_steps: int) -> int:
+    """
+    :param n_steps: Steps of the return.
+    :return: It, as an int.
+    :raises ValueError: If it is below 1.
+    """
+    if n_steps < 1:
+        raise ValueError(f"n_steps={n_steps} must be >= 1 (1: one-step TD targets).")
+    return int(n_steps)
 
 
 def n_step_window(t: np.ndarray, ep_length: np.ndarray, n_steps: int) -> NStepWindow:
@@ -34,12 +43,10 @@ def n_step_window(t: np.ndarray, ep_length: np.ndarray, n_steps: int) -> NStepWi
     :param n_steps: Steps of the return, at least 1.
     :return: The window of each transition.
     """
-    if n_steps < 1:
-        raise ValueError(f"n_steps={n_steps} must be >= 1 (1: one-step TD targets).")
-    positions = np.asarray(t, np.int64)[:, None] + np.arange(n_steps)
+    positions = np.asarray(t, np.int64)[:, None] + np.arange(check_n_steps(n_steps))
     valid = positions < np.asarray(ep_length, np.int64)[:, None]
     last = np.minimum(positions[:, -1], np.asarray(ep_length) - 1)
-    return NStepWindow(np.minimum(positions, last[:, None]), valid, last, valid.sum(axis=1))
+    return NStepWindow(np.minimum(positions, last[:, None]), valid, valid.sum(axis=1))
 
 
 def n_step_return(rewards: np.ndarray, window: NStepWindow, gamma: float) -> tuple[np.ndarray, np.ndarray]:

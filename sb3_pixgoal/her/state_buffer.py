@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 
 from sb3_pixgoal.her.goal_mix import GoalMix, make_goal_mix
-from sb3_pixgoal.her.n_step import n_step_return, n_step_window
+from sb3_pixgoal.her.n_step import check_n_steps, n_step_return, n_step_window
 
 
 class StateHerReplayBuffer(HerReplayBuffer):
@@ -68,8 +68,7 @@ class StateHerReplayBuffer(HerReplayBuffer):
         if self.goal_selection_strategy != GoalSelectionStrategy.FUTURE:
             raise ValueError("StateHerReplayBuffer draws goals from its goal_mix: leave goal_selection_strategy 'future'.")
         self.goal_mix = make_goal_mix(goal_mix)
-        n_step_window(np.zeros(1, np.int64), np.ones(1, np.int64), n_steps)  # checks n_steps
-        self.n_steps = int(n_steps)
+        self.n_steps = check_n_steps(n_steps)
         self.gamma = float(gamma)
         self._reached_sum, self._reached_batches = 0.0, 0  # since the last pop_reached_fraction()
 
@@ -103,7 +102,7 @@ class StateHerReplayBuffer(HerReplayBuffer):
         window = n_step_window(t, ep_length, self.n_steps)
         rows = (ep_start[:, None] + window.positions) % self.buffer_size
         rewards = self._label(rows, env_indices, goals)
-        last = rows[np.arange(batch_size), window.n_valid - 1]
+        last = rows[:, -1]  # the window's last valid transition (cut-off steps repeat it)
         returns, discounts = n_step_return(rewards, window, self.gamma)
 
         obs = {key: value[batch_indices, env_indices] for key, value in self.observations.items()}
