@@ -208,18 +208,18 @@ for _short in POSE_ENV_IDS:
 # state, the benchmark's success as a sparse reward; docs/pose.md, "The state study"). Each row adds one option to the
 # one before it: a horizon of 100 steps, OGBench's goal mix, commanded goals from the replay buffer, 3-step returns.
 OGBENCH_GOAL_MIX = dict(current=0.2, future=0.5, random=0.3, future_discount=0.99)
-STATE_STUDY: dict[str, dict[str, Any]] = {
+STATE_STUDY_STEPS: dict[str, dict[str, Any]] = {
     "entry": {},
     "gamma_0.99": dict(gamma=0.99),
-    "goal_mix": dict(gamma=0.99, replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX)),
-    "commanded": dict(gamma=0.99, replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX), commanded_goals=True),
-    "n_step_3": dict(gamma=0.99, replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX), commanded_goals=True, n_steps=3),
+    "goal_mix": dict(replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX)),
+    "commanded": dict(commanded_goals=True),
+    "n_step_3": dict(n_steps=3),
 }
 for _short in POSE_ENV_IDS:
-    for _name, _options in STATE_STUDY.items():
-        ROWS[f"state-{_name}-{_short}"] = merge_kwargs(
-            dict(env=POSE_ENV_IDS[_short], observation="state", replay_buffer_kwargs=dict(reward_fn="oracle")), _options
-        )
+    _row = dict(env=POSE_ENV_IDS[_short], observation="state", replay_buffer_kwargs=dict(reward_fn="oracle"))
+    for _name, _step in STATE_STUDY_STEPS.items():
+        _row = merge_kwargs(_row, _step)
+        ROWS[f"state-{_name}-{_short}"] = _row
 # Reacher's entry at one agent step per update without its penalty on the actor's pre-tanh output
 # (docs/contrastive_td3.md, "Dead seeds").
 ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **ONE_STEP_NO_PENALTY)
