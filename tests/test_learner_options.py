@@ -1,6 +1,7 @@
 """The learner's options: the goal mix, n-step returns, commanded goals, the noise schedule, and the true-state control."""
 
 import pickle
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -309,8 +310,11 @@ def test_train_observation_state_trains_resumes_and_summarises(tmp_path, capsys)
     assert json.loads((out / "args.json").read_text())["observation"] == "state"
     capsys.readouterr()
     scored = ["--n-pairs", "2", *flags[:2], "--output", str(tmp_path / "eval.json")]
-    main(["eval", str(out / "model.zip"), "--algo", "td3", "--env", "PixelGoalReacher-v0", *scored])
-    assert json.loads(capsys.readouterr().out)["n_episodes"] == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the model names its env: no "records no env id" warning
+        main(["eval", str(out / "model.zip"), "--algo", "td3", *scored])
+    result = json.loads(capsys.readouterr().out)
+    assert result["n_episodes"] == 2 and result["env"] == "PixelGoalReacher-v0"
 
 
 def test_reached_fraction_is_the_share_of_sampled_goals_already_reached():

@@ -12,6 +12,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import NormalActionNoise
 
 from sb3_pixgoal.contrastive_td3.arguments import DEFAULT_NOISE_STD
+from sb3_pixgoal.contrastive_td3.env_defaults import env_id_of
 from sb3_pixgoal.envs.true_state import TrueStateGoalEnv
 from sb3_pixgoal.her.state_buffer import StateHerReplayBuffer
 
@@ -53,7 +54,8 @@ def make_state_control(env: TrueStateGoalEnv, hyperparams: dict[str, Any], seed:
     :param seed: Seed of the run.
     :param verbose: SB3's verbosity.
     :return: Stock TD3 with a :class:`StateHerReplayBuffer`, exploring with a Gaussian noise of std 0.1 (as
-        ContrastiveTD3) unless the entry sets one.
+        ContrastiveTD3) unless the entry sets one. It records its env's id as ``env_id``, saved with it, so that
+        ``sb3-pixgoal eval`` finds the env as for a ContrastiveTD3 model.
     """
     kwargs = {key: hyperparams[key] for key in TD3_KEYS if key in hyperparams}
     if "action_noise" not in kwargs:
@@ -62,7 +64,7 @@ def make_state_control(env: TrueStateGoalEnv, hyperparams: dict[str, Any], seed:
     buffer_kwargs = {k: v for k, v in hyperparams.get("replay_buffer_kwargs", {}).items() if k in BUFFER_KEYS}
     buffer_kwargs.update(n_steps=hyperparams.get("n_steps", 1), gamma=kwargs.get("gamma", 0.99))
     net_arch = hyperparams.get("policy_kwargs", {}).get("net_arch")
-    return TD3(
+    model = TD3(
         "MultiInputPolicy",
         env,
         replay_buffer_class=StateHerReplayBuffer,
@@ -72,6 +74,8 @@ def make_state_control(env: TrueStateGoalEnv, hyperparams: dict[str, Any], seed:
         verbose=verbose,
         **kwargs,
     )
+    model.env_id = env_id_of(env)  # TD3.save keeps every attribute it does not exclude
+    return model
 
 
 class ReachedFractionCallback(BaseCallback):
