@@ -22,10 +22,12 @@ th.set_num_threads(1)
 def faults_per_block():
     for _ in range(2):  # warm-up: the heap grows to hold a block
         th.empty(2**24).fill_(1.0)  # 64 MiB, above glibc's dynamic mmap threshold (at most 32 MiB)
-    start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    faults = []
     for _ in range(5):
+        start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         th.empty(2**24).fill_(1.0)
-    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start) / 5
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start)
+    return sorted(faults)[2]  # the median of five blocks: the typical block, not one the heap had to grow for again
 
 def trained_digest():
     env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
