@@ -1,8 +1,9 @@
 """
 Milliseconds per gradient update (batch 128, 64x64 frames, this CPU) and replay bytes per transition, in one run:
 
-(a) ContrastiveTD3 + EncoderHerReplayBuffer (one shared encoder, CURL loss, encoder rewards), in float32 and with
-    bfloat16 convolutions (the encoder's ``precision="bfloat16"``); the faster of the two is reported as the fastest precision;
+(a) ContrastiveTD3 + EncoderHerReplayBuffer with its defaults (one shared encoder trained by the critic loss, encoder
+    rewards), in float32 and with bfloat16 convolutions (the encoder's ``precision="bfloat16"``); the faster of the two
+    is reported as the fastest precision;
 (b) SB3 TD3 + HerReplayBuffer with MultiInputPolicy defaults (one NatureCNN per image key, per network);
 (c) SB3 TD3 + HerReplayBuffer given our encoder architecture (separate copies for actor and critic, SB3's way).
 
