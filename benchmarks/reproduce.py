@@ -206,7 +206,8 @@ for _short in POSE_ENV_IDS:
         ROWS[f"{_fn}-{_short}"] = dict(env=POSE_ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn=_fn))
 # The true-state control of the pose entries (observation "state": stock TD3 with StateHerReplayBuffer on the true
 # state, the benchmark's success as a sparse reward; docs/pose.md, "The state study"). Each row adds one option to the
-# one before it: a horizon of 100 steps, OGBench's goal mix, commanded goals from the replay buffer, 3-step returns.
+# one before it: a horizon of 100 steps, OGBench's goal mix, commanded goals from the replay buffer, 3-step returns,
+# one update per 2 agent steps instead of 5 (2.5 times the updates from the same experience).
 OGBENCH_GOAL_MIX = dict(current=0.2, future=0.5, random=0.3, future_discount=0.99)
 STATE_STUDY_STEPS: dict[str, dict[str, Any]] = {
     "entry": {},
@@ -214,6 +215,7 @@ STATE_STUDY_STEPS: dict[str, dict[str, Any]] = {
     "goal_mix": dict(replay_buffer_kwargs=dict(goal_mix=OGBENCH_GOAL_MIX)),
     "commanded": dict(commanded_goals=True),
     "n_step_3": dict(n_steps=3),
+    "train_freq_2": dict(train_freq=2),
 }
 for _short in POSE_ENV_IDS:
     _row = dict(env=POSE_ENV_IDS[_short], observation="state", replay_buffer_kwargs=dict(reward_fn="oracle"))
