@@ -21,6 +21,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 
 import sb3_pixgoal
 from sb3_pixgoal import ContrastiveTD3, EncoderHerReplayBuffer
+from sb3_pixgoal.common.noise import LinearNormalActionNoise
 from sb3_pixgoal.zoo.launcher import (
     ALGO_NAME,
     GYM_PACKAGE,
@@ -166,9 +167,10 @@ def test_pose_entries_are_scored_on_the_benchmark_goals(tmp_path: Path, tiny_pol
     assert len(evaluation["success_by_goal"]) == 12
 
 
-def test_the_launcher_overrides_a_pose_entrys_data_rate(tmp_path: Path) -> None:
+def test_the_launcher_overrides_a_pose_entrys_data_rate_and_noise(tmp_path: Path) -> None:
     env_id = "PixelGoalWalkerPose-v0"
     params = ["train_freq:2", "gradient_steps:1", "batch_size:8", *TINY_PARAMS[:2], "learning_starts:10", TINY_PARAMS[3]]
+    params += ["noise_type:'normal'", "noise_std:'linear(0.5,0.1,40)'"]
     result = run_zoo(
         "train", "--env", env_id, "-n", "20", "-f", str(tmp_path / "logs"), "--seed", "0", "--num-threads", "1",
         "-params", *params, cwd=tmp_path,
@@ -177,6 +179,9 @@ def test_the_launcher_overrides_a_pose_entrys_data_rate(tmp_path: Path) -> None:
     run_dir = tmp_path / "logs" / ALGO_NAME / f"{env_id}_1"
     data, _, _ = load_from_zip_file(run_dir / f"{env_id}.zip")
     assert data["train_freq"].frequency == 2 and data["gradient_steps"] == 1 and data["_n_updates"] == 5
+    # One decay step per env step, the warm-up's random actions included (SB3 adds the noise to them too).
+    noise = data["action_noise"]
+    assert isinstance(noise, LinearNormalActionNoise) and noise.n_calls == 20 and noise.sigma == pytest.approx([0.3] * 6)
     config = yaml.unsafe_load((run_dir / env_id / "config.yml").read_text())
     assert dict(config)["train_freq"] == 2 and dict(config)["gradient_steps"] == 1
 

@@ -1,5 +1,6 @@
 """The zoo config reader: lin_ schedules for every learning rate, and clear errors for bad ones."""
 
+import re
 from pathlib import Path
 
 import gymnasium as gym
@@ -9,6 +10,7 @@ from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
 from sb3_pixgoal import ContrastiveTD3
+from sb3_pixgoal.common.noise import LinearNormalActionNoise
 from sb3_pixgoal.zoo.config import (
     POLICY_SCHEDULE_KEYS,
     apply_zoo_action_noise,
@@ -127,6 +129,10 @@ def test_noise_type_and_std_become_the_action_noise(tmp_path: Path, tiny_policy_
         "StdOnly:\n  noise_std: 0.3\n"
         "TypeOnly:\n  noise_type: 'normal'\n"
         "Unknown:\n  noise_type: 'uniform'\n  noise_std: 0.3\n"
+        "Decaying:\n  noise_type: 'normal'\n  noise_std: 'linear(0.5, 0.1, 1e3)'\n"
+        "DecayingOU:\n  noise_type: 'ornstein-uhlenbeck'\n  noise_std: 'linear(0.5,0.1,1000)'\n"
+        "BadSchedule:\n  noise_type: 'normal'\n  noise_std: 'linear(0.5,0.1,10.5)'\n"
+        "BadStd:\n  noise_type: 'normal'\n  noise_std: 'lin_0.5'\n"
     )
     env = BitFlippingEnv(n_bits=4, continuous=True, image_obs_space=True)
     entry, _ = load_zoo_entry("Normal", str(config))
@@ -154,6 +160,22 @@ def test_noise_type_and_std_become_the_action_noise(tmp_path: Path, tiny_policy_
         apply_zoo_action_noise(load_zoo_entry("Unknown", str(config))[0], env.action_space)
     with pytest.raises(ValueError, match="needs a Box action space"):
         apply_zoo_action_noise(load_zoo_entry("Normal", str(config))[0], gym.spaces.Discrete(3))
+    # DrQ-v2's linear(initial,final,steps): the std at each env step, and clear errors for what it cannot mean.
+    noise = apply_zoo_action_noise(load_zoo_entry("Decaying", str(config))[0], env.action_space)["action_noise"]
+    assert isinstance(noise, LinearNormalActionNoise) and noise.decay_steps == 1000
+    stds = []
+    for _ in range(1200):
+        stds.append(noise.sigma.copy())
+        noise()
+    assert stds[0] == pytest.approx([0.5] * 4) and stds[500] == pytest.approx([0.3] * 4)
+    assert stds[1000] == pytest.approx([0.1] * 4) and stds[1199] == pytest.approx([0.1] * 4)
+    for env_id, message in [
+        ("DecayingOU", "decays a Gaussian noise; write noise_type: 'normal'"),
+        ("BadSchedule", "a whole number of steps >= 1"),
+        ("BadStd", "'lin_0.5' is neither a std >= 0 nor a schedule: write e.g. noise_std: 0.1, or"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(message)):
+            apply_zoo_action_noise(load_zoo_entry(env_id, str(config))[0], env.action_space)
 
 
 def test_the_defaults_are_reachers_entry() -> None:

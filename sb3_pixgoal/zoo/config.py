@@ -7,6 +7,7 @@ import difflib
 import importlib
 import inspect
 import os
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ import yaml
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.utils import LinearSchedule
 
+from sb3_pixgoal.common.noise import LinearNormalActionNoise
 from sb3_pixgoal.contrastive_td3.policies import FORMER_ARGUMENTS, policy_kwargs_entry
 
 #: File name of the shipped zoo config.
@@ -67,6 +69,9 @@ ZOO_ONLY_KEYS = (
 )
 #: Entry keys rl-zoo3 reads beyond :data:`ZOO_ONLY_KEYS` and the algorithm's arguments.
 ZOO_READ_KEYS = ("n_envs", "noise_type", "noise_std", "env_kwargs")
+#: DrQ-v2's decaying std (its ``stddev_schedule``), which ``noise_std`` may hold: ``linear(initial,final,steps)``.
+NOISE_SCHEDULE = re.compile(r"linear\(([^,]+),([^,]+),([^,]+)\)")
+NOISE_EXAMPLE = "write e.g. noise_std: 0.1, or noise_std: 'linear(1.0,0.1,500000)' to decay it over 500000 env steps"
 #: Zoo-only keys that change the env rl-zoo3 trains on and that the readers here do not apply: only off is accepted.
 ZOO_ENV_KEYS = ("normalize", "frame_stack", "vec_env_wrapper")
 
@@ -326,21 +331,37 @@ def load_zoo_env_wrapper(env_id: str, path: str | None = None) -> Callable[[gym.
     return parse_env_wrapper(read_zoo_entry(env_id, path).get("env_wrapper"))
 
 
-def zoo_action_noise(noise_type: str, noise_std: float, n_actions: int) -> ActionNoise:
+def zoo_action_noise(noise_type: str, noise_std: float | str, n_actions: int) -> ActionNoise:
     """
-    The action noise of rl-zoo3's ``noise_type`` / ``noise_std`` keys, built as its ``ExperimentManager`` does.
+    The action noise of rl-zoo3's ``noise_type`` / ``noise_std`` keys, built as its ``ExperimentManager`` does, and a
+    decaying Gaussian std written as DrQ-v2 writes its ``stddev_schedule``: ``linear(initial,final,steps)``.
 
     :param noise_type: ``normal`` (Gaussian) or ``ornstein-uhlenbeck``.
-    :param noise_std: Standard deviation of the noise on every action dimension.
+    :param noise_std: Standard deviation of the noise on every action dimension, or ``"linear(1.0,0.1,500000)"``
+        (with ``normal``): from 1.0 at the first env step to 0.1 at step 500000 (counted per env), then 0.1
+        (:class:`~sb3_pixgoal.common.noise.LinearNormalActionNoise`).
     :param n_actions: Action dimension.
     :return: The noise object for the algorithm's ``action_noise``
-    :raises ValueError: For another noise type
+    :raises ValueError: For another noise type, or a ``noise_std`` that is neither a number >= 0 nor such a schedule
     """
-    mean, sigma = np.zeros(n_actions), noise_std * np.ones(n_actions)
+    mean, ones = np.zeros(n_actions), np.ones(n_actions)
+    schedule = NOISE_SCHEDULE.fullmatch(noise_std.replace(" ", "")) if isinstance(noise_std, str) else None
+    if schedule is not None:
+        text_initial, text_final, text_steps = schedule.groups()
+        initial, final = _as_number(text_initial, whole=False), _as_number(text_final, whole=False)
+        steps = _as_number(text_steps, whole=True)
+        if None in (initial, final, steps) or min(initial, final) < 0 or steps < 1:
+            raise ValueError(f"noise_std: {noise_std!r} needs stds >= 0 and a whole number of steps >= 1: {NOISE_EXAMPLE}.")
+        if noise_type != "normal":
+            raise ValueError(f"noise_std: {noise_std!r} decays a Gaussian noise; write noise_type: 'normal'.")
+        return LinearNormalActionNoise(mean=mean, sigma=initial * ones, final_sigma=final * ones, decay_steps=steps)
+    std = _as_number(noise_std, whole=False)
+    if std is None or std < 0:
+        raise ValueError(f"noise_std: {noise_std!r} is neither a std >= 0 nor a schedule: {NOISE_EXAMPLE}.")
     if "normal" in noise_type:
-        return NormalActionNoise(mean=mean, sigma=sigma)
+        return NormalActionNoise(mean=mean, sigma=std * ones)
     if "ornstein-uhlenbeck" in noise_type:
-        return OrnsteinUhlenbeckActionNoise(mean=mean, sigma=sigma)
+        return OrnsteinUhlenbeckActionNoise(mean=mean, sigma=std * ones)
     raise ValueError(f"noise_type: {noise_type!r} is not a noise rl-zoo3 knows; write 'normal' or 'ornstein-uhlenbeck'.")
 
 
@@ -366,5 +387,5 @@ def apply_zoo_action_noise(hyperparams: dict[str, Any], action_space: gym.Space)
         )
     if not isinstance(action_space, gym.spaces.Box):
         raise ValueError(f"noise_type needs a Box action space, not {action_space}; remove noise_type and noise_std.")
-    hyperparams["action_noise"] = zoo_action_noise(noise_type.strip(), float(noise_std), action_space.shape[0])
+    hyperparams["action_noise"] = zoo_action_noise(noise_type.strip(), noise_std, action_space.shape[0])
     return hyperparams

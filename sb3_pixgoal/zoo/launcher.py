@@ -17,6 +17,7 @@ import sys
 import time
 from typing import Any
 
+import gymnasium as gym
 import yaml
 
 import sb3_pixgoal.envs  # noqa: F401  (registers the PixelGoal* envs; sets MUJOCO_GL before mujoco loads)
@@ -37,7 +38,7 @@ except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("sb3_pixgoal.zoo needs rl-zoo3 and optuna: pip install 'sb3_pixgoal[zoo]'") from error
 
 from sb3_pixgoal.contrastive_td3 import ContrastiveTD3
-from sb3_pixgoal.zoo.config import entry_values, find_zoo_config, read_zoo_config
+from sb3_pixgoal.zoo.config import apply_zoo_action_noise, entry_values, find_zoo_config, read_zoo_config
 from sb3_pixgoal.zoo.sampler import convert_contrastive_td3_params, sample_contrastive_td3_params
 
 #: Name of the algorithm in rl-zoo3 (``--algo``, log folder ``<log-folder>/contrastive_td3/``).
@@ -70,6 +71,14 @@ class PixGoalExperimentManager(ExperimentManager):
         if self._eval_env_kwargs_args is None:
             self.eval_env_kwargs = self.env_kwargs
         return processed
+
+    def _preprocess_action_noise(
+        self, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any], env: VecEnv
+    ) -> dict[str, Any]:
+        # The package's reader, so that rl_zoo3.train also takes DrQ-v2's linear(initial,final,steps) noise_std.
+        if isinstance(env.action_space, gym.spaces.Box):
+            self.n_actions = env.action_space.shape[0]
+        return apply_zoo_action_noise(hyperparams, env.action_space)
 
     def hyperparameters_optimization(self) -> None:
         # rl-zoo3 replaces a configured dict by a sampled one: give the sampler the configured policy_kwargs to update.
