@@ -54,6 +54,14 @@ def test_files_are_written_with_the_umask(finished: Path) -> None:
     assert {path.name: path.stat().st_mode & 0o777 for path in files} == {path.name: 0o666 & ~UMASK for path in files}
 
 
+def test_a_run_leaves_none_of_its_files_open(tmp_path: Path) -> None:
+    # Its logger's files (progress.csv, ...) are closed as the run ends, not whenever the model is collected.
+    run = tmp_path / "run"
+    main(["train", *flags(run, timesteps=10)])
+    open_files = [os.path.realpath(f"/proc/self/fd/{fd}") for fd in os.listdir("/proc/self/fd")]
+    assert [path for path in open_files if path.startswith(str(run.resolve()))] == []
+
+
 def test_resuming_a_finished_run_says_so_and_writes_nothing(run: Path, capsys: pytest.CaptureFixture) -> None:
     before = snapshot(run)
     code, summary, err = run_cli(capsys, "train", "--resume", str(run))

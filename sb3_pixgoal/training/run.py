@@ -333,6 +333,7 @@ class Run:
             try:
                 with self.start(None if finished else {**settings, "timesteps": timesteps}, not resume, overwrite):
                     self.set_logger(model, formats, resumed=resume)
+                    stack.callback(model.logger.close)  # its files (progress.csv, ...) closed as the run ends
                     callbacks, evaluation = self.callbacks(
                         settings["checkpoint_freq"],
                         settings["checkpoint_keep"],
