@@ -145,3 +145,20 @@ def test_a_failed_write_names_the_file_and_keeps_the_old_one(run: Path) -> None:
 
 def test_counts_may_be_written_with_an_exponent() -> None:
     assert build_parser().parse_args(["train", "--timesteps", "1e3"]).timesteps == 1000  # as the YAML's 2e4
+
+
+def test_ctrl_c_during_a_write_stays_a_ctrl_c(tmp_path: Path) -> None:
+    # torch's zip writer, interrupted mid-save, raises its own error on closing: the run must still see the Ctrl-C
+    # (its one-line "continue the run with ..." message), and the file keep its old content.
+    path = tmp_path / "model.zip"
+    path.write_bytes(b"old")
+
+    def interrupted_save(tmp: str) -> None:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 31666 vs 31636") from None
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(str(path), interrupted_save)
+    assert path.read_bytes() == b"old" and [p.name for p in tmp_path.iterdir()] == ["model.zip"]

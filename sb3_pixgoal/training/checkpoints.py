@@ -61,6 +61,8 @@ def atomic_write(path: str, write: Callable[[str], None]) -> None:
     except Exception as error:  # a kill leaves the temporary file, which is never read and removed later
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp_path)
+        if isinstance(error.__context__, KeyboardInterrupt):  # Ctrl-C mid-write: torch's zip writer fails closing
+            raise KeyboardInterrupt from error
         if isinstance(error, OSError):  # a full disk, say: SB3 names no file, or only the temporary one
             named = OSError(f"Could not write {path}: {error.strerror or error}")
             named.errno = error.errno
