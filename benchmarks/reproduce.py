@@ -222,6 +222,10 @@ for _short in POSE_ENV_IDS:
     for _name, _step in STATE_STUDY_STEPS.items():
         _row = merge_kwargs(_row, _step)
         ROWS[f"state-{_name}-{_short}"] = _row
+    # The entry with DrQ-v2's exploration noise, std 1.0 decaying linearly to 0.1 over the 500k agent steps.
+    ROWS[f"state-noise_decay-{_short}"] = merge_kwargs(
+        ROWS[f"state-entry-{_short}"], dict(noise_type="normal", noise_std="linear(1.0,0.1,500000)")
+    )
 # Reacher's entry at one agent step per update without its penalty on the actor's pre-tanh output
 # (docs/contrastive_td3.md, "Dead seeds").
 ROWS["pre_tanh_0-reacher"] = dict(env="PixelGoalReacher-v0", **ONE_STEP_NO_PENALTY)
