@@ -204,13 +204,16 @@ for _short in POSE_ENV_IDS:
     # sparse 0 / -1 reward, and minus the benchmark's joint error scaled to [-1, 0].
     for _fn in ("oracle", "oracle_dense"):
         ROWS[f"{_fn}-{_short}"] = dict(env=POSE_ENV_IDS[_short], replay_buffer_kwargs=dict(reward_fn=_fn))
-# The entries with DrQ-v2's exploration noise, std 1.0 decaying linearly to 0.1 over the 126k agent steps of 25k
-# updates (the state study's best option, "state-noise_decay-*"), with the encoder's reward and with the oracle's.
+# The entries with DrQ-v2's exploration noise, std 1.0 decaying linearly to 0.1 (the state study's best option,
+# "state-noise_decay-*"), with the encoder's reward and with the oracle's. The decay spans the agent steps of a run's
+# updates: 126k for the entries' 25k updates, 251k for 50k updates (the "_50k" rows, to run with --updates 50000).
 for _short in POSE_ENV_IDS:
-    ROWS[f"noise_decay-{_short}"] = dict(env=POSE_ENV_IDS[_short], noise_type="normal", noise_std="linear(1.0,0.1,126000)")
-    ROWS[f"oracle_noise_decay-{_short}"] = merge_kwargs(
-        ROWS[f"noise_decay-{_short}"], dict(replay_buffer_kwargs=dict(reward_fn="oracle"))
-    )
+    for _suffix, _decay_steps in (("", 126000), ("_50k", 251000)):
+        _noise = dict(noise_type="normal", noise_std=f"linear(1.0,0.1,{_decay_steps})")
+        ROWS[f"noise_decay{_suffix}-{_short}"] = dict(env=POSE_ENV_IDS[_short], **_noise)
+        ROWS[f"oracle_noise_decay{_suffix}-{_short}"] = merge_kwargs(
+            ROWS[f"noise_decay{_suffix}-{_short}"], dict(replay_buffer_kwargs=dict(reward_fn="oracle"))
+        )
 # The true-state control of the pose entries (observation "state": stock TD3 with StateHerReplayBuffer on the true
 # state, the benchmark's success as a sparse reward; docs/pose.md, "The state study"). Each row adds one option to the
 # one before it: a horizon of 100 steps, OGBench's goal mix, commanded goals from the replay buffer, 3-step returns,
